@@ -1,0 +1,199 @@
+"""The session database (SQLite through sqlite-utils).
+
+Tables: ``participants`` (pseudonymous codes only), ``sessions`` (participant, day index, date,
+headset serials, app version), ``recordings`` (path relative to the data folder, sha256,
+samples, channels, gaps), ``quality_checks`` (one row per electrode per check), ``events``
+(markers, gaps, stream losses, researcher actions). ``meta.schema_version`` says which
+migrations have run; opening a database runs the missing ones in order, and a database written
+by a newer app is refused with a message instead of being changed.
+"""
+from __future__ import annotations
+
+import json
+import re
+import sqlite3
+from datetime import date, datetime, timezone
+from pathlib import Path
+from typing import Callable, Iterable
+
+import sqlite_utils
+
+from app import __version__
+
+CODE_RE = re.compile(r"^(?=.*\d)[A-Z0-9][A-Z0-9_-]{0,15}$|^[A-Z]{1,2}$")
+
+
+class DatabaseError(RuntimeError):
+    pass
+
+
+class SchemaTooNewError(DatabaseError):
+    pass
+
+
+def now_iso() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
+
+
+def validate_code(code: str) -> str:
+    """Participant codes are pseudonyms: one or two capital letters (the paper's A-D) or a code
+    with at least one digit (P07, SUB-012). Names (letters only, longer than two) are refused."""
+    c = (code or "").strip()
+    if not CODE_RE.match(c):
+        raise ValueError(
+            f"participant code {code!r} is not a pseudonymous code: use one or two capital letters "
+            "(A, B) or capitals/digits with at least one digit (P07, SUB-012); never a name"
+        )
+    return c
+
+
+def _v1(db: sqlite_utils.Database) -> None:
+    db["meta"].create({"key": str, "value": str}, pk="key", if_not_exists=True)
+    db["participants"].create({"code": str, "created_at": str, "notes": str}, pk="code", if_not_exists=True)
+    db["sessions"].create(
+        {
+            "id": int, "participant": str, "day_index": int, "date": str, "headsets": str,
+            "app_version": str, "protocol": str, "started_at": str, "ended_at": str, "status": str,
+        },
+        pk="id", foreign_keys=[("participant", "participants", "code")], if_not_exists=True,
+    )
+    db["recordings"].create(
+        {
+            "id": int, "session_id": int, "kind": str, "path": str, "status": str, "sha256": str,
+            "n_samples": int, "n_channels": int, "sfreq": float, "channel_names": str,
+            "n_gaps": int, "gap_samples": int, "gaps": str, "started_at": str, "ended_at": str,
+            "first_slot": int, "lsl_t0": float, "message": str,
+        },
+        pk="id", foreign_keys=[("session_id", "sessions", "id")], if_not_exists=True,
+    )
+    db["quality_checks"].create(
+        {
+            "id": int, "session_id": int, "recording_id": int, "checked_at": str, "channel": str,
+            "verdict": str, "peak_uv": float, "rms_uv": float, "line_ratio": float,
+            "nan_fraction": float, "accepted": int,
+        },
+        pk="id", if_not_exists=True,
+    )
+    db["events"].create(
+        {
+            "id": int, "session_id": int, "recording_id": int, "kind": str, "value": str,
+            "lsl_time": float, "sample_index": int, "wall_time": str,
+        },
+        pk="id", if_not_exists=True,
+    )
+    db["events"].create_index(["recording_id", "sample_index"], if_not_exists=True)
+
+
+def _v2(db: sqlite_utils.Database) -> None:
+    # v2: clipped-sample counts on recordings; event durations (gaps are spans, markers points)
+    db["recordings"].add_column("n_clipped", int, not_null_default=0)
+    db["events"].add_column("duration_samples", int, not_null_default=0)
+
+
+MIGRATIONS: list[Callable[[sqlite_utils.Database], None]] = [_v1, _v2]
+SCHEMA_VERSION = len(MIGRATIONS)
+
+
+class Database:
+    def __init__(self, path: str | Path, migrations: list | None = None):
+        self.path = Path(path)
+        migrations = MIGRATIONS if migrations is None else migrations
+        try:
+            conn = sqlite3.connect(str(self.path), timeout=10, check_same_thread=False, isolation_level=None)
+            conn.execute("PRAGMA journal_mode=WAL")
+            conn.execute("PRAGMA foreign_keys=ON")
+            conn.execute("PRAGMA synchronous=NORMAL")
+            self.db = sqlite_utils.Database(conn)
+            version = self.schema_version()
+        except sqlite3.DatabaseError as e:
+            raise DatabaseError(f"{self.path} is not a mi-teleop database (or is damaged): {e}") from e
+        if version > len(migrations):
+            raise SchemaTooNewError(
+                f"{self.path} has schema version {version}, written by a newer mi-teleop; this is "
+                f"{__version__} (schema {len(migrations)}). Update the app; the file was not changed."
+            )
+        for i in range(version, len(migrations)):
+            with self.db.conn:
+                migrations[i](self.db)
+                self.db["meta"].upsert({"key": "schema_version", "value": str(i + 1)}, pk="key")
+                self.db["meta"].upsert({"key": "app_version", "value": __version__}, pk="key")
+
+    def schema_version(self) -> int:
+        if "meta" not in self.db.table_names():
+            if self.db.table_names():
+                raise DatabaseError(f"{self.path} has tables but no mi-teleop schema version")
+            return 0
+        row = self.db.execute("select value from meta where key = 'schema_version'").fetchone()
+        return int(row[0]) if row else 0
+
+    def close(self) -> None:
+        self.db.conn.close()
+
+    # ---- participants and sessions ----------------------------------------------------
+    def add_participant(self, code: str, notes: str = "") -> str:
+        code = validate_code(code)
+        self.db["participants"].insert({"code": code, "created_at": now_iso(), "notes": notes}, ignore=True)
+        return code
+
+    def participants(self) -> list[dict]:
+        return list(self.db["participants"].rows_where(order_by="code"))
+
+    def start_session(self, participant: str, day_index: int, headsets: Iterable[str],
+                      protocol: str = "", on: date | None = None) -> int:
+        code = self.add_participant(participant)
+        return self.db["sessions"].insert({
+            "participant": code, "day_index": int(day_index), "date": (on or date.today()).isoformat(),
+            "headsets": json.dumps(list(headsets)), "app_version": __version__, "protocol": protocol,
+            "started_at": now_iso(), "ended_at": None, "status": "open",
+        }).last_pk
+
+    def end_session(self, session_id: int, status: str = "ended") -> None:
+        self.db["sessions"].update(session_id, {"ended_at": now_iso(), "status": status})
+
+    def session(self, session_id: int) -> dict:
+        return self.db["sessions"].get(session_id)
+
+    # ---- recordings -------------------------------------------------------------------
+    def add_recording(self, path: str, session_id: int | None = None, kind: str = "recording",
+                      channel_names: Iterable[str] = (), sfreq: float = 250.0, first_slot: int = 0,
+                      lsl_t0: float | None = None) -> int:
+        names = list(channel_names)
+        return self.db["recordings"].insert({
+            "session_id": session_id, "kind": kind, "path": str(path), "status": "recording",
+            "n_samples": 0, "n_channels": len(names), "sfreq": sfreq, "channel_names": json.dumps(names),
+            "n_gaps": 0, "gap_samples": 0, "gaps": "[]", "started_at": now_iso(),
+            "first_slot": first_slot, "lsl_t0": lsl_t0, "message": "", "n_clipped": 0,
+        }).last_pk
+
+    def update_recording(self, recording_id: int, **fields) -> None:
+        if "gaps" in fields and not isinstance(fields["gaps"], str):
+            fields["gaps"] = json.dumps(fields["gaps"])
+        self.db["recordings"].update(recording_id, fields)
+
+    def recording(self, recording_id: int) -> dict:
+        return self.db["recordings"].get(recording_id)
+
+    def recordings(self, status: str | None = None) -> list[dict]:
+        if status:
+            return list(self.db["recordings"].rows_where("status = ?", [status], order_by="id"))
+        return list(self.db["recordings"].rows_where(order_by="id"))
+
+    # ---- quality and events -----------------------------------------------------------
+    def add_quality_check(self, report, session_id=None, recording_id=None, accepted: bool | None = None) -> None:
+        t = now_iso()
+        self.db["quality_checks"].insert_all([
+            {**q.as_row(), "session_id": session_id, "recording_id": recording_id, "checked_at": t,
+             "accepted": None if accepted is None else int(accepted)}
+            for q in report
+        ])
+
+    def add_events(self, rows: list[dict]) -> None:
+        if rows:
+            t = now_iso()
+            self.db["events"].insert_all([{"wall_time": t, "duration_samples": 0, **r} for r in rows])
+
+    def events(self, recording_id: int, kind: str | None = None) -> list[dict]:
+        where, args = "recording_id = ?", [recording_id]
+        if kind:
+            where, args = where + " and kind = ?", args + [kind]
+        return list(self.db["events"].rows_where(where, args, order_by="sample_index, id"))

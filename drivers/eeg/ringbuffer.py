@@ -1,0 +1,80 @@
+"""A fixed ``(n_samples, n_channels)`` ring buffer shared between the acquisition thread (one
+writer) and any number of readers (scope, signal quality, decoder). Every access holds the lock;
+readers always get copies, indexed by the absolute sample index of the merged 250 Hz grid."""
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+
+class RingBuffer:
+    def __init__(self, n_samples: int, n_channels: int, dtype=np.float32):
+        if n_samples <= 0 or n_channels <= 0:
+            raise ValueError("a ring buffer needs at least one sample and one channel")
+        self._data = np.full((n_samples, n_channels), np.nan, dtype=dtype)
+        self._lock = threading.Lock()
+        self._end = 0  # absolute index one past the newest sample
+        self.changed = threading.Condition(self._lock)
+
+    @property
+    def capacity(self) -> int:
+        return self._data.shape[0]
+
+    @property
+    def n_channels(self) -> int:
+        return self._data.shape[1]
+
+    @property
+    def end(self) -> int:
+        """Absolute index one past the newest sample written."""
+        with self._lock:
+            return self._end
+
+    def write(self, start: int, block: np.ndarray) -> None:
+        """Write ``block`` at absolute index ``start``; must continue where the last write ended."""
+        block = np.asarray(block)
+        n = len(block)
+        with self._lock:
+            if start != self._end:
+                raise ValueError(f"ring buffer write at {start} but the buffer ends at {self._end}")
+            cap = self.capacity
+            if n >= cap:
+                block, start_eff = block[-cap:], start + n - cap
+            else:
+                start_eff = start
+            i = start_eff % cap
+            k = min(len(block), cap - i)
+            self._data[i:i + k] = block[:k]
+            self._data[: len(block) - k] = block[k:]
+            self._end = start + n
+            self.changed.notify_all()
+
+    def latest(self, n: int) -> tuple[np.ndarray, int]:
+        """A copy of the newest ``n`` samples (fewer if not yet written) and the absolute end index."""
+        with self._lock:
+            end = self._end
+            return self._copy(max(0, end - min(n, self.capacity)), end), end
+
+    def get(self, start: int, stop: int) -> np.ndarray:
+        """A copy of absolute samples ``start:stop``; raises if they are no longer (or not yet) held."""
+        with self._lock:
+            if stop > self._end or start < self._end - self.capacity or start > stop:
+                raise IndexError(
+                    f"samples {start}:{stop} are not in the buffer (it holds "
+                    f"{max(0, self._end - self.capacity)}:{self._end})"
+                )
+            return self._copy(start, stop)
+
+    def wait_for(self, index: int, timeout: float) -> bool:
+        """Block until sample ``index`` has been written (``end > index``) or timeout."""
+        with self._lock:
+            return self.changed.wait_for(lambda: self._end > index, timeout)
+
+    def _copy(self, start: int, stop: int) -> np.ndarray:
+        cap = self.capacity
+        n = stop - start
+        i = start % cap
+        if i + n <= cap:
+            return self._data[i:i + n].copy()
+        return np.concatenate([self._data[i:], self._data[: n - (cap - i)]])
