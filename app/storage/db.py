@@ -9,9 +9,11 @@ by a newer app is refused with a message instead of being changed.
 """
 from __future__ import annotations
 
+import functools
 import json
 import re
 import sqlite3
+import threading
 from datetime import date, datetime, timezone
 from pathlib import Path
 from typing import Callable, Iterable
@@ -94,9 +96,21 @@ MIGRATIONS: list[Callable[[sqlite_utils.Database], None]] = [_v1, _v2]
 SCHEMA_VERSION = len(MIGRATIONS)
 
 
+def _locked(method):
+    """One connection is shared by the GUI thread and the recorder's writer thread."""
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        with self._lock:
+            return method(self, *args, **kwargs)
+
+    return wrapper
+
+
 class Database:
     def __init__(self, path: str | Path, migrations: list | None = None):
         self.path = Path(path)
+        self._lock = threading.RLock()
         migrations = MIGRATIONS if migrations is None else migrations
         try:
             conn = sqlite3.connect(str(self.path), timeout=10, check_same_thread=False, isolation_level=None)
@@ -118,6 +132,7 @@ class Database:
                 self.db["meta"].upsert({"key": "schema_version", "value": str(i + 1)}, pk="key")
                 self.db["meta"].upsert({"key": "app_version", "value": __version__}, pk="key")
 
+    @_locked
     def schema_version(self) -> int:
         if "meta" not in self.db.table_names():
             if self.db.table_names():
@@ -126,18 +141,22 @@ class Database:
         row = self.db.execute("select value from meta where key = 'schema_version'").fetchone()
         return int(row[0]) if row else 0
 
+    @_locked
     def close(self) -> None:
         self.db.conn.close()
 
     # ---- participants and sessions ----------------------------------------------------
+    @_locked
     def add_participant(self, code: str, notes: str = "") -> str:
         code = validate_code(code)
         self.db["participants"].insert({"code": code, "created_at": now_iso(), "notes": notes}, ignore=True)
         return code
 
+    @_locked
     def participants(self) -> list[dict]:
         return list(self.db["participants"].rows_where(order_by="code"))
 
+    @_locked
     def start_session(self, participant: str, day_index: int, headsets: Iterable[str],
                       protocol: str = "", on: date | None = None) -> int:
         code = self.add_participant(participant)
@@ -147,13 +166,16 @@ class Database:
             "started_at": now_iso(), "ended_at": None, "status": "open",
         }).last_pk
 
+    @_locked
     def end_session(self, session_id: int, status: str = "ended") -> None:
         self.db["sessions"].update(session_id, {"ended_at": now_iso(), "status": status})
 
+    @_locked
     def session(self, session_id: int) -> dict:
         return self.db["sessions"].get(session_id)
 
     # ---- recordings -------------------------------------------------------------------
+    @_locked
     def add_recording(self, path: str, session_id: int | None = None, kind: str = "recording",
                       channel_names: Iterable[str] = (), sfreq: float = 250.0, first_slot: int = 0,
                       lsl_t0: float | None = None) -> int:
@@ -165,20 +187,24 @@ class Database:
             "first_slot": first_slot, "lsl_t0": lsl_t0, "message": "", "n_clipped": 0,
         }).last_pk
 
+    @_locked
     def update_recording(self, recording_id: int, **fields) -> None:
         if "gaps" in fields and not isinstance(fields["gaps"], str):
             fields["gaps"] = json.dumps(fields["gaps"])
         self.db["recordings"].update(recording_id, fields)
 
+    @_locked
     def recording(self, recording_id: int) -> dict:
         return self.db["recordings"].get(recording_id)
 
+    @_locked
     def recordings(self, status: str | None = None) -> list[dict]:
         if status:
             return list(self.db["recordings"].rows_where("status = ?", [status], order_by="id"))
         return list(self.db["recordings"].rows_where(order_by="id"))
 
     # ---- quality and events -----------------------------------------------------------
+    @_locked
     def add_quality_check(self, report, session_id=None, recording_id=None, accepted: bool | None = None) -> None:
         t = now_iso()
         self.db["quality_checks"].insert_all([
@@ -187,11 +213,13 @@ class Database:
             for q in report
         ])
 
+    @_locked
     def add_events(self, rows: list[dict]) -> None:
         if rows:
             t = now_iso()
             self.db["events"].insert_all([{"wall_time": t, "duration_samples": 0, **r} for r in rows])
 
+    @_locked
     def events(self, recording_id: int, kind: str | None = None) -> list[dict]:
         where, args = "recording_id = ?", [recording_id]
         if kind:

@@ -27,6 +27,7 @@ from decoder.filters import StreamingFIR
 from protocols.markers import MARKER_STREAM_NAME, MARKER_STREAM_TYPE
 
 from . import unicorn
+from .discovery import StreamFinder
 from .merge import Block, Gap, PairAligner
 from .ringbuffer import RingBuffer
 
@@ -76,8 +77,10 @@ class HeadsetReader(threading.Thread):
     """Finds the headset's stream by serial, checks it, pulls it, and finds it again when it
     comes back after being lost."""
 
-    def __init__(self, device: int, serial: str, on_chunk, lost_after: float = 0.3, poll: float = 0.05):
+    def __init__(self, device: int, serial: str, on_chunk, finder: StreamFinder, lost_after: float = 0.3,
+                 poll: float = 0.05):
         super().__init__(name=f"lsl-headset-{device + 1}", daemon=True)
+        self.finder = finder
         self.device = device
         self.serial = serial
         self.on_chunk = on_chunk
@@ -119,12 +122,11 @@ class HeadsetReader(threading.Thread):
                 del inlet
 
     def _connect(self) -> pylsl.StreamInlet | None:
-        infos = pylsl.resolve_byprop("source_id", self.serial, minimum=1, timeout=0.5)
-        if self._stop_event.is_set():
-            return None
+        infos = self.finder.find(source_id=self.serial)
         if not infos:
             if self.state not in ("lost", "error"):
                 self.state = "searching"
+            self._stop_event.wait(0.1)
             return None
         try:
             unicorn.check_unicorn_stream(describe(infos[0]))
@@ -136,8 +138,9 @@ class HeadsetReader(threading.Thread):
         inlet = pylsl.StreamInlet(infos[0], max_buflen=60, recover=False, processing_flags=PROCESSING)
         try:
             inlet.open_stream(timeout=2.0)
-        except Exception as e:  # timeout or lost while opening
+        except Exception as e:  # timeout, or an outlet that is gone but not yet forgotten
             self.message = f"could not open stream {self.serial!r}: {e}"
+            self._stop_event.wait(0.2)
             return None
         if self._ever_connected:
             self.reconnects += 1
@@ -174,8 +177,9 @@ class HeadsetReader(threading.Thread):
 class MarkerReader(threading.Thread):
     """Reads the app's marker stream (type Markers) with clock correction."""
 
-    def __init__(self, on_marker, name: str | None = MARKER_STREAM_NAME, poll: float = 0.05):
+    def __init__(self, on_marker, finder: StreamFinder, name: str | None = MARKER_STREAM_NAME, poll: float = 0.05):
         super().__init__(name="lsl-markers", daemon=True)
+        self.finder = finder
         self.on_marker = on_marker
         self.name_ = name
         self.poll = poll
@@ -187,11 +191,9 @@ class MarkerReader(threading.Thread):
 
     def run(self) -> None:
         while not self._stop_event.is_set():
-            if self.name_:
-                infos = pylsl.resolve_bypred(f"type='{MARKER_STREAM_TYPE}' and name='{self.name_}'", minimum=1, timeout=0.5)
-            else:
-                infos = pylsl.resolve_byprop("type", MARKER_STREAM_TYPE, minimum=1, timeout=0.5)
+            infos = self.finder.find(type=MARKER_STREAM_TYPE, name=self.name_)
             if not infos:
+                self._stop_event.wait(0.1)
                 continue
             inlet = pylsl.StreamInlet(infos[0], max_buflen=60, recover=False,
                                       processing_flags=pylsl.proc_clocksync | pylsl.proc_monotonize)
@@ -236,8 +238,10 @@ class Acquisition:
         self.filter = StreamingFIR(unicorn.N_CHANNELS)
         self.buffer = RingBuffer(int(buffer_seconds * self.sfreq), unicorn.N_CHANNELS)
         self.raw_buffer = RingBuffer(int(buffer_seconds * self.sfreq), unicorn.N_CHANNELS)
-        self.readers = [HeadsetReader(i, s, self._on_chunk, lost_after=lost_after) for i, s in enumerate(self.serials)]
-        self.marker_reader = MarkerReader(self._on_marker) if markers else None
+        self.finder = StreamFinder()
+        self.readers = [HeadsetReader(i, s, self._on_chunk, self.finder, lost_after=lost_after)
+                        for i, s in enumerate(self.serials)]
+        self.marker_reader = MarkerReader(self._on_marker, self.finder) if markers else None
         self._lock = threading.RLock()
         self._listeners: list[Listener] = []
         self.stats = AcquisitionStats()
@@ -266,6 +270,7 @@ class Acquisition:
             block = self.aligner.flush()
             if block is not None:
                 self._deliver(block)
+        self.finder.close()
 
     def __enter__(self) -> "Acquisition":
         return self.start()

@@ -1,0 +1,256 @@
+"""The ``mi-teleop`` command."""
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from drivers.eeg import unicorn
+
+from . import __version__
+from .paths import add_data_dir_argument
+
+EXIT_USAGE = 2
+
+
+def _headsets(text: str) -> tuple[str, str]:
+    try:
+        return unicorn.parse_headsets(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from e
+
+
+def _add_headsets(p: argparse.ArgumentParser, default=unicorn.DEFAULT_SIM_SERIALS) -> None:
+    p.add_argument("--headsets", type=_headsets, default=default, metavar="SERIAL1,SERIAL2",
+                   help="the two Unicorn serials (LSL source_id), device 1 first; device 1 carries "
+                   f"{' '.join(unicorn.DEVICE_MONTAGE[0])}, device 2 {' '.join(unicorn.DEVICE_MONTAGE[1])}"
+                   + (f" (default: {','.join(default)})" if default else ""))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from drivers.eeg import replay, simulator
+
+    parser = argparse.ArgumentParser(
+        prog="mi-teleop",
+        description="Motor-imagery BCI studies that steer a Unitree Go1: two Unicorn headsets over "
+        "LSL, the study protocol, the ATCNet decoder, robot control.",
+    )
+    parser.add_argument("--version", action="version", version=f"mi-teleop {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log more")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("demo", help="the researcher window on simulated hardware (participant, headsets)",
+                       description="Starts a simulated participant (a separate process publishing two "
+                       "Unicorn-like LSL streams) and opens the researcher window on it.")
+    add_data_dir_argument(p)
+    _add_headsets(p)
+    p.add_argument("--seed", type=int, default=0, help="simulated participant seed (default 0)")
+    p.add_argument("--skill", type=float, default=0.8, help="simulated ERD effect size 0-1 (default 0.8)")
+    p.add_argument("--bad-electrode", default=None, metavar="NAME", help="simulate one bad electrode")
+    p.add_argument("--dropouts", type=float, default=0.5, metavar="PER_MIN",
+                   help="simulated Bluetooth dropouts per minute and headset (default 0.5)")
+    _add_gui_options(p)
+
+    p = sub.add_parser("gui", help="the researcher window on real headsets",
+                       description="Opens the researcher window on the two Unicorn LSL streams.")
+    add_data_dir_argument(p)
+    _add_headsets(p, default=None)
+    _add_gui_options(p)
+
+    p = sub.add_parser("sim-eeg", help="simulated participant: two Unicorn-like LSL streams that follow the cues",
+                       description=simulator.build_parser().description)
+    simulator.add_arguments(p)
+
+    p = sub.add_parser("replay", help="stream a recording or Unicorn Recorder CSV(s) as Unicorn-like LSL streams",
+                       description="Streams a recording (the app's own BDF, or one or two Unicorn Recorder "
+                       "CSVs, one per headset) as Unicorn-like LSL streams in real time.")
+    replay.add_arguments(p)
+
+    p = sub.add_parser("record", help="record the two headsets to a crash-safe file",
+                       description="Records the merged 16-channel raw signal (BDF+, 24 bit, volts in "
+                       "MNE) with markers and dropout annotations; on disk at most 0.5 s behind.")
+    p.add_argument("--seconds", type=float, required=True, help="how long to record")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="folder for the recording file (default: DATA_DIR/recordings/CODE)")
+    _add_headsets(p, default=None)
+    p.add_argument("--participant", default=None, metavar="CODE", help="pseudonymous participant code")
+    p.add_argument("--day", type=int, default=0, help="study day index (default 0)")
+    p.add_argument("--yes", action="store_true", help="record even when electrodes fail the signal check")
+    p.add_argument("--connect-timeout", type=float, default=15.0, metavar="S",
+                   help="seconds to wait for both headsets (default 15)")
+    add_data_dir_argument(p)
+    return parser
+
+
+def _add_gui_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--participant-screen", type=int, default=None, metavar="N",
+                   help="show the participant screen full screen on monitor N (0 = first)")
+    p.add_argument("--quit-after", type=float, default=None, metavar="S", help=argparse.SUPPRESS)
+    p.add_argument("--screenshot", type=Path, default=None, metavar="PNG", help=argparse.SUPPRESS)
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    if args.command == "sim-eeg":
+        from drivers.eeg import simulator
+
+        return simulator.run(args)
+    if args.command == "replay":
+        from drivers.eeg import replay
+
+        return replay.run(args)
+    if args.command == "record":
+        return cmd_record(args)
+    if args.command == "demo":
+        return cmd_demo(args)
+    if args.command == "gui":
+        if args.headsets is None:
+            parser.error("gui needs --headsets SERIAL1,SERIAL2 (or use `mi-teleop demo`)")
+        return run_gui(args)
+    parser.error(f"unknown command {args.command}")
+    return EXIT_USAGE
+
+
+# ---- record ---------------------------------------------------------------------------------
+def cmd_record(args) -> int:
+    from .live import LiveSession
+    from .storage.db import DatabaseError, validate_code
+
+    if args.headsets is None:
+        print("record: --headsets SERIAL1,SERIAL2 is required", file=sys.stderr)
+        return EXIT_USAGE
+    if args.participant:
+        try:
+            validate_code(args.participant)
+        except ValueError as e:
+            print(f"record: {e}", file=sys.stderr)
+            return EXIT_USAGE
+    try:
+        live = LiveSession(args.headsets, args.data_dir, out_dir=args.out).start()
+    except DatabaseError as e:
+        print(f"record: {e}", file=sys.stderr)
+        return 1
+    for row in live.recovered:
+        print(f"record: {row['path']}: {row['message']}", file=sys.stderr)
+    stop = {"flag": False}
+    signal.signal(signal.SIGTERM, lambda *_: stop.update(flag=True))
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < args.connect_timeout:
+            st = live.acq.status()
+            if all(s.state == "connected" for s in st) and live.acq.end >= 2 * unicorn.SFREQ:
+                break
+            if any(s.state == "error" for s in st):
+                break
+            time.sleep(0.1)
+        st = live.acq.status()
+        for s in st:
+            if s.state != "connected":
+                print(f"record: device {s.device + 1} ({s.serial}) is {s.state}: {s.message}", file=sys.stderr)
+        if not any(s.state == "connected" for s in st):
+            print("record: no headset stream found; nothing recorded", file=sys.stderr)
+            return 1
+        report = live.quality()
+        bad = [q for q in report if not q.good]
+        print("signal check: " + " ".join(f"{q.channel}:{'ok' if q.good else q.verdict}" for q in report))
+        if bad and not args.yes:
+            if sys.stdin.isatty():
+                answer = input(f"{len(bad)} electrode(s) fail the signal check. Record anyway? [y/N] ")
+                if answer.strip().lower() not in ("y", "yes"):
+                    print("record: not started", file=sys.stderr)
+                    return 1
+            else:
+                print(f"record: {len(bad)} electrode(s) fail the signal check "
+                      f"({', '.join(q.channel for q in bad)}); pass --yes to record anyway", file=sys.stderr)
+                return 1
+        rec = live.start_recording(participant=args.participant, day_index=args.day, report=report)
+        print(f"recording to {rec.path}", flush=True)
+        rec.stop_at(int(round(args.seconds * unicorn.SFREQ)))
+        t0 = time.monotonic()
+        try:
+            while not rec.wait(0.1) and not stop["flag"]:
+                if time.monotonic() - t0 > args.seconds + args.connect_timeout:
+                    print("record: the headsets stopped delivering samples", file=sys.stderr)
+                    break
+        except KeyboardInterrupt:
+            pass
+        result = live.stop_recording()
+        if result.error:
+            print(f"record: {result.error}", file=sys.stderr)
+            print(f"record: {result.n_samples / unicorn.SFREQ:.1f} s are safely in {result.path}", file=sys.stderr)
+            return 1
+        print(f"saved {result.path}: {result.n_samples} samples ({result.n_samples / unicorn.SFREQ:.1f} s), "
+              f"{len(result.gaps)} gap(s), sha256 {result.sha256[:12]}…")
+        return 0
+    finally:
+        live.close()
+
+
+# ---- GUI ------------------------------------------------------------------------------------
+def run_gui(args, on_exit=None) -> int:
+    from PySide6 import QtCore, QtWidgets
+
+    from .live import LiveSession
+    from .main_window import ResearcherWindow
+    from .storage.db import DatabaseError
+
+    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
+    app.setApplicationName("mi-teleop")
+    try:
+        live = LiveSession(args.headsets, args.data_dir).start()
+    except DatabaseError as e:
+        QtWidgets.QMessageBox.critical(None, "mi-teleop", str(e))
+        print(f"mi-teleop: {e}", file=sys.stderr)
+        return 1
+    win = ResearcherWindow(live, participant_screen=args.participant_screen)
+    win.show()
+    if args.participant_screen is not None:
+        win.show_participant_action.setChecked(True)
+    if args.quit_after:
+        def finish():
+            if args.screenshot:
+                args.screenshot.parent.mkdir(parents=True, exist_ok=True)
+                win.grab().save(str(args.screenshot))
+            win.close()
+        QtCore.QTimer.singleShot(int(args.quit_after * 1000), finish)
+    signal.signal(signal.SIGINT, lambda *_: win.close())
+    try:
+        return app.exec()
+    finally:
+        live.close()
+        if on_exit:
+            on_exit()
+
+
+def cmd_demo(args) -> int:
+    cmd = [sys.executable, "-m", "app.cli", "sim-eeg", "--headsets", ",".join(args.headsets),
+           "--seed", str(args.seed), "--skill", str(args.skill), "--dropouts", str(args.dropouts)]
+    if args.bad_electrode:
+        cmd += ["--bad-electrode", args.bad_electrode]
+    env = dict(os.environ)
+    sim = subprocess.Popen(cmd, env=env)
+
+    def stop_sim():
+        if sim.poll() is None:
+            sim.terminate()
+            try:
+                sim.wait(5)
+            except subprocess.TimeoutExpired:
+                sim.kill()
+
+    try:
+        return run_gui(args, on_exit=stop_sim)
+    finally:
+        stop_sim()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

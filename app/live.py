@@ -1,0 +1,85 @@
+"""The live session behind the researcher window and ``mi-teleop record``: acquisition,
+signal quality, recording and the database, with no Qt (the window only polls it)."""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from decoder.quality import ChannelQuality, assess, bad_channels
+from drivers.eeg import unicorn
+from drivers.eeg.acquisition import Acquisition
+
+from .paths import DB_NAME, resolve_data_dir
+from .storage.db import Database
+from .storage.recorder import Recorder, RecorderResult, recording_path, recover_incomplete
+
+log = logging.getLogger(__name__)
+
+
+class LiveSession:
+    def __init__(self, serials=unicorn.DEFAULT_SIM_SERIALS, data_dir=None, markers: bool = True,
+                 out_dir: Path | None = None):
+        self.serials = tuple(serials)
+        self.data_dir = resolve_data_dir(data_dir)
+        self.out_dir = Path(out_dir) if out_dir else None
+        self.db = Database(self.data_dir / DB_NAME)
+        self.recovered = recover_incomplete(self.db, self.data_dir)
+        for row in self.recovered:
+            log.warning("recording %s: %s", row["path"], row["message"])
+        self.acq = Acquisition(self.serials, markers=markers)
+        self.recorder: Recorder | None = None
+        self.last_result: RecorderResult | None = None
+        self.session_id: int | None = None
+
+    def start(self) -> "LiveSession":
+        self.acq.start()
+        return self
+
+    def close(self) -> None:
+        if self.recorder is not None:
+            self.stop_recording()
+        self.acq.stop()
+        self.db.close()
+
+    # ---- quality ------------------------------------------------------------------------
+    def quality(self) -> list[ChannelQuality]:
+        data, _ = self.acq.buffer.latest(int(2 * unicorn.SFREQ))
+        return assess(data, unicorn.CHANNEL_NAMES, unicorn.SFREQ)
+
+    # ---- recording ----------------------------------------------------------------------
+    @property
+    def recording(self) -> bool:
+        return self.recorder is not None
+
+    def start_recording(self, participant: str | None = None, day_index: int = 0, kind: str = "recording",
+                        report: list[ChannelQuality] | None = None) -> Recorder:
+        """Start recording; the signal-quality verdict of every electrode at this moment is
+        stored with the recording (``accepted`` = 1: the researcher went ahead)."""
+        if self.recorder is not None:
+            raise RuntimeError("a recording is already running")
+        if participant:
+            participant = self.db.add_participant(participant)
+            if self.session_id is None:
+                self.session_id = self.db.start_session(participant, day_index, self.serials)
+        report = report if report is not None else self.quality()
+        folder = self.out_dir or self.data_dir / "recordings" / (participant or "nocode")
+        path = recording_path(folder, participant, kind)
+        rec = Recorder(self.acq, self.db, self.data_dir, path, session_id=self.session_id, kind=kind,
+                       subject_code=participant or "X").start()
+        self.db.add_quality_check(report, session_id=self.session_id, recording_id=rec.recording_id,
+                                  accepted=True)
+        if bad_channels(report):
+            self.db.add_events([{"session_id": self.session_id, "recording_id": rec.recording_id,
+                                 "kind": "quality_override",
+                                 "value": ", ".join(f"{q.channel}:{q.verdict}" for q in bad_channels(report)),
+                                 "sample_index": 0}])
+        self.recorder = rec
+        return rec
+
+    def stop_recording(self) -> RecorderResult:
+        rec, self.recorder = self.recorder, None
+        if rec is None:
+            raise RuntimeError("no recording is running")
+        self.last_result = rec.stop()
+        return self.last_result
+

@@ -1,0 +1,130 @@
+"""The researcher and participant windows, offscreen with pytest-qt, on real LSL streams."""
+import numpy as np
+import pytest
+from PySide6 import QtCore, QtGui
+
+from app.live import LiveSession
+from app.main_window import ResearcherWindow
+from drivers.eeg import unicorn
+from drivers.eeg.recording import read_recording
+from drivers.eeg.simulator import SimSettings, SimulatedHeadsets
+from widgets.participant import ParticipantScreen
+
+
+@pytest.fixture
+def sim_factory(serials):
+    started = []
+
+    def make(**kw):
+        sim = SimulatedHeadsets(SimSettings(serials=serials, **kw), follow_markers=False).start()
+        started.append(sim)
+        return sim
+
+    yield make
+    for s in started:
+        s.stop()
+
+
+@pytest.fixture
+def window(qtbot, tmp_path, serials):
+    live = LiveSession(serials, tmp_path / "data", markers=False).start()
+    win = ResearcherWindow(live)
+    qtbot.addWidget(win)
+    win.show()
+    yield win
+    win.close()
+    live.close()
+
+
+def connected(win):
+    return all(s.state == "connected" for s in win.session.acq.status())
+
+
+def test_live_scope_status_and_quality_on_the_simulated_participant(qtbot, window, sim_factory):
+    sim_factory(seed=3)
+    qtbot.waitUntil(lambda: connected(window) and window.session.acq.end > 3 * 250, timeout=15000)
+    qtbot.wait(600)
+    assert "● ok" in window.status_panel.state_text(0) and "● ok" in window.status_panel.state_text(1)
+    assert window.status_panel.cells[0]["rate"].text().endswith("Hz")
+    # the scope draws the newest samples of every lane, each within its +-50 uV lane
+    for k, curve in enumerate(window.scope.curves):
+        x, y = curve.getData()
+        assert x is not None and len(x) >= 500
+        lane = y[~np.isnan(y)] - window.scope._offsets[k]
+        assert np.abs(lane).max() <= 50.0 + 1e-3
+    # the simulated participant's electrodes pass the +-50 uV rule (blinks aside)
+    verdicts = {n: window.headmap.verdict(n) for n in unicorn.CHANNEL_NAMES}
+    assert all(v is not None for v in verdicts.values())
+    assert sum(v == "good" for v in verdicts.values()) >= 13
+
+
+def test_recording_with_a_bad_electrode_asks_first_and_stores_the_verdicts(qtbot, window, sim_factory, monkeypatch):
+    sim_factory(seed=4, bad_electrode="C4")
+    qtbot.waitUntil(lambda: connected(window) and window.session.acq.end > 3 * 250, timeout=15000)
+    qtbot.waitUntil(lambda: window.headmap.verdict("C4") not in (None, "good"), timeout=5000)
+    asked = []
+    monkeypatch.setattr(window, "confirm_bad_electrodes", lambda bad: asked.append(bad) or False)
+    assert window.start_recording() is False
+    assert "C4" in [q.channel for q in asked[0]]
+    assert window.session.recorder is None and not window.session.db.recordings()
+
+    monkeypatch.setattr(window, "confirm_bad_electrodes", lambda bad: True)
+    window.code_edit.setText("P07")
+    with qtbot.waitSignal(window.recording_started, timeout=2000):
+        assert window.start_recording()
+    assert not window.record_button.isEnabled() and window.stop_button.isEnabled()
+    qtbot.wait(1500)
+    with qtbot.waitSignal(window.recording_stopped, timeout=5000):
+        window.stop_recording()
+    db = window.session.db
+    (row,) = db.recordings()
+    assert row["status"] == "complete" and row["n_samples"] >= 250
+    checks = {r["channel"]: r for r in db.db["quality_checks"].rows_where("recording_id = ?", [row["id"]])}
+    assert len(checks) == 16 and checks["C4"]["verdict"] != "good" and checks["C4"]["accepted"] == 1
+    rec = read_recording(window.session.data_dir / row["path"])
+    assert rec.data.shape == (row["n_samples"], 16)
+    assert "P07" in row["path"] and window.rec_label.text().startswith("saved")
+
+
+def test_a_lost_headset_shows_as_lost(qtbot, window, sim_factory):
+    sim = sim_factory(seed=5)
+    qtbot.waitUntil(lambda: connected(window), timeout=15000)
+    sim.stop()
+    qtbot.waitUntil(lambda: "LOST" in window.status_panel.state_text(0), timeout=1500)
+    assert "LOST" in window.status_panel.state_text(1)
+    assert "device 1" in window.status_panel.message.text()
+
+
+def test_a_name_is_refused_as_participant_code(qtbot, window, monkeypatch):
+    shown = []
+    monkeypatch.setattr("PySide6.QtWidgets.QMessageBox.warning", lambda *a: shown.append(a[2]))
+    window.code_edit.setText("Alice")
+    assert window.start_recording() is False
+    assert "pseudonymous" in shown[0]
+
+
+def test_participant_screen_shows_a_crosshair_and_a_small_arrow_for_the_cue(qtbot):
+    screen = ParticipantScreen()
+    qtbot.addWidget(screen)
+    screen.resize(800, 600)
+    screen.show()
+
+    def pixel(img, x, y):
+        """The brightest pixel of the 3 x 3 around (x, y) (lines are antialiased)."""
+        cols = [QtGui.QColor(img.pixel(x + dx, y + dy)) for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
+        return max(cols, key=lambda c: c.lightness())
+
+    img = screen.grab().toImage()
+    c = pixel(img, 400, 300)
+    assert c.lightness() > 200  # white crosshair at the centre
+    assert pixel(img, 400, 330).lightness() < 80  # background away from the cross
+    screen.set_cue("R")
+    img = screen.grab().toImage()
+    right = pixel(img, 440, 300)
+    assert right.red() > 200 and right.green() > 150 and right.blue() < 80  # yellow arrow, right
+    assert pixel(img, 380, 300).blue() > 200  # left arm is still the plain white crosshair
+    screen.set_cue("N")
+    assert screen.arrow_direction() is None
+    screen.set_message("Rest", "next run in 30 s")
+    img = screen.grab().toImage()
+    assert screen.cue is None

@@ -1,0 +1,114 @@
+"""The participant screen: the robot's camera image filling the screen, a small crosshair in the
+centre, a small arrow on it for the cued class (the plain crosshair means "no movement"), and
+full-screen messages for rest, countdowns and instructions. Nothing else moves on this screen.
+"""
+from __future__ import annotations
+
+from PySide6 import QtCore, QtGui, QtWidgets
+
+#: default cue symbols (a protocol setting): arrow direction per class; N is the plain crosshair
+DEFAULT_SYMBOLS = {"R": "right", "L": "left", "K": "down", "N": None}
+_ANGLES = {"right": 0.0, "down": 90.0, "left": 180.0, "up": 270.0}
+
+
+class ParticipantScreen(QtWidgets.QWidget):
+    def __init__(self, symbols: dict | None = None, parent=None):
+        super().__init__(parent)
+        self.setWindowTitle("mi-teleop — participant")
+        self.symbols = dict(DEFAULT_SYMBOLS if symbols is None else symbols)
+        self.cue: str | None = None
+        self.frame: QtGui.QImage | None = None
+        self.message: str = ""
+        self.submessage: str = ""
+        self.setAutoFillBackground(False)
+        self.setMinimumSize(320, 240)
+        self.setCursor(QtCore.Qt.CursorShape.BlankCursor)
+
+    # ---- state --------------------------------------------------------------------------
+    def set_frame(self, image: QtGui.QImage | None) -> None:
+        self.frame = image
+        self.update()
+
+    def set_cue(self, cls: str | None) -> None:
+        if cls is not None and cls not in self.symbols:
+            raise ValueError(f"no cue symbol for class {cls!r}")
+        self.cue = cls
+        self.message = self.submessage = ""
+        self.update()
+
+    def set_message(self, text: str, sub: str = "") -> None:
+        """A full-screen message (rest, get ready, instructions); clears the cue."""
+        self.cue = None
+        self.message, self.submessage = text, sub
+        self.update()
+
+    def arrow_direction(self) -> str | None:
+        return self.symbols.get(self.cue) if self.cue else None
+
+    def show_on_screen(self, index: int | None) -> None:
+        """Full screen on monitor ``index`` (None: a normal window)."""
+        screens = QtGui.QGuiApplication.screens()
+        if index is not None and 0 <= index < len(screens):
+            self.setGeometry(screens[index].geometry())
+            self.showFullScreen()
+        else:
+            self.show()
+
+    # ---- drawing ------------------------------------------------------------------------
+    def paintEvent(self, _ev) -> None:
+        p = QtGui.QPainter(self)
+        p.setRenderHint(QtGui.QPainter.RenderHint.Antialiasing)
+        rect = self.rect()
+        if self.frame is not None and not self.frame.isNull():
+            img = self.frame.scaled(rect.size(), QtCore.Qt.AspectRatioMode.KeepAspectRatioByExpanding,
+                                    QtCore.Qt.TransformationMode.SmoothTransformation)
+            p.drawImage(QtCore.QPoint((rect.width() - img.width()) // 2, (rect.height() - img.height()) // 2), img)
+        else:
+            p.fillRect(rect, QtGui.QColor(18, 20, 24))
+        if self.message:
+            self._draw_message(p, rect)
+        else:
+            self._draw_crosshair(p, rect)
+        p.end()
+
+    def _draw_crosshair(self, p: QtGui.QPainter, rect: QtCore.QRect) -> None:
+        c = QtCore.QPointF(rect.center())
+        size = max(12.0, min(rect.width(), rect.height()) * 0.045)
+        for color, width in ((QtGui.QColor(0, 0, 0, 160), 6.0), (QtGui.QColor(255, 255, 255), 2.5)):
+            p.setPen(QtGui.QPen(color, width, QtCore.Qt.PenStyle.SolidLine, QtCore.Qt.PenCapStyle.RoundCap))
+            p.drawLine(QtCore.QPointF(c.x() - size, c.y()), QtCore.QPointF(c.x() + size, c.y()))
+            p.drawLine(QtCore.QPointF(c.x(), c.y() - size), QtCore.QPointF(c.x(), c.y() + size))
+        direction = self.arrow_direction()
+        if direction:
+            p.save()
+            p.translate(c)
+            p.rotate(_ANGLES[direction])
+            shaft, head = size * 1.6, size * 0.6
+            path = QtGui.QPainterPath()
+            path.moveTo(size * 0.35, -size * 0.14)
+            path.lineTo(shaft - head, -size * 0.14)
+            path.lineTo(shaft - head, -head * 0.75)
+            path.lineTo(shaft, 0)
+            path.lineTo(shaft - head, head * 0.75)
+            path.lineTo(shaft - head, size * 0.14)
+            path.lineTo(size * 0.35, size * 0.14)
+            path.closeSubpath()
+            p.setPen(QtGui.QPen(QtGui.QColor(0, 0, 0, 180), 2))
+            p.setBrush(QtGui.QColor(255, 215, 0))
+            p.drawPath(path)
+            p.restore()
+
+    def _draw_message(self, p: QtGui.QPainter, rect: QtCore.QRect) -> None:
+        p.fillRect(rect, QtGui.QColor(0, 0, 0, 150))
+        f = p.font()
+        f.setPixelSize(max(18, rect.height() // 14))
+        p.setFont(f)
+        p.setPen(QtGui.QColor(255, 255, 255))
+        top = QtCore.QRect(rect.x(), rect.y(), rect.width(), rect.height() // 2 + f.pixelSize())
+        p.drawText(top, QtCore.Qt.AlignmentFlag.AlignHCenter | QtCore.Qt.AlignmentFlag.AlignBottom, self.message)
+        if self.submessage:
+            f.setPixelSize(max(14, rect.height() // 24))
+            p.setFont(f)
+            bottom = QtCore.QRect(rect.x(), rect.center().y() + 3 * f.pixelSize() // 2, rect.width(), rect.height() // 2)
+            p.drawText(bottom, QtCore.Qt.AlignmentFlag.AlignHCenter | QtCore.Qt.AlignmentFlag.AlignTop | QtCore.Qt.TextFlag.TextWordWrap,
+                       self.submessage)
