@@ -3,7 +3,12 @@ import uuid
 
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 
+from pathlib import Path  # noqa: E402
+
 import pytest  # noqa: E402
+
+#: ../shared/data beside the checkout (PhysioNet eegmmidb, g.tec Unicorn Recorder CSVs)
+SHARED_DATA = Path(os.environ.get("MI_TELEOP_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 
 
 @pytest.fixture

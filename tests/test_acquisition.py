@@ -29,7 +29,7 @@ def headsets(serials):
 
 
 def test_two_headsets_merge_into_sixteen_channels_in_montage_order(serials, headsets):
-    with Pump(headsets) as pump, Acquisition(serials, markers=False) as acq:
+    with Pump(headsets), Acquisition(serials, markers=False) as acq:
         assert wait_until(lambda: acq.end > 750)
         raw, end = acq.raw_buffer.latest(500)
         st = acq.status()

@@ -1,7 +1,7 @@
 """The researcher and participant windows, offscreen with pytest-qt, on real LSL streams."""
 import numpy as np
 import pytest
-from PySide6 import QtCore, QtGui
+from PySide6 import QtGui
 
 from app.live import LiveSession
 from app.main_window import ResearcherWindow

@@ -20,7 +20,7 @@ import numpy as np
 
 from drivers.eeg import unicorn
 from drivers.eeg.merge import Block
-from drivers.eeg.recording import RecordingError, RecordingWriter, read_recording, recover
+from drivers.eeg.recording import RecordingError, RecordingWriter, file_sha256, read_recording, recover
 
 from .db import Database, now_iso
 
@@ -231,11 +231,9 @@ def recover_incomplete(db: Database, data_dir: Path) -> list[dict]:
         try:
             res = recover(path)
             rec = read_recording(path)
-            from drivers.eeg.recording import _sha256  # the same digest the writer uses
-
             gaps = [{"group": g, "start": s, "length": n} for g, spans in rec.gaps.items() for s, n in spans]
             db.update_recording(
-                row["id"], status="recovered", n_samples=len(rec.data), sha256=_sha256(path),
+                row["id"], status="recovered", n_samples=len(rec.data), sha256=file_sha256(path),
                 ended_at=now_iso(), n_gaps=len(gaps), gap_samples=sum(g["length"] for g in gaps), gaps=gaps,
                 message=f"recovered after the app stopped unexpectedly: {res.duration:.1f} s on disk",
             )

@@ -3,7 +3,6 @@ participant, replay and the tests)."""
 from __future__ import annotations
 
 import threading
-import time
 from typing import Callable
 
 import numpy as np
