@@ -221,7 +221,12 @@ def run_gui(args, on_exit=None) -> int:
                 win.grab().save(str(args.screenshot))
             win.close()
         QtCore.QTimer.singleShot(int(args.quit_after * 1000), finish)
-    signal.signal(signal.SIGINT, lambda *_: win.close())
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: win.close())
+    # let Python see signals while Qt's event loop runs
+    tick = QtCore.QTimer()
+    tick.timeout.connect(lambda: None)
+    tick.start(200)
     try:
         return app.exec()
     finally:
@@ -235,7 +240,7 @@ def cmd_demo(args) -> int:
            "--seed", str(args.seed), "--skill", str(args.skill), "--dropouts", str(args.dropouts)]
     if args.bad_electrode:
         cmd += ["--bad-electrode", args.bad_electrode]
-    env = dict(os.environ)
+    env = dict(os.environ, MI_TELEOP_PARENT_PID=str(os.getpid()))
     sim = subprocess.Popen(cmd, env=env)
 
     def stop_sim():

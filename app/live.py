@@ -43,7 +43,7 @@ class LiveSession:
 
     # ---- quality ------------------------------------------------------------------------
     def quality(self) -> list[ChannelQuality]:
-        data, _ = self.acq.buffer.latest(int(2 * unicorn.SFREQ))
+        data, _ = self.acq.latest(int(2 * unicorn.SFREQ))
         return assess(data, unicorn.CHANNEL_NAMES, unicorn.SFREQ)
 
     # ---- recording ----------------------------------------------------------------------

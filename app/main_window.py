@@ -97,7 +97,7 @@ class ResearcherWindow(QtWidgets.QMainWindow):
 
     # ---- polling ------------------------------------------------------------------------
     def refresh_scope(self) -> None:
-        data, _ = self.session.acq.buffer.latest(self.scope.n)
+        data, _ = self.session.acq.latest(self.scope.n)
         self.scope.set_data(data)
 
     def refresh_status(self) -> None:

@@ -26,6 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 from scipy import signal
 
 NUMTAPS = 65
@@ -73,12 +74,14 @@ class StreamingFIR:
     """Causal FIR filter over ``(n_samples, n_channels)`` chunks with carried state.
 
     The state is the last ``numtaps - 1`` input samples. Each output sample is the dot product
-    of the same 65 inputs with the same taps in the same order whatever the chunking, so chunked
-    and one-pass filtering agree bit for bit.
+    of the same 65 inputs with the same taps in the same order whatever the chunking (one
+    matrix-vector product per sample over a sliding-window view), so chunked and one-pass
+    filtering agree bit for bit.
     """
 
     def __init__(self, n_channels: int, taps: np.ndarray | None = None):
         self.taps = design_highpass() if taps is None else np.asarray(taps, dtype=np.float64)
+        self._reversed = np.ascontiguousarray(self.taps[::-1])
         self.n_channels = n_channels
         self._history: np.ndarray | None = None  # (numtaps - 1, n_channels) past inputs
 
@@ -102,9 +105,7 @@ class StreamingFIR:
             # steady state of the first sample: as if it had always been there
             self._history = np.repeat(x[:1], m, axis=0)
         ext = np.concatenate([self._history, x])
-        y = np.empty((n, self.n_channels))
-        for c in range(self.n_channels):
-            y[:, c] = np.convolve(ext[:, c], self.taps, mode="valid")
+        y = sliding_window_view(ext, m + 1, axis=0) @ self._reversed  # (n, n_channels)
         self._history = ext[-m:].copy()
         return y
 

@@ -31,7 +31,7 @@ def headsets(serials):
 def test_two_headsets_merge_into_sixteen_channels_in_montage_order(serials, headsets):
     with Pump(headsets), Acquisition(serials, markers=False) as acq:
         assert wait_until(lambda: acq.end > 750)
-        raw, end = acq.raw_buffer.latest(500)
+        raw, end = acq.latest(500, raw=True)
         st = acq.status()
     assert [s.state for s in st] == ["connected", "connected"]
     assert all(240 < s.rate_hz < 260 for s in st)
@@ -54,13 +54,14 @@ def test_counter_gap_is_filled_with_nan_and_recorded(serials, headsets):
             pump.skip_next[1] = 3  # device 2 drops 3 samples (a Bluetooth dropout)
         assert wait_until(lambda: any(g.reason == "dropout" for g in acq.stats.gaps), 5)
         assert wait_until(lambda: acq.end > 750)
-        raw = acq.raw_buffer.get(0, acq.end)
+        raw = acq.get(0, acq.end, raw=True)
     gaps = [g for g in acq.stats.gaps if g.reason == "dropout"]
     assert [(g.device, g.length) for g in gaps] == [(1, 3)]
     g = gaps[0]
     assert np.isnan(raw[g.start:g.stop, 8:]).all()
     assert not np.isnan(raw[g.start:g.stop, :8]).any()
     assert acq.status()[1].dropped == 3
+    assert acq.status()[1].slips == 0  # the dropout does not shift the clock
     # the samples on either side of the gap are 3 counters apart
     assert (raw[g.stop, 8] - raw[g.start - 1, 8]) % 1000 == 4
 
@@ -77,14 +78,14 @@ def test_lost_stream_is_shown_within_half_a_second_and_reconnects(serials, heads
         # device 1 goes on; device 2's channels are NaN meanwhile
         e = acq.end
         assert wait_until(lambda: acq.end > e + 250)
-        raw, _ = acq.raw_buffer.latest(100)
+        raw, _ = acq.latest(100, raw=True)
         assert np.isnan(raw[:, 8:]).all() and not np.isnan(raw[:, :8]).any()
         with pump.lock:
             headsets[1].outlet = FakeHeadset(serials[1], 1).outlet  # it comes back
         assert wait_until(lambda: acq.status()[1].state == "connected", 5)
         e = acq.end
         assert wait_until(lambda: acq.end > e + 250)
-        raw, _ = acq.raw_buffer.latest(100)
+        raw, _ = acq.latest(100, raw=True)
         assert not np.isnan(raw).any()
         st = acq.status()[1]
     assert st.reconnects == 1

@@ -39,7 +39,8 @@ def test_matches_scipy_lfilter_of_the_whole_signal():  # independent reference i
     np.testing.assert_allclose(highpass(x), ref, rtol=0, atol=1e-9)
 
 
-@pytest.mark.parametrize("sizes", [[1] * 300, [7, 1, 64, 65, 66, 2, 95], [250, 50], [3] * 100])
+@pytest.mark.parametrize("sizes", [[1] * 300, [7, 1, 64, 65, 66, 2, 95], [250, 50], [3] * 100,
+                                   list(np.random.default_rng(9).integers(1, 40, 40)) + [300]])
 def test_any_chunking_gives_the_same_output_as_one_pass(sizes):
     rng = np.random.default_rng(1)
     x = rng.normal(size=(300, 16)) * 15 + rng.uniform(-40_000, 40_000, size=16)
@@ -47,6 +48,7 @@ def test_any_chunking_gives_the_same_output_as_one_pass(sizes):
     f = StreamingFIR(16)
     parts, i = [], 0
     for n in sizes:
+        n = min(int(n), len(x) - i)
         parts.append(f.process(x[i:i + n]))
         i += n
     np.testing.assert_array_equal(np.concatenate(parts), whole)

@@ -47,11 +47,11 @@ def test_live_scope_status_and_quality_on_the_simulated_participant(qtbot, windo
     assert "● ok" in window.status_panel.state_text(0) and "● ok" in window.status_panel.state_text(1)
     assert window.status_panel.cells[0]["rate"].text().endswith("Hz")
     # the scope draws the newest samples of every lane, each within its +-50 uV lane
-    for k, curve in enumerate(window.scope.curves):
-        x, y = curve.getData()
-        assert x is not None and len(x) >= 500
-        lane = y[~np.isnan(y)] - window.scope._offsets[k]
-        assert np.abs(lane).max() <= 50.0 + 1e-3
+    for k in range(16):
+        x, y = window.scope.lane(k)
+        assert len(x) >= 500 and np.isfinite(y).sum() >= 500
+        assert np.nanmax(np.abs(y)) <= 50.0 + 1e-3
+        assert np.nanstd(y) > 1.0  # real EEG, not a flat line
     # the simulated participant's electrodes pass the +-50 uV rule (blinks aside)
     verdicts = {n: window.headmap.verdict(n) for n in unicorn.CHANNEL_NAMES}
     assert all(v is not None for v in verdicts.values())
@@ -128,3 +128,24 @@ def test_participant_screen_shows_a_crosshair_and_a_small_arrow_for_the_cue(qtbo
     screen.set_message("Rest", "next run in 30 s")
     img = screen.grab().toImage()
     assert screen.cue is None
+
+
+def test_scope_lanes_hold_each_channel_clipped_to_50_uv_with_gaps_left_open(qtbot):
+    from widgets.scope import ScopeWidget
+
+    scope = ScopeWidget(unicorn.CHANNEL_NAMES)
+    qtbot.addWidget(scope)
+    t = np.arange(2500) / 250
+    data = np.stack([np.sin(2 * np.pi * (1 + j) * t) * (10 + j) for j in range(16)], axis=1).astype(np.float32)
+    data[:, 5] *= 8  # P3 far beyond +-50 uV
+    data[1000:1100, 9] = np.nan  # FC3 dropout
+    scope.set_data(data)
+    x, y = scope.lane(0)
+    np.testing.assert_allclose(y, data[:, 0], atol=1e-4)
+    assert x[-1] == 0 and abs(x[0] + 10) < 0.01
+    _, y5 = scope.lane(5)
+    assert np.nanmax(y5) == 50 and scope.clipped[5] and not scope.clipped[0]
+    _, y9 = scope.lane(9)
+    assert np.isnan(y9[1000:1100]).all() and np.isfinite(y9[:999]).all()
+    ticks = scope.plot.getPlotItem().getAxis("left")._tickLevels[0]
+    assert "! P3" in [label for _, label in ticks]

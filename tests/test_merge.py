@@ -27,10 +27,10 @@ def feed(aligner, streams, chunk=5):
     chunks = []
     for d, (rows, ts) in enumerate(streams):
         for a in range(0, len(rows), chunk):
-            chunks.append((ts[min(a + chunk, len(rows)) - 1], d, rows[a:a + chunk], ts[a:a + chunk]))
-    chunks.sort(key=lambda c: (c[0], c[1]))
+            chunks.append((ts[min(a + chunk, len(rows)) - 1], d, a, rows[a:a + chunk], ts[a:a + chunk]))
+    chunks.sort(key=lambda c: (c[0], c[1], c[2]))
     blocks = []
-    for _, d, rows, ts in chunks:
+    for _, d, _, rows, ts in chunks:
         aligner.push(d, rows, ts)
         b = aligner.pop()
         if b is not None:
@@ -135,3 +135,33 @@ def test_marker_time_maps_to_the_sample_it_was_sent_at():
 def test_wrong_shape_names_the_device():
     with pytest.raises(ValueError, match="device 2"):
         PairAligner().push(1, np.zeros((4, 8)), np.zeros(4))
+
+
+def test_bluetooth_jitter_and_dropouts_cause_no_slips_and_markers_stay_on_their_sample():
+    rng = np.random.default_rng(7)
+    n = 250 * 60
+    streams, latency = [], []
+    for d in range(2):
+        rows, ts = stream(d, n, skip=range(3000 + 700 * d, 3015 + 700 * d))  # a 15-sample dropout each
+        # chunks of 5 arrive with up to 30 ms of Bluetooth jitter; LSL dates a chunk by its arrival
+        # and back-fills its samples at the nominal rate
+        jitter = np.repeat(rng.uniform(0, 0.03, len(ts) // 5 + 1), 5)[:len(ts)]
+        arrival = np.maximum.accumulate(ts + jitter)  # a stream arrives in order
+        streams.append((rows, arrival))
+        latency.append(np.mean((arrival - ts)[-2500:]))
+    al = PairAligner()
+    eeg, gaps = feed(al, streams)
+    # device 1 is the time reference; device 2's offset, taken from one jittery first chunk, is
+    # corrected at most once when its clock has settled, and never again
+    assert al.stats(0).slips == 0 and al.stats(1).slips <= 1
+    # (whichever chunk arrives first opens the grid and a slip shifts device 2 by a slot, so the
+    # very first and last slots may lack a headset)
+    inner = [g for g in gaps if g.reason != "slip" and 0 < g.start and g.stop < len(eeg)]
+    assert sorted((g.device, g.length, g.reason) for g in inner) == [
+        (0, 15, "dropout"), (1, 15, "dropout")]
+    assert all(g.start < 5 * 250 + 100 for g in gaps if g.reason == "slip")
+    # a marker stamped when device 1's sample with counter c arrived (on average) maps to the slot
+    # that holds that sample, despite the jitter
+    for c in (1000, 5000, 14000):
+        slot = int(np.flatnonzero(eeg[:, 7] == c)[0])
+        assert abs(al.time_to_slot(100.0 + (c - 1) / FS + latency[0]) - slot) < 0.5

@@ -1,6 +1,8 @@
 """The 16-channel scope: one lane per channel scaled to +-50 uV, the newest 10 s.
 
-Plot items are created once; ``set_data`` only calls ``setData`` (float32, NaN breaks the line).
+Plot items are created once; ``set_data`` only calls ``setData``. Each headset's eight lanes are
+one curve (one path, device 1 blue, device 2 amber), which keeps a frame well inside 16 ms; lane
+ends and NaN gaps are left unconnected.
 Values beyond a lane's +-50 uV are drawn clipped at the lane edge, so one bad electrode never
 covers its neighbours; the lane's label turns red while it is clipped.
 """
@@ -26,8 +28,6 @@ class ScopeWidget(QtWidgets.QWidget):
         self.plot.setMouseEnabled(x=False, y=False)
         self.plot.hideButtons()
         item = self.plot.getPlotItem()
-        item.setClipToView(True)
-        item.setDownsampling(auto=True, mode="peak")
         item.showGrid(x=True, y=False, alpha=0.25)
         item.setLabel("bottom", "time", units="s")
         item.setXRange(-seconds, 0, padding=0)
@@ -37,12 +37,16 @@ class ScopeWidget(QtWidgets.QWidget):
         axis = item.getAxis("left")
         axis.setTicks([[(float(o), name) for o, name in zip(self._offsets, self.channel_names)]])
         axis.setWidth(44)
+        # one curve per headset (device 1's eight lanes, then device 2's), drawn as one path each:
+        # lanes are joined end to end with the joins (and NaN gaps) left unconnected
+        self.lanes_per_curve = 8 if n_ch % 8 == 0 else n_ch
         self.curves = []
-        for k in range(n_ch):
-            color = pg.intColor(k % 8, hues=8, values=1, maxValue=230, minValue=170)
-            curve = pg.PlotDataItem(pen=pg.mkPen(color, width=1), connect="finite", skipFiniteCheck=False)
+        colors = [(90, 200, 255), (255, 190, 80)]
+        for k in range(n_ch // self.lanes_per_curve):
+            curve = pg.PlotCurveItem(pen=pg.mkPen(colors[k % 2], width=1), skipFiniteCheck=True)
             item.addItem(curve)
             self.curves.append(curve)
+        self._x = None
         for k in range(1, n_ch):  # lane separators
             item.addItem(pg.InfiniteLine(pos=float(self._offsets[k] + LANE_UV), angle=0,
                                          pen=pg.mkPen((60, 70, 80), width=1)))
@@ -58,14 +62,44 @@ class ScopeWidget(QtWidgets.QWidget):
         """``data``: (n, n_channels) high-passed uV, newest sample last (n <= 10 s)."""
         data = np.asarray(data, dtype=np.float32)
         n = min(len(data), self.n)
-        t = self._t[self.n - n:]
+        if n == 0:
+            for curve in self.curves:
+                curve.setData([], [])
+            return
         block = data[len(data) - n:]
         with np.errstate(invalid="ignore"):
             self.clipped = (np.abs(block) > LANE_UV).any(axis=0)
-            lanes = np.clip(block, -LANE_UV, LANE_UV) + self._offsets
+            lanes = np.clip(block, -LANE_UV, LANE_UV) + self._offsets  # (n, n_ch)
+        if self._x is None or len(self._x) != n * self.lanes_per_curve:
+            self._x = np.tile(self._t[self.n - n:], self.lanes_per_curve)
+            joins = np.ones(n * self.lanes_per_curve, dtype=bool)
+            joins[n - 1::n] = False  # the last sample of a lane does not connect to the next lane
+            self._joins = joins
+        m = self.lanes_per_curve
         for k, curve in enumerate(self.curves):
-            curve.setData(t, lanes[:, k])
+            y = lanes[:, k * m:(k + 1) * m].T.reshape(-1)  # lane-major
+            finite = np.isfinite(y)
+            connect = self._joins.copy()
+            connect[:-1] &= finite[:-1] & finite[1:]
+            curve.setData(self._x, np.where(finite, y, 0.0), connect=connect)
         self._update_ticks()
+
+    def lane(self, channel: int) -> tuple[np.ndarray, np.ndarray]:
+        """(t, y) drawn for one channel (y relative to its lane centre; NaN where not drawn)."""
+        m = self.lanes_per_curve
+        x, y = self.curves[channel // m].getData()
+        if x is None:
+            return np.empty(0), np.empty(0)
+        n = len(x) // m
+        j = channel % m
+        conn = self.curves[channel // m].opts.get("connect")
+        yy = y[j * n:(j + 1) * n].astype(float) - self._offsets[channel]
+        if isinstance(conn, np.ndarray):
+            seg = conn[j * n:(j + 1) * n].copy()
+            seg[-1] = seg[-2] if n > 1 else seg[-1]
+            drawn = seg | np.concatenate([[False], seg[:-1]])
+            yy[~drawn] = np.nan
+        return x[j * n:(j + 1) * n], yy
 
     def _update_ticks(self) -> None:
         axis = self.plot.getPlotItem().getAxis("left")

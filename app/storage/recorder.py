@@ -83,6 +83,8 @@ class Recorder:
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._target: int | None = None  # samples to end at, once stopping
         self._done = threading.Event()
+        self._stop_wait = threading.Event()  # set: stop batching, write at once
+        self.drain_s = 0.25
         self._gaps: list[dict] = []
         self._result: RecorderResult | None = None
 
@@ -142,22 +144,18 @@ class Recorder:
 
     # ---- writer thread ----------------------------------------------------------------
     def _run(self) -> None:
+        """Drain the queue every ``drain_s`` (one wake-up instead of one per block)."""
         spr = self.writer.samples_per_record
         try:
             while True:
-                kind, item = self._queue.get()
-                if kind == "block":
-                    self._write_block(item)
-                elif kind == "marker":
-                    self._write_marker(*item)
-                elif kind == "stop":
-                    target = math.ceil(self.n_queued / spr) * spr
-                    self._target = target if self._target is None else min(self._target, target)
-                elif kind == "limit":
-                    self._target = item
-                elif kind == "force":
-                    break
-                if self._target is not None and self.n_queued >= self._target:
+                items = [self._queue.get()]
+                self._stop_wait.wait(self.drain_s)
+                while True:
+                    try:
+                        items.append(self._queue.get_nowait())
+                    except queue.Empty:
+                        break
+                if self._handle(items, spr):
                     break
         except RecordingError as e:
             self.error = str(e)
@@ -167,6 +165,25 @@ class Recorder:
             log.exception("recorder failed")
         finally:
             self._finish()
+
+    def _handle(self, items, spr: int) -> bool:
+        """Write a batch of queued items in order; True when the recording is complete."""
+        for kind, item in items:
+            if kind == "block":
+                self._write_block(item)
+            elif kind == "marker":
+                self._write_marker(*item)
+            elif kind == "stop":
+                target = math.ceil(self.n_queued / spr) * spr
+                self._target = target if self._target is None else min(self._target, target)
+                self._stop_wait.set()
+            elif kind == "limit":
+                self._target = item
+            elif kind == "force":
+                return True
+            if self._target is not None and self.n_queued >= self._target:
+                return True
+        return False
 
     def _write_block(self, block: Block) -> None:
         eeg = block.eeg

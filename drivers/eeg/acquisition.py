@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections import deque
 import time
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -33,7 +34,10 @@ from .ringbuffer import RingBuffer
 
 log = logging.getLogger(__name__)
 
-PROCESSING = pylsl.proc_clocksync | pylsl.proc_dejitter | pylsl.proc_monotonize
+FILTERED = slice(0, unicorn.N_CHANNELS)
+RAW = slice(unicorn.N_CHANNELS, 2 * unicorn.N_CHANNELS)
+# no proc_dejitter: it dates samples after a dropout wrongly; the merge smooths against the counter
+PROCESSING = pylsl.proc_clocksync | pylsl.proc_monotonize
 
 
 def describe(info: pylsl.StreamInfo) -> unicorn.StreamDescription:
@@ -91,7 +95,7 @@ class HeadsetReader(threading.Thread):
         self.message = f"searching for LSL stream with source_id {serial!r}"
         self.reconnects = 0
         self.last_arrival = float("-inf")  # time.monotonic()
-        self._arrivals: list[tuple[float, int]] = []  # (monotonic, n) for the rate estimate
+        self._arrivals: deque[tuple[float, int]] = deque(maxlen=1024)  # (monotonic, n) for the rate
         self._lock = threading.Lock()
         self._ever_connected = False
 
@@ -101,11 +105,13 @@ class HeadsetReader(threading.Thread):
     def measured_rate(self, window: float = 2.0) -> float:
         now = time.monotonic()
         with self._lock:
-            self._arrivals = [(t, n) for t, n in self._arrivals if now - t <= window]
-            if not self._arrivals:
-                return 0.0
-            span = max(now - self._arrivals[0][0], 1e-3) if len(self._arrivals) > 1 else window
-            return sum(n for _, n in self._arrivals) / max(span, window / 4)
+            recent = [(t, n) for t, n in self._arrivals if now - t <= window]
+        if not recent:
+            return 0.0
+        if len(recent) < 2:
+            return 0.0
+        # samples that arrived after the first arrival in the window, over the time since it
+        return sum(n for _, n in recent[1:]) / max(recent[-1][0] - recent[0][0], 1e-3)
 
     def run(self) -> None:
         while not self._stop_event.is_set():
@@ -177,7 +183,7 @@ class HeadsetReader(threading.Thread):
 class MarkerReader(threading.Thread):
     """Reads the app's marker stream (type Markers) with clock correction."""
 
-    def __init__(self, on_marker, finder: StreamFinder, name: str | None = MARKER_STREAM_NAME, poll: float = 0.05):
+    def __init__(self, on_marker, finder: StreamFinder, name: str | None = MARKER_STREAM_NAME, poll: float = 0.5):
         super().__init__(name="lsl-markers", daemon=True)
         self.finder = finder
         self.on_marker = on_marker
@@ -236,8 +242,8 @@ class Acquisition:
         self.channel_names = unicorn.CHANNEL_NAMES
         self.aligner = PairAligner(n_devices=len(self.serials), max_lag=max_lag)
         self.filter = StreamingFIR(unicorn.N_CHANNELS)
-        self.buffer = RingBuffer(int(buffer_seconds * self.sfreq), unicorn.N_CHANNELS)
-        self.raw_buffer = RingBuffer(int(buffer_seconds * self.sfreq), unicorn.N_CHANNELS)
+        # one ring for both signals (one write per block): columns 0-15 high-passed, 16-31 raw
+        self.buffer = RingBuffer(int(buffer_seconds * self.sfreq), 2 * unicorn.N_CHANNELS)
         self.finder = StreamFinder()
         self.readers = [HeadsetReader(i, s, self._on_chunk, self.finder, lost_after=lost_after)
                         for i, s in enumerate(self.serials)]
@@ -301,6 +307,15 @@ class Acquisition:
             ))
         return out
 
+    def latest(self, n: int, raw: bool = False) -> tuple[np.ndarray, int]:
+        """Copy of the newest ``n`` merged samples, high-passed (default) or raw, in uV, and the
+        absolute index one past the newest."""
+        return self.buffer.latest(n, RAW if raw else FILTERED)
+
+    def get(self, start: int, stop: int, raw: bool = False) -> np.ndarray:
+        """Copy of absolute merged samples ``start:stop`` (see :meth:`latest`)."""
+        return self.buffer.get(start, stop, RAW if raw else FILTERED)
+
     @property
     def end(self) -> int:
         """Absolute index one past the newest merged sample."""
@@ -320,10 +335,9 @@ class Acquisition:
             self._flush_markers()
 
     def _deliver(self, block: Block) -> None:
-        filtered = self.filter.process(block.eeg).astype(np.float32)
+        filtered = self.filter.process(block.eeg)
         if len(block.eeg):
-            self.raw_buffer.write(block.start, block.eeg)
-            self.buffer.write(block.start, filtered)
+            self.buffer.write(block.start, np.concatenate([filtered, block.eeg], axis=1))
         self.stats.blocks += 1
         self.stats.samples += len(block.eeg)
         self.stats.gaps.extend(block.gaps)

@@ -50,13 +50,14 @@ class RingBuffer:
             self._end = start + n
             self.changed.notify_all()
 
-    def latest(self, n: int) -> tuple[np.ndarray, int]:
-        """A copy of the newest ``n`` samples (fewer if not yet written) and the absolute end index."""
+    def latest(self, n: int, cols: slice = slice(None)) -> tuple[np.ndarray, int]:
+        """A copy of the newest ``n`` samples (fewer if not yet written) of columns ``cols``, and
+        the absolute end index."""
         with self._lock:
             end = self._end
-            return self._copy(max(0, end - min(n, self.capacity)), end), end
+            return self._copy(max(0, end - min(n, self.capacity)), end, cols), end
 
-    def get(self, start: int, stop: int) -> np.ndarray:
+    def get(self, start: int, stop: int, cols: slice = slice(None)) -> np.ndarray:
         """A copy of absolute samples ``start:stop``; raises if they are no longer (or not yet) held."""
         with self._lock:
             if stop > self._end or start < self._end - self.capacity or start > stop:
@@ -64,17 +65,17 @@ class RingBuffer:
                     f"samples {start}:{stop} are not in the buffer (it holds "
                     f"{max(0, self._end - self.capacity)}:{self._end})"
                 )
-            return self._copy(start, stop)
+            return self._copy(start, stop, cols)
 
     def wait_for(self, index: int, timeout: float) -> bool:
         """Block until sample ``index`` has been written (``end > index``) or timeout."""
         with self._lock:
             return self.changed.wait_for(lambda: self._end > index, timeout)
 
-    def _copy(self, start: int, stop: int) -> np.ndarray:
+    def _copy(self, start: int, stop: int, cols: slice = slice(None)) -> np.ndarray:
         cap = self.capacity
         n = stop - start
         i = start % cap
         if i + n <= cap:
-            return self._data[i:i + n].copy()
-        return np.concatenate([self._data[i:], self._data[: n - (cap - i)]])
+            return self._data[i:i + n, cols].copy()
+        return np.concatenate([self._data[i:, cols], self._data[: n - (cap - i), cols]])

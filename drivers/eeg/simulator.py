@@ -93,6 +93,7 @@ Streaming and determinism
 from __future__ import annotations
 
 import argparse
+import os
 import bisect
 import math
 import signal
@@ -855,9 +856,11 @@ def run(args: argparse.Namespace) -> int:
             flush=True,
         )
         deadline = None if args.duration is None else time.monotonic() + args.duration
+        # started by `mi-teleop demo`: end with the app even if it dies without stopping us
+        parent = int(os.environ.get("MI_TELEOP_PARENT_PID", "0") or 0)
         while not stop.is_set():
             left = 0.5 if deadline is None else deadline - time.monotonic()
-            if left <= 0:
+            if left <= 0 or (parent and os.getppid() != parent):
                 break
             stop.wait(min(0.5, left))
     except KeyboardInterrupt:

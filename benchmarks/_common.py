@@ -1,0 +1,66 @@
+"""Helpers shared by the benchmarks: a separate process that publishes two Unicorn-like streams."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+PUBLISHER = r'''
+import sys, time, numpy as np, pylsl
+sys.path.insert(0, sys.argv[3])
+from drivers.eeg.outlets import open_unicorn_outlet
+serials = sys.argv[1].split(","); mode = sys.argv[2]
+outs = [open_unicorn_outlet(s) for s in serials]
+print("up", flush=True)
+t0 = pylsl.local_clock(); n = 0
+rng = np.random.default_rng(0)
+while True:
+    due = int((pylsl.local_clock() - t0) * 250) - n
+    if due <= 0:
+        time.sleep(0.0005 if mode == "single" else 0.02); continue
+    if mode == "single":
+        due = 1
+    rows = np.zeros((due, 17), np.float32)
+    rows[:, :8] = rng.normal(0, 10, (due, 8)) + 20000
+    rows[:, 14] = 100; rows[:, 15] = np.arange(n + 1, n + 1 + due); rows[:, 16] = 1
+    now = pylsl.local_clock()
+    if mode == "single":  # the push time rides in channels 6-7 (whole s mod 1e4, ms)
+        rows[:, 6] = np.floor(now) % 10000; rows[:, 7] = (now - np.floor(now)) * 1000
+    stamps = (t0 + (n + np.arange(due)) / 250).tolist()
+    for o in outs:
+        o.push_chunk(rows, stamps)
+    n += due
+'''
+
+
+def start_publisher(mode: str = "chunks") -> tuple[subprocess.Popen, tuple[str, str]]:
+    tag = uuid.uuid4().hex[:6]
+    serials = (f"UN-BENCH{tag}.1", f"UN-BENCH{tag}.2")
+    p = subprocess.Popen([sys.executable, "-c", PUBLISHER, ",".join(serials), mode, str(REPO)],
+                         stdout=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "up"
+    return p, serials
+
+
+def stop(p: subprocess.Popen) -> None:
+    p.terminate()
+    try:
+        p.wait(5)
+    except subprocess.TimeoutExpired:
+        p.kill()
+
+
+def cpu_percent_during(seconds: float) -> float:
+    """Share of one core this process used over the next ``seconds`` (all its threads)."""
+    c0, t0 = time.process_time(), time.monotonic()
+    time.sleep(seconds)
+    return 100 * (time.process_time() - c0) / (time.monotonic() - t0)
+
+
+sys.path.insert(0, str(REPO))
+os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")

@@ -1,0 +1,30 @@
+"""drivers/, decoder/ and protocols/ never import Qt, so they run and test headless."""
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_import_linter_contract_is_kept():
+    res = subprocess.run([sys.executable, "-c", "from importlinter.cli import lint_imports_command; lint_imports_command()"],
+                         cwd=REPO, capture_output=True, text=True)
+    assert res.returncode == 0 and "1 kept, 0 broken" in res.stdout, res.stdout + res.stderr
+
+
+def test_pure_packages_import_without_loading_qt():
+    mods = sorted(
+        ".".join(p.relative_to(REPO).with_suffix("").parts)
+        for pkg in ("drivers", "decoder", "protocols")
+        for p in (REPO / pkg).rglob("*.py")
+        if p.name != "__init__.py"
+    )
+    code = (
+        "import importlib, sys\n"
+        f"for m in {mods!r}: importlib.import_module(m)\n"
+        "bad = [m for m in sys.modules if m.split('.')[0] in ('PySide6', 'pyqtgraph', 'widgets', 'app')]\n"
+        "print(bad); sys.exit(1 if bad else 0)\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert len(mods) >= 8
