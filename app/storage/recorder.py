@@ -1,8 +1,9 @@
 """Recording the live merged signal: an acquisition listener with its own writer thread.
 
 The acquisition thread only queues blocks and markers (fast, never blocks); the writer thread
-appends them to the BDF+ file (each 0.5 s record written and fsynced as soon as it is full) and
-stores gaps and markers as events in the database. ``stop()`` ends on a record boundary, so a
+wakes every 0.25 s, appends them to the BDF+ file (each 0.5 s record written and fsynced as soon
+as it is full, so the file is at most 0.75 s behind the stream) and stores gaps and markers as
+events in the database. ``stop()`` ends on a record boundary, so a
 normal recording carries no padding. After a crash the file holds every complete record and
 :func:`recover_incomplete` (run whenever the app opens a data folder) finishes it and its row.
 """
@@ -105,10 +106,6 @@ class Recorder:
     @property
     def seconds_on_disk(self) -> float:
         return self.writer.n_samples_on_disk / unicorn.SFREQ if self.writer else 0.0
-
-    @property
-    def running(self) -> bool:
-        return self._thread.is_alive() and not self._done.is_set()
 
     def stop_at(self, n_samples: int) -> None:
         """End the recording after exactly ``n_samples`` (rounded up to a whole 0.5 s record)."""

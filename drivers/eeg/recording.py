@@ -675,17 +675,22 @@ class RecordingWriter:
 # ----------------------------------------------------------------------------- recovery
 
 
+def _open(path: Path, flags: int) -> int:
+    """Open a recording; a missing file stays FileNotFoundError, other failures name the file."""
+    try:
+        return os.open(path, flags)
+    except FileNotFoundError:
+        raise
+    except OSError as exc:
+        raise RecordingError(f"cannot open recording {path}: {exc.strerror}") from exc
+
+
 def recover(path: str | os.PathLike) -> RecoveryResult:
     """Make a file left by a crash complete: cut a partial trailing record and write the real
     record count into the header, then fsync. Idempotent; a complete file is not touched.
     Raises RecordingError for a file that is not a BDF recording (FileNotFoundError if missing)."""
     path = Path(path)
-    try:
-        fd = os.open(path, os.O_RDWR)
-    except FileNotFoundError:
-        raise
-    except OSError as exc:
-        raise RecordingError(f"cannot open recording {path}: {exc.strerror}") from exc
+    fd = _open(path, os.O_RDWR)
     try:
         hdr = _parse_header(fd, path)
         size = os.fstat(fd).st_size
@@ -754,12 +759,7 @@ def read_recording(path: str | os.PathLike) -> Recording:
     """Read a recording (finished, or left by a crash: then its complete records).
     Raises RecordingError for a file that is not a BDF recording (FileNotFoundError if missing)."""
     path = Path(path)
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except FileNotFoundError:
-        raise
-    except OSError as exc:
-        raise RecordingError(f"cannot open recording {path}: {exc.strerror}") from exc
+    fd = _open(path, os.O_RDONLY)
     try:
         hdr = _parse_header(fd, path)
         size = os.fstat(fd).st_size
