@@ -1,0 +1,341 @@
+"""The study day as a state machine (pure: no Qt, no clocks, no I/O).
+
+States::
+
+    idle --start--> (first open phase)
+    signal_check --signal_ok--> next phase          training --training_finished--> next phase
+    ready --begin--> get_ready --get_ready_elapsed--> running --run_finished--> rest | next
+    rest --rest_elapsed--> get_ready (next run of the phase) | ready (a new phase) | paused
+    paused --resume--> get_ready | ready
+    any but done/ended --end_day--> ended;  all phases done or skipped --> done
+
+Researcher actions: ``pause`` (between runs; during a run it takes effect when the run ends),
+``abort_run`` (the run is kept, marked incomplete, and redone as the next attempt), ``mark_bad``
+(a finished run, with a note; it is kept, flagged, not redone), ``skip_phase`` (with a reason),
+``end_day``. Faults: ``stream_lost`` aborts the running run and pauses.
+
+The machine never repeats or overwrites a completed run: the next run is always the first run of
+the plan whose latest attempt is neither complete nor bad, so a study rebuilt from the stored
+run records (after a crash or a closed window) continues exactly there. Every change is reported
+to the listener, which persists it (the app writes SQLite rows).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Protocol as TypingProtocol
+
+from .schedule import DayPlan, PlannedRun, run_seed
+
+IDLE, SIGNAL_CHECK, READY, GET_READY, RUNNING, REST, PAUSED, TRAINING, DONE, ENDED = (
+    "idle", "signal_check", "ready", "get_ready", "running", "rest", "paused", "training", "done", "ended")
+STATES = (IDLE, SIGNAL_CHECK, READY, GET_READY, RUNNING, REST, PAUSED, TRAINING, DONE, ENDED)
+
+PENDING, STARTED, COMPLETE, INCOMPLETE, BAD = "pending", "running", "complete", "incomplete", "bad"
+FINISHED = (COMPLETE, BAD)
+
+
+class TransitionError(RuntimeError):
+    """An action that the current state does not allow (the message says which and why)."""
+
+
+RunKey = tuple[int, int, int]  # (phase_index, block, run)
+
+
+@dataclass
+class RunRecord:
+    key: RunKey
+    attempt: int
+    status: str
+    seed: int
+    note: str = ""
+
+
+@dataclass
+class PhaseRecord:
+    index: int
+    status: str  # "done" | "skipped"
+    reason: str = ""
+
+
+class StudyListener(TypingProtocol):
+    def on_state(self, study: "Study", old: str, new: str) -> None: ...
+    def on_run(self, study: "Study", record: RunRecord) -> None: ...
+    def on_phase(self, study: "Study", record: PhaseRecord) -> None: ...
+
+
+@dataclass
+class Progress:
+    """Where the study is, for the researcher view."""
+
+    state: str
+    phase_index: int | None
+    phase_kind: str | None
+    phase_count: int
+    block: int | None  # 0-based dataset / session
+    blocks: int
+    run: int | None  # 0-based run within the block
+    runs_per_block: int
+    attempt: int
+    runs_done: int
+    runs_total: int
+    pause_requested: bool
+
+
+class Study:
+    def __init__(self, plan: DayPlan, runs: Iterable[RunRecord] = (), phases: Iterable[PhaseRecord] = (),
+                 listener: StudyListener | None = None):
+        self.plan = plan
+        self.protocol = plan.protocol
+        self.listener = listener
+        self.state = IDLE
+        self.records: dict[RunKey, RunRecord] = {}
+        for r in runs:  # the latest attempt of each run wins
+            old = self.records.get(r.key)
+            if old is None or r.attempt >= old.attempt:
+                self.records[r.key] = r
+        for r in self.records.values():
+            if r.status == STARTED:  # the app stopped during this run: it is kept and redone
+                r.status = INCOMPLETE
+                r.note = r.note or "the app stopped during the run"
+        self.phases: dict[int, PhaseRecord] = {p.index: p for p in phases}
+        self.phase_index: int | None = None
+        self.current: PlannedRun | None = None
+        self.pause_requested = False
+        self.end_reason = ""
+
+    # ---- queries ------------------------------------------------------------------------
+    def record(self, key: RunKey) -> RunRecord | None:
+        return self.records.get(key)
+
+    def phase_open(self, index: int) -> bool:
+        return index not in self.phases
+
+    def next_run(self, phase_index: int | None = None) -> PlannedRun | None:
+        """The first run of the plan (or of one phase) not yet complete or marked bad."""
+        for pr in self.plan.runs:
+            if phase_index is not None and pr.phase_index != phase_index:
+                continue
+            if not self.phase_open(pr.phase_index):
+                continue
+            rec = self.records.get(key_of(pr))
+            if rec is None or rec.status not in FINISHED:
+                return pr
+        return None
+
+    def attempt_of(self, pr: PlannedRun) -> int:
+        rec = self.records.get(key_of(pr))
+        if rec is None:
+            return 0
+        return rec.attempt + 1 if rec.status == INCOMPLETE else rec.attempt
+
+    def seed_of(self, pr: PlannedRun) -> int:
+        a = self.attempt_of(pr)
+        return pr.seed if a == 0 else run_seed(self.plan.seed, pr.phase_index, pr.block, pr.run, a)
+
+    def progress(self) -> Progress:
+        phases = self.protocol.phases
+        ph = phases[self.phase_index] if self.phase_index is not None else None
+        pr = self.current
+        counted = self.plan.runs
+        done = sum(1 for p in counted if (r := self.records.get(key_of(p))) and r.status in FINISHED)
+        return Progress(
+            state=self.state, phase_index=self.phase_index, phase_kind=ph.kind if ph else None,
+            phase_count=len(phases), block=pr.block if pr else None, blocks=ph.blocks if ph else 0,
+            run=pr.run if pr else None, runs_per_block=ph.runs_per_block if ph else 0,
+            attempt=self.attempt_of(pr) if pr else 0, runs_done=done, runs_total=len(counted),
+            pause_requested=self.pause_requested,
+        )
+
+    # ---- transitions --------------------------------------------------------------------
+    def _require(self, action: str, *states: str) -> None:
+        if self.state not in states:
+            raise TransitionError(f"cannot {action} while the study is {self.state} "
+                                  f"(allowed while {', '.join(states)})")
+
+    def _set(self, new: str) -> None:
+        old, self.state = self.state, new
+        if self.listener and old != new:
+            self.listener.on_state(self, old, new)
+
+    def _advance(self) -> None:
+        """Go to the first open phase (or done)."""
+        for ph in self.protocol.phases:
+            if not self.phase_open(ph.index):
+                continue
+            if ph.has_runs and self.next_run(ph.index) is None:
+                self._close_phase(ph.index, "done")
+                continue
+            self.phase_index = ph.index
+            if ph.kind == "signal_check":
+                self.current = None
+                self._set(SIGNAL_CHECK)
+            elif ph.kind == "training":
+                self.current = None
+                self._set(TRAINING)
+            else:
+                self.current = self.next_run(ph.index)
+                self._set(PAUSED if self.pause_requested else READY)
+                self.pause_requested = False
+            return
+        self.phase_index, self.current = None, None
+        self._set(DONE)
+
+    def _close_phase(self, index: int, status: str, reason: str = "") -> None:
+        rec = PhaseRecord(index, status, reason)
+        self.phases[index] = rec
+        if self.listener:
+            self.listener.on_phase(self, rec)
+
+    def _run_record(self, pr: PlannedRun, status: str, note: str = "") -> RunRecord:
+        key = key_of(pr)
+        attempt = self.attempt_of(pr) if status == STARTED else self.records[key].attempt
+        rec = RunRecord(key, attempt, status, self.seed_of(pr) if status == STARTED else self.records[key].seed, note)
+        self.records[key] = rec
+        if self.listener:
+            self.listener.on_run(self, rec)
+        return rec
+
+    def start(self) -> None:
+        self._require("start", IDLE)
+        self._advance()
+
+    def signal_ok(self) -> None:
+        self._require("confirm the signal check", SIGNAL_CHECK)
+        self._close_phase(self.phase_index, "done")
+        self._advance()
+
+    def training_finished(self, ok: bool, message: str = "") -> None:
+        self._require("finish training", TRAINING)
+        self._close_phase(self.phase_index, "done" if ok else "skipped", message)
+        self._advance()
+
+    def begin(self) -> PlannedRun:
+        """The researcher starts the next run (from ready or paused)."""
+        self._require("begin a run", READY, PAUSED)
+        if self.current is None:
+            raise TransitionError("there is no run to begin")
+        self.pause_requested = False
+        self._set(GET_READY)
+        return self.current
+
+    resume = begin
+
+    def get_ready_elapsed(self) -> RunRecord:
+        self._require("start the run", GET_READY)
+        rec = self._run_record(self.current, STARTED)
+        self._set(RUNNING)
+        return rec
+
+    def run_finished(self) -> RunRecord:
+        self._require("finish a run", RUNNING)
+        pr = self.current
+        rec = self._run_record(pr, COMPLETE)
+        nxt = self.next_run(pr.phase_index)
+        if nxt is None:
+            self._close_phase(pr.phase_index, "done")
+        if pr.rest_after_s > 0 and (nxt is not None or self._has_more_after(pr.phase_index)):
+            self._set(REST)
+        else:
+            self._after_rest()
+        return rec
+
+    def _has_more_after(self, phase_index: int) -> bool:
+        return any(self.phase_open(p.index) for p in self.protocol.phases if p.index > phase_index)
+
+    def rest_elapsed(self) -> None:
+        self._require("end the rest", REST)
+        self._after_rest()
+
+    def _after_rest(self) -> None:
+        """After a run (and its rest): the next run of the phase, or the next phase."""
+        nxt = self.next_run(self.current.phase_index) if self.current else None
+        if nxt is None:
+            self._advance()
+            return
+        self.current = nxt
+        self._set(PAUSED if self.pause_requested else GET_READY)
+        self.pause_requested = False
+
+    def pause(self) -> None:
+        """Pause between runs: now in ready, rest or get ready; after the run when running."""
+        if self.state == RUNNING:
+            self.pause_requested = True
+            return
+        self._require("pause", READY, REST, GET_READY)
+        if self.state == REST:
+            self.current = self.next_run(self.current.phase_index)
+        self.pause_requested = False
+        self._set(PAUSED)
+
+    def abort_run(self, reason: str) -> RunRecord | None:
+        """Stop the running run: it is kept, marked incomplete, and redone next."""
+        self._require("abort a run", GET_READY, RUNNING)
+        rec = None
+        if self.state == RUNNING:
+            rec = self._run_record(self.current, INCOMPLETE, reason)
+        self.pause_requested = False
+        self._set(PAUSED)
+        return rec
+
+    def stream_lost(self, message: str) -> RunRecord | None:
+        if self.state in (GET_READY, RUNNING):
+            return self.abort_run(f"EEG stream lost: {message}")
+        return None
+
+    def mark_bad(self, key: RunKey, note: str) -> RunRecord:
+        rec = self.records.get(key)
+        if rec is None or rec.status not in FINISHED:
+            raise TransitionError(f"run {key} has not been completed, so it cannot be marked bad")
+        if not note.strip():
+            raise TransitionError("marking a run bad needs a note saying why")
+        rec = RunRecord(key, rec.attempt, BAD, rec.seed, note.strip())
+        self.records[key] = rec
+        if self.listener:
+            self.listener.on_run(self, rec)
+        return rec
+
+    def skip_phase(self, reason: str) -> None:
+        self._require("skip a phase", SIGNAL_CHECK, READY, PAUSED, TRAINING, REST)
+        if not reason.strip():
+            raise TransitionError("skipping a phase needs a reason")
+        self._close_phase(self.phase_index, "skipped", reason.strip())
+        self.pause_requested = False
+        self._advance()
+
+    def end_day(self, reason: str = "ended by the researcher") -> RunRecord | None:
+        if self.state in (DONE, ENDED):
+            raise TransitionError(f"the day is already {self.state}")
+        rec = None
+        if self.state == RUNNING:
+            rec = self._run_record(self.current, INCOMPLETE, f"day ended: {reason}")
+        self.end_reason = reason
+        self._set(ENDED)
+        return rec
+
+
+def key_of(pr: PlannedRun) -> RunKey:
+    return (pr.phase_index, pr.block, pr.run)
+
+
+@dataclass
+class Transition:
+    """One row of the transition table, for documentation and tests."""
+
+    action: str
+    from_states: tuple[str, ...]
+    effect: str = field(default="")
+
+
+TRANSITIONS: tuple[Transition, ...] = (
+    Transition("start", (IDLE,), "first open phase"),
+    Transition("signal_ok", (SIGNAL_CHECK,), "next phase"),
+    Transition("training_finished", (TRAINING,), "next phase"),
+    Transition("begin", (READY, PAUSED), "get_ready"),
+    Transition("get_ready_elapsed", (GET_READY,), "running"),
+    Transition("run_finished", (RUNNING,), "rest / get_ready / next phase"),
+    Transition("rest_elapsed", (REST,), "get_ready / ready / paused"),
+    Transition("pause", (READY, REST, GET_READY, RUNNING), "paused (after the run if running)"),
+    Transition("abort_run", (GET_READY, RUNNING), "paused; run incomplete"),
+    Transition("skip_phase", (SIGNAL_CHECK, READY, PAUSED, TRAINING, REST), "next phase"),
+    Transition("end_day", (IDLE, SIGNAL_CHECK, READY, GET_READY, RUNNING, REST, PAUSED, TRAINING), "ended"),
+)
