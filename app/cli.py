@@ -44,12 +44,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="log more")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    p = sub.add_parser("demo", help="the researcher window on simulated hardware (participant, headsets)",
+    p = sub.add_parser("demo", help="a study day on simulated hardware (participant, headsets, robot, camera)",
                        description="Starts a simulated participant (a separate process publishing two "
-                       "Unicorn-like LSL streams) and opens the researcher window on it.")
+                       "Unicorn-like LSL streams that follow the cues), a simulated robot with its camera, and "
+                       "opens the study window on a new demo session (protocol demo.yaml, participant D01).")
     add_data_dir_argument(p)
     _add_headsets(p)
-    p.add_argument("--seed", type=int, default=0, help="simulated participant seed (default 0)")
+    p.add_argument("--protocol", default=None, metavar="FILE|NAME", help="protocol to demonstrate (default demo)")
+    p.add_argument("--autopilot", action="store_true", help="click through the day automatically")
+    p.add_argument("--seed", type=int, default=None, help="schedule and simulated participant seed")
     p.add_argument("--skill", type=float, default=0.8, help="simulated ERD effect size 0-1 (default 0.8)")
     p.add_argument("--bad-electrode", default=None, metavar="NAME", help="simulate one bad electrode")
     p.add_argument("--dropouts", type=float, default=0.5, metavar="PER_MIN",
@@ -70,6 +73,33 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Streams a recording (the app's own BDF, or one or two Unicorn Recorder "
                        "CSVs, one per headset) as Unicorn-like LSL streams in real time.")
     replay.add_arguments(p)
+
+    p = sub.add_parser("study", help="run a study day: the protocol's phases, cues on the participant screen, per-run recordings",
+                       description="Runs one study day of a protocol for a participant: signal check, practice, "
+                       "calibration datasets, validation, training, robot runs. Reopening the same participant, "
+                       "day and protocol continues at the first incomplete run.")
+    p.add_argument("--protocol", required=True, metavar="FILE|NAME",
+                   help="a protocol YAML file, or a bundled one: paper-day0, paper-dayN, demo")
+    p.add_argument("--participant", required=True, metavar="CODE", help="pseudonymous participant code")
+    p.add_argument("--day", type=int, required=True, metavar="N", help="study day index (0 = first day)")
+    _add_headsets(p)
+    p.add_argument("--sim", action="store_true", help="start the simulated participant (its EEG follows the cues)")
+    p.add_argument("--skill", type=float, default=0.8, help="with --sim: the simulated ERD effect size 0-1")
+    p.add_argument("--autopilot", action="store_true",
+                   help="take the researcher's confirmations automatically and quit at the end of the day")
+    p.add_argument("--seed", type=int, default=None, help="schedule seed for a new session (default: random, stored)")
+    p.add_argument("--new-session", action="store_true", help="start a new session even if one is open")
+    add_data_dir_argument(p)
+    _add_gui_options(p)
+
+    p = sub.add_parser("protocol", help="protocol files: check one before a study")
+    psub = p.add_subparsers(dest="protocol_command", metavar="ACTION", required=True)
+    pc = psub.add_parser("check", help="validate a protocol file and print its summary or schedule",
+                         description="Validates a protocol file and prints a summary (phases, datasets, runs, "
+                         "cues, total minutes); --json prints the whole generated schedule for a seed.")
+    from protocols import check as protocol_check
+
+    protocol_check.add_arguments(pc)
 
     p = sub.add_parser("record", help="record the two headsets to a crash-safe file",
                        description="Records the merged 16-channel raw signal (BDF+, 24 bit, volts in "
@@ -109,6 +139,14 @@ def main(argv=None) -> int:
         return replay.run(args)
     if args.command == "record":
         return cmd_record(args)
+    if args.command == "protocol":
+        from protocols import check as protocol_check
+
+        return protocol_check.run(args)
+    if args.command == "study":
+        from .study_app import cmd_study
+
+        return cmd_study(args)
     if args.command == "demo":
         return cmd_demo(args)
     if args.command == "gui":
@@ -235,13 +273,18 @@ def run_gui(args, on_exit=None) -> int:
             on_exit()
 
 
-def cmd_demo(args) -> int:
-    cmd = [sys.executable, "-m", "app.cli", "sim-eeg", "--headsets", ",".join(args.headsets),
-           "--seed", str(args.seed), "--skill", str(args.skill), "--dropouts", str(args.dropouts)]
-    if args.bad_electrode:
-        cmd += ["--bad-electrode", args.bad_electrode]
+def start_simulated_participant(headsets, seed=0, skill=0.8, dropouts=0.0, day=0, bad_electrode=None,
+                                marker_source_id=None):
+    """The simulated participant as a separate process (exactly like a real headset pair); returns
+    a function that stops it. It also ends by itself if this process dies."""
+    cmd = [sys.executable, "-m", "app.cli", "sim-eeg", "--headsets", ",".join(headsets),
+           "--seed", str(seed), "--skill", str(skill), "--dropouts", str(dropouts), "--day", str(day)]
+    if bad_electrode:
+        cmd += ["--bad-electrode", bad_electrode]
+    if marker_source_id:
+        cmd += ["--marker-source-id", marker_source_id]
     env = dict(os.environ, MI_TELEOP_PARENT_PID=str(os.getpid()))
-    sim = subprocess.Popen(cmd, env=env)
+    sim = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL)
 
     def stop_sim():
         if sim.poll() is None:
@@ -251,10 +294,18 @@ def cmd_demo(args) -> int:
             except subprocess.TimeoutExpired:
                 sim.kill()
 
-    try:
-        return run_gui(args, on_exit=stop_sim)
-    finally:
-        stop_sim()
+    return stop_sim
+
+
+def cmd_demo(args) -> int:
+    """A study day of demo.yaml on the simulated participant, robot and camera (a new session
+    each time; the researcher clicks through it)."""
+    from .study_app import cmd_study
+
+    args.protocol = args.protocol or "demo"
+    args.participant, args.day, args.sim, args.new_session = "D01", 0, True, True
+    args.autopilot = getattr(args, "autopilot", False)
+    return cmd_study(args)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ log = logging.getLogger(__name__)
 
 class LiveSession:
     def __init__(self, serials=unicorn.DEFAULT_SIM_SERIALS, data_dir=None, markers: bool = True,
-                 out_dir: Path | None = None):
+                 out_dir: Path | None = None, marker_source_id: str | None = None):
         self.serials = tuple(serials)
         self.data_dir = resolve_data_dir(data_dir)
         self.out_dir = Path(out_dir) if out_dir else None
@@ -26,7 +26,7 @@ class LiveSession:
         self.recovered = recover_incomplete(self.db, self.data_dir)
         for row in self.recovered:
             log.warning("recording %s: %s", row["path"], row["message"])
-        self.acq = Acquisition(self.serials, markers=markers)
+        self.acq = Acquisition(self.serials, markers=markers, marker_source_id=marker_source_id)
         self.recorder: Recorder | None = None
         self.last_result: RecorderResult | None = None
         self.session_id: int | None = None
@@ -52,7 +52,7 @@ class LiveSession:
         return self.recorder is not None
 
     def start_recording(self, participant: str | None = None, day_index: int = 0, kind: str = "recording",
-                        report: list[ChannelQuality] | None = None) -> Recorder:
+                        report: list[ChannelQuality] | None = None, on_done=None) -> Recorder:
         """Start recording; the signal-quality verdict of every electrode at this moment is
         stored with the recording (``accepted`` = 1: the researcher went ahead)."""
         if self.recorder is not None:
@@ -65,7 +65,7 @@ class LiveSession:
         folder = self.out_dir or self.data_dir / "recordings" / (participant or "nocode")
         path = recording_path(folder, participant, kind)
         rec = Recorder(self.acq, self.db, self.data_dir, path, session_id=self.session_id, kind=kind,
-                       subject_code=participant or "X").start()
+                       subject_code=participant or "X", on_done=on_done).start()
         self.db.add_quality_check(report, session_id=self.session_id, recording_id=rec.recording_id,
                                   accepted=True)
         if bad_channels(report):
@@ -74,6 +74,14 @@ class LiveSession:
                                  "value": ", ".join(f"{q.channel}:{q.verdict}" for q in bad_channels(report)),
                                  "sample_index": 0}])
         self.recorder = rec
+        return rec
+
+    def finish_recording(self) -> Recorder | None:
+        """Let the running recording end on its next record boundary without waiting for it
+        (its ``on_done`` callback reports the result)."""
+        rec, self.recorder = self.recorder, None
+        if rec is not None:
+            rec.request_stop()
         return rec
 
     def stop_recording(self) -> RecorderResult:

@@ -49,7 +49,7 @@ class ResearcherWindow(QtWidgets.QMainWindow):
         self.record_button.clicked.connect(self.start_recording)
         self.stop_button.clicked.connect(self.stop_recording)
 
-        rec_box = QtWidgets.QGroupBox("Recording")
+        self.record_box = rec_box = QtWidgets.QGroupBox("Recording")
         form = QtWidgets.QFormLayout(rec_box)
         form.addRow("participant", self.code_edit)
         buttons = QtWidgets.QHBoxLayout()
@@ -85,6 +85,17 @@ class ResearcherWindow(QtWidgets.QMainWindow):
         self.show_participant_action.setCheckable(True)
         self.show_participant_action.setShortcut(QtGui.QKeySequence("Ctrl+P"))
         self.show_participant_action.toggled.connect(self.set_participant_visible)
+        monitors = view.addMenu("Participant screen on")
+        group = QtGui.QActionGroup(self)
+        choices = [("a window", None)] + [
+            (f"monitor {i + 1}: {s.name()} {s.geometry().width()}x{s.geometry().height()}", i)
+            for i, s in enumerate(QtGui.QGuiApplication.screens())]
+        for label, index in choices:
+            act = monitors.addAction(label)
+            act.setCheckable(True)
+            act.setChecked(index == participant_screen)
+            act.triggered.connect(lambda _=False, i=index: self.set_participant_monitor(i))
+            group.addAction(act)
 
         self.scope_timer = QtCore.QTimer(self)
         self.scope_timer.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
@@ -112,6 +123,13 @@ class ResearcherWindow(QtWidgets.QMainWindow):
                 self.rec_label.setText(f"recording {rec.path.name}\n{rec.seconds_on_disk:.1f} s on disk")
 
     # ---- participant screen -------------------------------------------------------------
+    def set_participant_monitor(self, index: int | None) -> None:
+        """Which monitor shows the participant screen full screen (None: a normal window)."""
+        self._participant_screen_index = index
+        if self.participant.isVisible():
+            self.participant.showNormal()
+            self.participant.show_on_screen(index)
+
     def set_participant_visible(self, visible: bool) -> None:
         if visible:
             self.participant.show_on_screen(self._participant_screen_index)

@@ -11,7 +11,6 @@ LSL itself sets on this machine).
 from __future__ import annotations
 
 import argparse
-import threading
 import time
 
 import _common  # noqa: F401

@@ -22,7 +22,7 @@ to the listener, which persists it (the app writes SQLite rows).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Protocol as TypingProtocol
+from typing import Iterable, Protocol as TypingProtocol
 
 from .schedule import DayPlan, PlannedRun, run_seed
 

@@ -13,20 +13,20 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.mark.parametrize("command,expect", [
     ("demo", "--headsets"), ("gui", "--participant-screen"), ("sim-eeg", "--skill"),
-    ("replay", "--speed"), ("record", "--seconds"),
+    ("replay", "--speed"), ("record", "--seconds"), ("study", "--autopilot"), ("protocol check", "--json"),
 ])
 def test_every_subcommand_has_help(command, expect):
-    res = subprocess.run([sys.executable, "-m", "app.cli", command, "--help"], cwd=REPO,
+    res = subprocess.run([sys.executable, "-m", "app.cli", *command.split(), "--help"], cwd=REPO,
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 0 and expect in res.stdout
-    if command in ("demo", "gui", "record"):  # the commands that store study data
+    if command in ("demo", "gui", "record", "study"):  # the commands that store study data
         assert "--data-dir" in res.stdout
 
 
 def test_top_level_help_lists_the_commands():
     res = subprocess.run([sys.executable, "-m", "app.cli", "--help"], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert res.returncode == 0
-    for c in ("demo", "gui", "sim-eeg", "replay", "record"):
+    for c in ("demo", "gui", "sim-eeg", "replay", "record", "study", "protocol"):
         assert c in res.stdout
 
 
@@ -58,3 +58,17 @@ def test_record_names_a_stream_that_is_not_a_unicorn(tmp_path, serials, capsys):
     del wrong
     assert rc == 1
     assert f"source_id {serials[0]!r}" in err and "24 channels" in err
+
+
+def test_study_refuses_a_malformed_protocol_before_starting_anything(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text((REPO / "protocols" / "demo.yaml").read_text().replace("command: forward", "command: jump"))
+    rc = main(["study", "--protocol", str(bad), "--participant", "P01", "--day", "0", "--data-dir", str(tmp_path / "d")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "bad.yaml:" in err and "classes.K.command" in err and "jump" in err
+    assert not (tmp_path / "d").exists()  # nothing started, nothing written
+
+
+def test_study_refuses_a_day_the_protocol_is_not_for(tmp_path, capsys):
+    rc = main(["study", "--protocol", "paper-dayN", "--participant", "P01", "--day", "0", "--data-dir", str(tmp_path)])
+    assert rc == 2 and "not day 0" in capsys.readouterr().err

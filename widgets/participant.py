@@ -12,8 +12,12 @@ _ANGLES = {"right": 0.0, "down": 90.0, "left": 180.0, "up": 270.0}
 
 
 class ParticipantScreen(QtWidgets.QWidget):
+    closed = QtCore.Signal()
+
     def __init__(self, symbols: dict | None = None, parent=None):
         super().__init__(parent)
+        self._scaled: QtGui.QImage | None = None
+        self._scaled_key = None
         self.setWindowTitle("mi-teleop — participant")
         self.symbols = dict(DEFAULT_SYMBOLS if symbols is None else symbols)
         self.cue: str | None = None
@@ -25,9 +29,24 @@ class ParticipantScreen(QtWidgets.QWidget):
         self.setCursor(QtCore.Qt.CursorShape.BlankCursor)
 
     # ---- state --------------------------------------------------------------------------
-    def set_frame(self, image: QtGui.QImage | None) -> None:
+    def set_frame(self, image) -> None:
+        """The camera image: a QImage, or an RGB uint8 array (H, W, 3)."""
+        if image is not None and not isinstance(image, QtGui.QImage):
+            h, w, _ = image.shape
+            # the QImage borrows the array's memory: keep the array alive with it
+            self._frame_array = image
+            image = QtGui.QImage(image.data, w, h, 3 * w, QtGui.QImage.Format.Format_RGB888)
         self.frame = image
+        self._scaled = None
         self.update()
+
+    def set_symbols(self, symbols: dict) -> None:
+        self.symbols = dict(symbols)
+        self.update()
+
+    def closeEvent(self, ev) -> None:
+        super().closeEvent(ev)
+        self.closed.emit()
 
     def set_cue(self, cls: str | None) -> None:
         if cls is not None and cls not in self.symbols:
@@ -60,8 +79,12 @@ class ParticipantScreen(QtWidgets.QWidget):
         p.setRenderHint(QtGui.QPainter.RenderHint.Antialiasing)
         rect = self.rect()
         if self.frame is not None and not self.frame.isNull():
-            img = self.frame.scaled(rect.size(), QtCore.Qt.AspectRatioMode.KeepAspectRatioByExpanding,
-                                    QtCore.Qt.TransformationMode.SmoothTransformation)
+            key = (rect.size().width(), rect.size().height())
+            if self._scaled is None or self._scaled_key != key:  # scale once per camera frame
+                self._scaled = self.frame.scaled(rect.size(), QtCore.Qt.AspectRatioMode.KeepAspectRatioByExpanding,
+                                                 QtCore.Qt.TransformationMode.FastTransformation)
+                self._scaled_key = key
+            img = self._scaled
             p.drawImage(QtCore.QPoint((rect.width() - img.width()) // 2, (rect.height() - img.height()) // 2), img)
         else:
             p.fillRect(rect, QtGui.QColor(18, 20, 24))

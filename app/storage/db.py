@@ -92,7 +92,28 @@ def _v2(db: sqlite_utils.Database) -> None:
     db["events"].add_column("duration_samples", int, not_null_default=0)
 
 
-MIGRATIONS: list[Callable[[sqlite_utils.Database], None]] = [_v1, _v2]
+def _v3(db: sqlite_utils.Database) -> None:
+    # v3: the study protocol: which protocol and seed a session runs, its runs and phases
+    for col, typ in (("seed", int), ("protocol_sha256", str), ("protocol_text", str), ("state", str),
+                     ("notes", str)):
+        db["sessions"].add_column(col, typ)
+    db["runs"].create(
+        {
+            "id": int, "session_id": int, "phase_index": int, "phase_kind": str, "block": int, "run": int,
+            "attempt": int, "status": str, "seed": int, "schedule": str, "recording_id": int,
+            "started_at": str, "ended_at": str, "note": str, "quality": str,
+        },
+        pk="id", foreign_keys=[("session_id", "sessions", "id"), ("recording_id", "recordings", "id")],
+    )
+    db["runs"].create_index(["session_id", "phase_index", "block", "run", "attempt"], unique=True)
+    db["phases"].create(
+        {"id": int, "session_id": int, "phase_index": int, "kind": str, "status": str, "reason": str, "at": str},
+        pk="id", foreign_keys=[("session_id", "sessions", "id")],
+    )
+    db["phases"].create_index(["session_id", "phase_index"], unique=True)
+
+
+MIGRATIONS: list[Callable[[sqlite_utils.Database], None]] = [_v1, _v2, _v3]
 SCHEMA_VERSION = len(MIGRATIONS)
 
 

@@ -67,7 +67,7 @@ class Recorder:
     """Listens to an :class:`~drivers.eeg.acquisition.Acquisition` and records what it merges."""
 
     def __init__(self, acquisition, db: Database, data_dir: Path, path: Path, session_id: int | None = None,
-                 kind: str = "recording", subject_code: str = "X"):
+                 kind: str = "recording", subject_code: str = "X", on_done=None):
         self.acq = acquisition
         self.db = db
         self.data_dir = Path(data_dir)
@@ -88,6 +88,8 @@ class Recorder:
         self.drain_s = 0.25
         self._gaps: list[dict] = []
         self._result: RecorderResult | None = None
+        #: called (in the recorder thread) with the RecorderResult once the file is closed
+        self.on_done = on_done
 
     # ---- control (GUI / command thread) -----------------------------------------------
     def start(self) -> "Recorder":
@@ -115,6 +117,14 @@ class Recorder:
     def wait(self, timeout: float | None = None) -> bool:
         """Wait until the file is closed (after ``stop_at`` or an error)."""
         return self._done.wait(timeout)
+
+    def request_stop(self) -> None:
+        """Finish on the next record boundary without waiting (``on_done`` reports the end)."""
+        self._queue.put(("stop", None))
+
+    @property
+    def result(self) -> RecorderResult | None:
+        return self._result
 
     def stop(self, timeout: float = 3.0) -> RecorderResult:
         """Finish on the next 0.5 s record boundary (waiting at most ``timeout`` for the samples
@@ -232,7 +242,13 @@ class Recorder:
             n_clipped=summary.n_clipped if summary else 0,
         )
         self._result = RecorderResult(self.recording_id, self.path, n, sha, list(self._gaps), self.error)
+        self.acq.remove_listener(self)
         self._done.set()
+        if self.on_done is not None:
+            try:
+                self.on_done(self._result)
+            except Exception:  # pragma: no cover - a callback must not kill the thread silently
+                log.exception("recorder on_done callback failed")
 
 
 def recover_incomplete(db: Database, data_dir: Path) -> list[dict]:

@@ -183,9 +183,11 @@ class HeadsetReader(threading.Thread):
 class MarkerReader(threading.Thread):
     """Reads the app's marker stream (type Markers) with clock correction."""
 
-    def __init__(self, on_marker, finder: StreamFinder, name: str | None = MARKER_STREAM_NAME, poll: float = 0.5):
+    def __init__(self, on_marker, finder: StreamFinder, name: str | None = MARKER_STREAM_NAME, poll: float = 0.5,
+                 source_id: str | None = None):
         super().__init__(name="lsl-markers", daemon=True)
         self.finder = finder
+        self.source_id = source_id
         self.on_marker = on_marker
         self.name_ = name
         self.poll = poll
@@ -197,7 +199,7 @@ class MarkerReader(threading.Thread):
 
     def run(self) -> None:
         while not self._stop_event.is_set():
-            infos = self.finder.find(type=MARKER_STREAM_TYPE, name=self.name_)
+            infos = self.finder.find(type=MARKER_STREAM_TYPE, name=self.name_, source_id=self.source_id)
             if not infos:
                 self._stop_event.wait(0.1)
                 continue
@@ -236,7 +238,10 @@ class Acquisition:
         markers: bool = True,
         lost_after: float = 0.3,
         max_lag: float = 0.3,
+        marker_source_id: str | None = None,
     ):
+        """``marker_source_id``: read only the app's own marker stream (LSL finds every marker
+        stream on the network, other studies' included)."""
         self.serials = tuple(serials)
         self.sfreq = unicorn.SFREQ
         self.channel_names = unicorn.CHANNEL_NAMES
@@ -247,7 +252,7 @@ class Acquisition:
         self.finder = StreamFinder()
         self.readers = [HeadsetReader(i, s, self._on_chunk, self.finder, lost_after=lost_after)
                         for i, s in enumerate(self.serials)]
-        self.marker_reader = MarkerReader(self._on_marker, self.finder) if markers else None
+        self.marker_reader = MarkerReader(self._on_marker, self.finder, source_id=marker_source_id) if markers else None
         self._lock = threading.RLock()
         self._listeners: list[Listener] = []
         self.stats = AcquisitionStats()

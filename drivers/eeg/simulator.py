@@ -802,6 +802,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="Bluetooth dropout bursts per minute and headset (default %(default)s)")
     parser.add_argument("--line-freq", type=float, choices=(50.0, 60.0), default=d.line_freq,
                         help="mains frequency in Hz (default %(default)g)")
+    parser.add_argument("--marker-source-id", default=None, metavar="ID",
+                        help="follow only the marker stream with this LSL source_id (the app passes its own)")
     parser.add_argument("--duration", type=_non_negative(float), default=None, metavar="SECONDS",
                         help="stop after this many seconds (default: run until Ctrl-C)")
     return parser
@@ -843,7 +845,7 @@ def run(args: argparse.Namespace) -> int:
         for sig in (signal.SIGTERM, signal.SIGINT):
             if signal.getsignal(sig) is not signal.SIG_IGN:
                 previous[sig] = signal.signal(sig, lambda *_: stop.set())
-    headsets = SimulatedHeadsets(settings)
+    headsets = SimulatedHeadsets(settings, marker_source_id=getattr(args, "marker_source_id", None))
     try:
         headsets.start()
         names = [" ".join(m) for m in unicorn.DEVICE_MONTAGE]

@@ -1,0 +1,379 @@
+"""Drives a study day in the Qt application: the state machine's timers, the participant
+screen, the cue markers, the per-run recordings and the robot command.
+
+Everything here runs on the GUI thread. Timing: each cue's onset is scheduled on the LSL clock
+when the run starts; a precise QTimer fires ``LEAD_S`` early and the remaining time is spun off,
+so a paint of the scope that delays the event loop by up to ``LEAD_S`` does not delay the cue.
+At the onset the cue is set on the participant screen (painted at once) and its marker is pushed
+with the LSL time of that moment; the acquisition reads the marker stream back like any other
+LSL client, so its sample index in the recording goes through the same clock correction as the
+EEG. The marker marks when the cue was drawn into the window; it reaches the monitor at its next
+refresh (a photodiode is the only way to measure that last step).
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import pylsl
+from PySide6 import QtCore
+
+from decoder.quality import bad_channels
+from drivers.eeg import unicorn
+from drivers.markers import MarkerOutlet
+from protocols import markers as mk
+from protocols.commands import CommandSink, RobotCommand
+from protocols.schedule import PlannedRun, build_run
+from protocols.study import (DONE, ENDED, GET_READY, PAUSED, READY, REST, RUNNING, SIGNAL_CHECK, TRAINING,
+                             PhaseRecord, RunRecord, Study, TransitionError, key_of)
+
+from .live import LiveSession
+from .storage.study_store import StudyStore
+
+log = logging.getLogger(__name__)
+
+LEAD_S = 0.040  # the timer fires this much before an onset; the rest is spun off
+RUN_PHASES = ("practice", "calibration", "validation", "robot")
+CUED_COMMAND_PHASES = ("practice", "calibration", "validation")
+
+
+class UnavailableTrainer:
+    """Until the decoder lands, the training phase says so and is skipped with that reason."""
+
+    def start(self, controller: "StudyController", done) -> None:
+        done(False, "model training is not available yet (the decoder arrives in a later release)")
+
+    def cancel(self) -> None:
+        pass
+
+
+@dataclass
+class RunClock:
+    """The running run's schedule on the LSL clock."""
+
+    planned: PlannedRun
+    record: RunRecord
+    t0: float
+    events: list  # (lsl_time, kind, payload) in time order
+    next_event: int = 0
+    cue_index: int = -1
+
+    def time_left(self) -> float:
+        return max(0.0, self.events[-1][0] - pylsl.local_clock())
+
+
+class StudyController(QtCore.QObject):
+    changed = QtCore.Signal()
+    message = QtCore.Signal(str)
+    finished = QtCore.Signal(str)
+    _recording_done = QtCore.Signal(object)  # from the recorder thread, queued to the GUI thread
+
+    def __init__(self, live: LiveSession, study: Study, store: StudyStore, participant_code: str,
+                 day_index: int, screen, markers: MarkerOutlet, sink: CommandSink, trainer=None,
+                 autopilot: bool = False, parent=None):
+        super().__init__(parent)
+        self.live = live
+        self.study = study
+        self.store = store
+        self.code = participant_code
+        self.day_index = day_index
+        self.screen = screen
+        self.markers = markers
+        self.sink = sink
+        self.trainer = trainer or UnavailableTrainer()
+        self.autopilot = autopilot
+        self.protocol = study.protocol
+        study.listener = self
+        self.run: RunClock | None = None
+        self.recorder = None
+        self.pending_recordings = 0
+        self.state_deadline: float | None = None  # end of the current get-ready / rest (LSL time)
+        self.cue_jitter: list[float] = []  # marker time - scheduled onset, seconds
+        self.last_error = ""
+        self._cue_timer = QtCore.QTimer(self)
+        self._cue_timer.setSingleShot(True)
+        self._cue_timer.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
+        self._cue_timer.timeout.connect(self._on_cue_timer)
+        self._phase_timer = QtCore.QTimer(self)  # get-ready and rest
+        self._phase_timer.setSingleShot(True)
+        self._phase_timer.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
+        self._phase_timer.timeout.connect(self._on_phase_timer)
+        self._tick = QtCore.QTimer(self)  # countdowns, health checks, robot heartbeat: 10 Hz
+        self._tick.timeout.connect(self._on_tick)
+        self._tick.start(100)
+        self._auto = QtCore.QTimer(self)
+        self._auto.setSingleShot(True)
+        self._auto.timeout.connect(self._autopilot_step)
+        self._recording_done.connect(self._on_recording_done)
+        if hasattr(screen, "closed"):
+            screen.closed.connect(self._on_screen_closed)
+        self.sink.command(RobotCommand.STAND, "idle")
+
+    # ---- researcher actions (GUI thread) ------------------------------------------------
+    def _act(self, fn, *args):
+        try:
+            return fn(*args)
+        except TransitionError as e:
+            self.message.emit(str(e))
+            return None
+        finally:
+            self.changed.emit()
+
+    def start(self):
+        return self._act(self.study.start)
+
+    def signal_ok(self):
+        report = self.live.quality()
+        self.live.db.add_quality_check(report, session_id=self.store.session_id, accepted=True)
+        return self._act(self.study.signal_ok)
+
+    def begin(self):
+        if self.study.state == "idle":
+            return self.start()
+        return self._act(self.study.begin)
+
+    def pause(self):
+        r = self._act(self.study.pause)
+        if self.study.pause_requested:
+            self.message.emit("the study pauses when this run ends")
+        return r
+
+    def abort_run(self, reason: str = "aborted by the researcher"):
+        return self._act(self.study.abort_run, reason)
+
+    def mark_bad(self, key, note: str):
+        return self._act(self.study.mark_bad, key, note)
+
+    def skip_phase(self, reason: str):
+        return self._act(self.study.skip_phase, reason)
+
+    def end_day(self, reason: str = "ended by the researcher"):
+        return self._act(self.study.end_day, reason)
+
+    def add_note(self, text: str) -> None:
+        if text.strip():
+            self.store.add_note(text.strip())
+            self.message.emit("note saved")
+
+    # ---- study listener -----------------------------------------------------------------
+    def on_run(self, study: Study, rec: RunRecord) -> None:
+        self.store.on_run(study, rec)
+
+    def on_phase(self, study: Study, rec: PhaseRecord) -> None:
+        self.store.on_phase(study, rec)
+        if rec.status == "skipped":
+            self.store.add_note(f"phase {rec.index} ({self.protocol.phases[rec.index].kind}) skipped: {rec.reason}",
+                                kind="phase_skipped")
+
+    def on_state(self, study: Study, old: str, new: str) -> None:
+        self.store.on_state(study, old, new)
+        self._phase_timer.stop()
+        self.state_deadline = None
+        if old == RUNNING and new != RUNNING:
+            self._leave_run(aborted=new in (PAUSED, ENDED) and self._run_unfinished())
+        if old == GET_READY and new != RUNNING:
+            self._discard_get_ready()
+        ph = self.protocol.phases[study.phase_index] if study.phase_index is not None else None
+        if new != RUNNING:
+            self.sink.command(RobotCommand.STAND, "idle")
+        if new == SIGNAL_CHECK:
+            self.screen.set_message("Please sit still", "the electrodes are being checked")
+        elif new == READY:
+            title = {"practice": "Practice", "calibration": "Calibration", "validation": "Validation",
+                     "robot": "Robot control"}.get(ph.kind, ph.kind)
+            self.screen.set_message(title, ph.instructions or "The next run starts soon.")
+        elif new == GET_READY:
+            self._enter_get_ready()
+        elif new == RUNNING:
+            self._enter_run()
+        elif new == REST:
+            secs = study.current.rest_after_s
+            self.markers.push(mk.REST)
+            self._countdown("Rest", secs, "the next run starts in {:.0f} s")
+        elif new == PAUSED:
+            self.screen.set_message("Paused", "the researcher will continue")
+        elif new == TRAINING:
+            self.screen.set_message("Please relax", "the decoder is being prepared")
+            self.trainer.start(self, self._training_done)
+        elif new in (DONE, ENDED):
+            self.screen.set_message("Thank you", "the session is complete" if new == DONE else "the session has ended")
+            self.finished.emit(new)
+        self.changed.emit()
+        if self.autopilot:
+            self._auto.start(300)
+
+    # ---- get ready / rest ---------------------------------------------------------------
+    def _countdown(self, title: str, seconds: float, sub: str) -> None:
+        self.state_deadline = pylsl.local_clock() + seconds
+        self._countdown_text = (title, sub)
+        self.screen.set_message(title, sub.format(seconds))
+        self._phase_timer.start(max(0, int(seconds * 1000)))
+
+    def _enter_get_ready(self) -> None:
+        pr = self.study.current
+        report = self.live.quality()
+        bad = bad_channels(report)
+        self.current_quality = ("all 16 electrodes good" if not bad else
+                                f"{16 - len(bad)}/16 good; " + ", ".join(f"{q.channel} {q.verdict}" for q in bad))
+        if self.live.recorder is not None:  # left over from an aborted get-ready
+            self.live.finish_recording()
+        self.recorder = self.live.start_recording(
+            participant=self.code, day_index=self.day_index, kind=pr.phase_kind, report=report,
+            on_done=self._recording_done.emit)
+        self.pending_recordings += 1
+        self._countdown("Get ready", self.protocol.get_ready_seconds, "the run starts in {:.0f} s")
+
+    def _discard_get_ready(self) -> None:
+        if self.recorder is not None:
+            self.live.db.update_recording(self.recorder.recording_id, message="stopped before its run started")
+            self.live.finish_recording()
+            self.recorder = None
+
+    def _on_phase_timer(self) -> None:
+        state = self.study.state
+        if state == GET_READY:
+            self._act(self.study.get_ready_elapsed)
+        elif state == REST:
+            self._act(self.study.rest_elapsed)
+
+    # ---- the run ------------------------------------------------------------------------
+    def _enter_run(self) -> None:
+        pr = self.study.current
+        rec = self.study.record(key_of(pr))
+        schedule = build_run(self.protocol, rec.seed)
+        t0 = pylsl.local_clock() + LEAD_S + 0.005
+        events = []
+        for cue in schedule.cues:
+            events.append((t0 + cue.onset, "cue", cue))
+        events.append((t0 + schedule.duration, "end", None))
+        self.run = RunClock(pr, rec, t0, events)
+        if self.recorder is not None:
+            self.store.attach(rec.key, rec.attempt, recording_id=self.recorder.recording_id,
+                              quality=self.current_quality)
+        self.markers.push(mk.RUN_START, t0)
+        self._schedule_next()
+
+    def _schedule_next(self) -> None:
+        run = self.run
+        if run is None or run.next_event >= len(run.events):
+            return
+        t = run.events[run.next_event][0]
+        wait = t - LEAD_S - pylsl.local_clock()
+        self._cue_timer.start(max(0, int(wait * 1000)))
+
+    def _on_cue_timer(self) -> None:
+        run = self.run
+        if run is None or self.study.state != RUNNING:
+            return
+        t_event, kind, payload = run.events[run.next_event]
+        while pylsl.local_clock() < t_event:  # spin off the last milliseconds
+            pass
+        now = pylsl.local_clock()
+        run.next_event += 1
+        if run.cue_index >= 0:
+            self.markers.push(mk.CUE_END, now)
+        if kind == "cue":
+            run.cue_index += 1
+            self.screen.set_cue(payload.cls)
+            self.screen.repaint()
+            self.markers.push(mk.cue_marker(payload.cls), now)
+            self.cue_jitter.append(now - t_event)
+            self._send_command(run.planned, payload.cls)
+            self._schedule_next()
+            self.changed.emit()
+        else:
+            self.markers.push(mk.RUN_END, now)
+            self.screen.set_cue(None)
+            self._act(self.study.run_finished)
+
+    def _send_command(self, pr: PlannedRun, cls: str) -> None:
+        if pr.phase_kind in CUED_COMMAND_PHASES:
+            self.sink.command(RobotCommand(self.protocol.mapping[cls]), "cue")
+        else:  # robot runs: the decoded class drives the robot (the decoder is not plugged in yet)
+            self.sink.command(RobotCommand.STAND, "decoder")
+
+    def _run_unfinished(self) -> bool:
+        return self.run is not None and self.run.next_event < len(self.run.events)
+
+    def _leave_run(self, aborted: bool) -> None:
+        self._cue_timer.stop()
+        if aborted:
+            self.markers.push("run/abort")
+        self.run = None
+        self.screen.set_cue(None)
+        if self.recorder is not None:
+            self.live.finish_recording()
+            self.recorder = None
+
+    def _on_recording_done(self, result) -> None:
+        self.pending_recordings -= 1
+        if result.error:
+            self.message.emit(f"recording {result.path.name}: {result.error}")
+        self.changed.emit()
+
+    # ---- training -----------------------------------------------------------------------
+    def _training_done(self, ok: bool, message: str) -> None:
+        if not ok:
+            self.message.emit(f"training: {message}")
+        self._act(self.study.training_finished, ok, message)
+
+    # ---- health, countdowns -------------------------------------------------------------
+    def _on_tick(self) -> None:
+        if hasattr(self.sink, "heartbeat"):
+            self.sink.heartbeat()  # the robot keeps its command only while the GUI is alive
+        state = self.study.state
+        if self.state_deadline is not None and state in (GET_READY, REST):
+            left = self.state_deadline - pylsl.local_clock()
+            title, sub = self._countdown_text
+            self.screen.set_message(title, sub.format(max(0.0, left)))
+        if state in (GET_READY, RUNNING):
+            lost = [s for s in self.live.acq.status() if s.state != "connected"]
+            if lost:
+                msg = "; ".join(f"device {s.device + 1} ({s.serial}) {s.state}" for s in lost)
+                self.last_error = msg
+                self.message.emit(f"run stopped: {msg}; redo it when the headset is back")
+                self._act(self.study.stream_lost, msg)
+        if state == RUNNING and self.live.acq.error:
+            self.message.emit(f"acquisition: {self.live.acq.error}")
+
+    def _on_screen_closed(self) -> None:
+        if self.study.state in (GET_READY, RUNNING):
+            self.message.emit("the participant screen was closed: the run is kept, marked, and will be redone")
+            self._act(self.study.abort_run, "participant screen closed")
+
+    # ---- autopilot ----------------------------------------------------------------------
+    def _autopilot_step(self) -> None:
+        state = self.study.state
+        if state == SIGNAL_CHECK:
+            if self.live.acq.end >= 2 * unicorn.SFREQ:
+                self.signal_ok()
+            else:
+                self._auto.start(250)
+        elif state in (READY, PAUSED):
+            marker_reader = self.live.acq.marker_reader
+            if (all(s.state == "connected" for s in self.live.acq.status()) and self.markers.have_consumers()
+                    and (marker_reader is None or marker_reader.connected)):
+                self.begin()
+            else:
+                self._auto.start(250)
+
+    # ---- shutdown -----------------------------------------------------------------------
+    def close(self) -> None:
+        self._tick.stop()
+        self._auto.stop()
+        self._cue_timer.stop()
+        self._phase_timer.stop()
+        if self.study.state == RUNNING:
+            self.study.abort_run("the app was closed during the run")
+        self.sink.command(RobotCommand.STAND, "idle")
+        if self.recorder is not None:
+            self.live.stop_recording()
+            self.recorder = None
+
+    def wait_for_recordings(self, timeout: float = 5.0) -> bool:
+        t = time.monotonic()
+        while self.pending_recordings > 0 and time.monotonic() - t < timeout:
+            QtCore.QCoreApplication.processEvents(QtCore.QEventLoop.ProcessEventsFlag.AllEvents, 50)
+            time.sleep(0.01)
+        return self.pending_recordings <= 0

@@ -1,0 +1,114 @@
+"""The researcher window in study mode: the live signal views plus the study panel, wired to a
+:class:`~app.study_controller.StudyController`; and the camera feed on the participant screen."""
+from __future__ import annotations
+
+from PySide6 import QtCore, QtWidgets
+
+from protocols.study import DONE, ENDED, GET_READY, IDLE, PAUSED, READY, REST, RUNNING, SIGNAL_CHECK, TRAINING
+from widgets.study_panel import BLOCK_NAMES, PHASE_NAMES, StudyPanel
+
+from .main_window import ResearcherWindow
+
+
+class StudyWindow(ResearcherWindow):
+    def __init__(self, live, participant_screen: int | None = None, video=None):
+        super().__init__(live, participant_screen=participant_screen)
+        self.setWindowTitle("mi-teleop — study")
+        self.controller = None
+        self.video = video
+        self.panel = StudyPanel()
+        dock = QtWidgets.QDockWidget("Study", self)
+        dock.setObjectName("study")
+        dock.setWidget(self.panel)
+        dock.setFeatures(QtWidgets.QDockWidget.DockWidgetFeature.DockWidgetMovable)
+        dock.setMinimumWidth(520)
+        self.addDockWidget(QtCore.Qt.DockWidgetArea.RightDockWidgetArea, dock)
+        self.record_box.hide()  # the study records every run itself
+        self._frame_index = -1
+        self.video_timer = QtCore.QTimer(self)
+        self.video_timer.timeout.connect(self.refresh_video)
+        if video is not None:
+            self.video_timer.start(15)
+
+    def attach(self, controller) -> None:
+        self.controller = c = controller
+        p = self.panel
+        p.begin_clicked.connect(c.begin)
+        p.pause_clicked.connect(c.pause)
+        p.abort_clicked.connect(c.abort_run)
+        p.signal_ok_clicked.connect(self._signal_ok)
+        p.mark_bad_clicked.connect(c.mark_bad)
+        p.skip_clicked.connect(c.skip_phase)
+        p.end_day_clicked.connect(c.end_day)
+        p.note_added.connect(c.add_note)
+        c.changed.connect(self.refresh_study)
+        c.message.connect(self._message)
+        self.status_timer.timeout.connect(self.refresh_study)
+        self.participant.set_symbols(c.protocol.symbols)
+        self.refresh_study()
+
+    def _signal_ok(self) -> None:
+        bad = [q for q in self.session.quality() if not q.good]
+        if bad and not self.controller.autopilot and not self.confirm_bad_electrodes(bad):
+            return
+        self.controller.signal_ok()
+
+    def _message(self, text: str) -> None:
+        self.panel.show_alert(text)
+        self.statusBar().showMessage(text, 10000)
+
+    def refresh_video(self) -> None:
+        frame = self.video.latest()
+        if frame is not None and frame.index != self._frame_index:
+            self._frame_index = frame.index
+            self.participant.set_frame(frame.image)
+
+    def refresh_study(self) -> None:
+        c = self.controller
+        if c is None:
+            return
+        st = c.study
+        pr = st.progress()
+        proto = c.protocol
+        head = f"{c.code} · day {c.day_index} · {proto.name}"
+        if pr.phase_kind:
+            name = PHASE_NAMES.get(pr.phase_kind, pr.phase_kind)
+            where = f"phase {pr.phase_index + 1} of {pr.phase_count}: {name}"
+            if pr.block is not None and pr.phase_kind in BLOCK_NAMES:
+                where += (f" · {BLOCK_NAMES[pr.phase_kind]} {pr.block + 1} of {pr.blocks}"
+                          f" · run {pr.run + 1} of {pr.runs_per_block}")
+                if pr.attempt:
+                    where += f" (try {pr.attempt + 1})"
+        else:
+            where = {IDLE: "not started", DONE: "day complete", ENDED: f"day ended: {st.end_reason}"}.get(pr.state, pr.state)
+        where += f"\n{pr.runs_done} of {pr.runs_total} runs done · state: {pr.state.replace('_', ' ')}"
+        if pr.pause_requested:
+            where += " (pausing after this run)"
+        clock = ""
+        if c.run is not None:
+            clock = (f"cue {c.run.cue_index + 1} of {len(c.run.events) - 1} · "
+                     f"{c.run.time_left():.0f} s left in the run")
+        elif c.state_deadline is not None:
+            import pylsl
+            clock = f"{max(0, c.state_deadline - pylsl.local_clock()):.0f} s left"
+        enabled = {
+            "begin": pr.state in (READY, PAUSED, IDLE),
+            "signal_ok": pr.state == SIGNAL_CHECK,
+            "pause": pr.state in (READY, REST, GET_READY, RUNNING),
+            "abort": pr.state in (GET_READY, RUNNING),
+            "skip": pr.state in (SIGNAL_CHECK, READY, PAUSED, TRAINING, REST),
+            "end": pr.state not in (DONE, ENDED),
+        }
+        self.panel.show_progress(head, where, clock, enabled)
+        rows = [{"phase": r["phase_kind"], "block": r["block"], "run": r["run"], "attempt": r["attempt"],
+                 "status": r["status"], "quality": r["quality"], "note": r["note"],
+                 "key": (r["phase_index"], r["block"], r["run"])} for r in c.store.runs()]
+        if rows != getattr(self, "_rows", None):  # rebuild the table only when a run changed
+            self._rows = rows
+            self.panel.show_runs(rows)
+
+    def closeEvent(self, ev) -> None:
+        self.video_timer.stop()
+        if self.controller is not None:
+            self.controller.close()
+        super().closeEvent(ev)

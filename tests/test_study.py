@@ -1,0 +1,248 @@
+"""The study state machine, pure: every transition, every forbidden one, resume after a crash."""
+import pytest
+
+from protocols.schedule import build_day
+from protocols.schema import load_named
+from protocols.study import (BAD, COMPLETE, DONE, ENDED, GET_READY, IDLE, INCOMPLETE, PAUSED, READY, REST,
+                             RUNNING, SIGNAL_CHECK, STARTED, STATES, TRAINING, TRANSITIONS, Study, TransitionError,
+                             key_of)
+
+
+class Log:
+    def __init__(self):
+        self.states, self.runs, self.phases = [], [], []
+
+    def on_state(self, study, old, new):
+        self.states.append(new)
+
+    def on_run(self, study, rec):
+        self.runs.append(rec)
+
+    def on_phase(self, study, rec):
+        self.phases.append(rec)
+
+
+@pytest.fixture
+def plan():
+    return build_day(load_named("demo"), seed=11)
+
+
+def run_one(st):
+    """ready/paused -> a complete run -> whatever follows."""
+    st.begin()
+    st.get_ready_elapsed()
+    return st.run_finished()
+
+
+def test_a_whole_demo_day_goes_through_every_phase_in_order(plan):
+    log = Log()
+    st = Study(plan, listener=log)
+    assert st.state == IDLE
+    st.start()
+    assert st.state == SIGNAL_CHECK
+    st.signal_ok()
+    kinds_seen = []
+    while st.state not in (DONE, ENDED):
+        if st.state in (READY, PAUSED):
+            kinds_seen.append(st.current.phase_kind)
+            run_one(st)
+        elif st.state == REST:
+            st.rest_elapsed()
+        elif st.state == GET_READY:
+            st.get_ready_elapsed()
+            st.run_finished()
+        elif st.state == TRAINING:
+            kinds_seen.append("training")
+            st.training_finished(True)
+        else:
+            raise AssertionError(st.state)
+    assert st.state == DONE
+    complete = [r for r in log.runs if r.status == COMPLETE]
+    assert len(complete) == len(plan.runs)
+    assert [k for i, k in enumerate(kinds_seen) if i == 0 or kinds_seen[i - 1] != k] == [
+        "practice", "calibration", "validation", "training", "robot"]
+    assert [p.status for p in log.phases] == ["done"] * len(plan.protocol.phases)
+    # within a block the next run follows its rest by itself; a new phase waits for the researcher
+    assert GET_READY in log.states and READY in log.states
+
+
+def test_abort_keeps_the_run_marks_it_incomplete_and_redoes_it_as_the_next_attempt(plan):
+    log = Log()
+    st = Study(plan, listener=log)
+    st.start(); st.signal_ok()
+    first = st.current
+    st.begin(); st.get_ready_elapsed()
+    rec = st.abort_run("participant sneezed")
+    assert rec.status == INCOMPLETE and rec.note == "participant sneezed" and st.state == PAUSED
+    assert st.current == first and st.attempt_of(first) == 1
+    redo_seed = st.seed_of(first)
+    assert redo_seed != first.seed  # a redone run has its own reproducible order
+    st.begin(); again = st.get_ready_elapsed()
+    assert again.attempt == 1 and again.seed == redo_seed
+    done = st.run_finished()
+    assert done.status == COMPLETE and done.attempt == 1
+    assert [(r.attempt, r.status) for r in log.runs] == [(0, STARTED), (0, INCOMPLETE), (1, STARTED), (1, COMPLETE)]
+
+
+def test_pause_between_runs_and_during_a_run_takes_effect_at_its_end(plan):
+    st = Study(plan)
+    st.start(); st.signal_ok()
+    st.pause()
+    assert st.state == PAUSED
+    st.begin(); st.get_ready_elapsed()
+    st.pause()  # while running: only requested
+    assert st.state == RUNNING and st.progress().pause_requested
+    st.run_finished()
+    assert st.state == PAUSED  # practice had one run: the next phase waits paused
+
+
+def test_pause_during_a_rest_waits_before_the_next_run():
+    plan = build_day(load_named("paper-day0"), seed=3)
+    st = Study(plan)
+    st.start(); st.signal_ok()
+    run_one(st)  # practice run 1 -> rest before practice run 2
+    assert st.state == REST
+    nxt = st.next_run()
+    st.pause()
+    assert st.state == PAUSED and st.current == nxt
+    st.begin()
+    assert st.state == GET_READY and st.current == nxt
+
+
+def test_mark_bad_needs_a_finished_run_and_a_note_and_is_not_redone(plan):
+    st = Study(plan)
+    st.start(); st.signal_ok()
+    first = st.current
+    with pytest.raises(TransitionError, match="not been completed"):
+        st.mark_bad(key_of(first), "noisy")
+    run_one(st)
+    with pytest.raises(TransitionError, match="note"):
+        st.mark_bad(key_of(first), "  ")
+    rec = st.mark_bad(key_of(first), "electrode C4 came loose")
+    assert rec.status == BAD and rec.note == "electrode C4 came loose"
+    assert st.next_run() != first  # kept, flagged, not repeated
+
+
+def test_skip_phase_needs_a_reason_and_moves_on(plan):
+    log = Log()
+    st = Study(plan, listener=log)
+    st.start()
+    with pytest.raises(TransitionError, match="reason"):
+        st.skip_phase("")
+    st.skip_phase("impedances checked in the Unicorn Suite")
+    assert st.state == READY and st.current.phase_kind == "practice"
+    st.skip_phase("participant did the practice last week")
+    assert st.current.phase_kind == "calibration"
+    assert [(p.status, p.reason) for p in log.phases] == [
+        ("skipped", "impedances checked in the Unicorn Suite"), ("skipped", "participant did the practice last week")]
+
+
+def test_end_day_marks_a_running_run_incomplete(plan):
+    st = Study(plan)
+    st.start(); st.signal_ok()
+    st.begin(); st.get_ready_elapsed()
+    rec = st.end_day("participant tired")
+    assert rec.status == INCOMPLETE and st.state == ENDED and st.end_reason == "participant tired"
+    with pytest.raises(TransitionError):
+        st.end_day()
+
+
+def test_stream_lost_aborts_the_run_and_pauses(plan):
+    st = Study(plan)
+    st.start(); st.signal_ok()
+    st.begin(); st.get_ready_elapsed()
+    rec = st.stream_lost("device 2 lost")
+    assert st.state == PAUSED and rec.status == INCOMPLETE and "EEG stream lost" in rec.note
+    assert st.stream_lost("again") is None  # nothing running: nothing to do
+
+
+def test_failed_training_skips_the_phase_with_its_message(plan):
+    log = Log()
+    st = Study(plan, listener=log)
+    st.start(); st.signal_ok()
+    while st.state != TRAINING:
+        if st.state in (READY, PAUSED):
+            run_one(st)
+        elif st.state == REST:
+            st.rest_elapsed()
+        elif st.state == GET_READY:
+            st.get_ready_elapsed()
+            st.run_finished()
+    st.training_finished(False, "no decoder")
+    assert log.phases[-1].status == "skipped" and log.phases[-1].reason == "no decoder"
+    assert st.state == READY and st.current.phase_kind == "robot"
+
+
+def test_resume_after_a_crash_continues_at_the_first_incomplete_run_never_repeating(plan):
+    log = Log()
+    st = Study(plan, listener=log)
+    st.start(); st.signal_ok()
+    run_one(st)  # practice
+    st.begin(); st.get_ready_elapsed()  # calibration run 1 is running ... and the app dies here
+    crashed_key = key_of(st.current)
+    stored_runs, stored_phases = list(log.runs), list(log.phases)
+
+    again = Study(plan, stored_runs, stored_phases)
+    assert again.record(crashed_key).status == INCOMPLETE  # the interrupted run is kept and marked
+    again.start()
+    assert again.state == READY
+    assert key_of(again.current) == crashed_key and again.attempt_of(again.current) == 1
+    # every completed run stays done
+    done_keys = {r.key for r in stored_runs if r.status == COMPLETE}
+    assert done_keys and all(again.record(k).status == COMPLETE for k in done_keys)
+    assert all(key_of(pr) not in done_keys for pr in [again.next_run()])
+
+
+FORBIDDEN = [
+    (IDLE, "begin"), (IDLE, "signal_ok"), (IDLE, "get_ready_elapsed"), (IDLE, "run_finished"), (IDLE, "abort_run"),
+    (SIGNAL_CHECK, "begin"), (SIGNAL_CHECK, "start"), (SIGNAL_CHECK, "run_finished"), (SIGNAL_CHECK, "pause"),
+    (READY, "signal_ok"), (READY, "run_finished"), (READY, "rest_elapsed"), (READY, "abort_run"),
+    (RUNNING, "begin"), (RUNNING, "skip_phase"), (RUNNING, "signal_ok"), (RUNNING, "rest_elapsed"),
+    (PAUSED, "run_finished"), (PAUSED, "abort_run"), (PAUSED, "get_ready_elapsed"),
+]
+
+
+def drive_to(plan, state):
+    st = Study(plan)
+    if state == IDLE:
+        return st
+    st.start()
+    if state == SIGNAL_CHECK:
+        return st
+    st.signal_ok()
+    if state == READY:
+        return st
+    if state == PAUSED:
+        st.pause()
+        return st
+    st.begin()
+    if state == GET_READY:
+        return st
+    st.get_ready_elapsed()
+    return st
+
+
+@pytest.mark.parametrize("state,action", FORBIDDEN)
+def test_forbidden_transitions_raise_and_change_nothing(plan, state, action):
+    st = drive_to(plan, state)
+    assert st.state == state
+    args = {"abort_run": ("x",), "skip_phase": ("x",), "training_finished": (True,)}.get(action, ())
+    with pytest.raises(TransitionError, match="cannot"):
+        getattr(st, action)(*args)
+    assert st.state == state
+
+
+def test_the_transition_table_matches_the_machine(plan):
+    """Every action listed is allowed exactly from its listed states."""
+    reachable = {s: drive_to(plan, s) for s in (IDLE, SIGNAL_CHECK, READY, PAUSED, GET_READY, RUNNING)}
+    args = {"abort_run": ("x",), "skip_phase": ("x",), "training_finished": (True,), "end_day": ("x",)}
+    for t in TRANSITIONS:
+        for s in reachable:
+            st = drive_to(plan, s)
+            fn = getattr(st, t.action)
+            if s in t.from_states:
+                fn(*args.get(t.action, ()))
+            elif t.action != "pause" or s != RUNNING:
+                with pytest.raises(TransitionError):
+                    fn(*args.get(t.action, ()))
+    assert set(STATES) >= {s for t in TRANSITIONS for s in t.from_states}
