@@ -80,6 +80,9 @@ def cmd_study(args) -> int:
         controller = StudyController(live, study, store, code, args.day, win.participant, markers, sink,
                                      autopilot=args.autopilot)
         win.attach(controller)
+        if not args.sim:
+            win.statusBar().showMessage("no robot link yet: the intended commands are logged, not sent (the Go1 "
+                                        "driver comes with the online-control release)")
         win.show()
         win.show_participant_action.setChecked(True)
         outcome = {"state": None}
