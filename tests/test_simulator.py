@@ -447,7 +447,7 @@ def test_cli_options_reach_the_settings_and_work_as_a_subparser():
 
 
 # ------------------------------------------------------------------------- LSL
-pylsl = pytest.importorskip("pylsl")
+import pylsl  # noqa: E402  (a hard dependency: never skipped)
 
 
 def resolve(prop: str, value: str, timeout: float = 5.0):
