@@ -55,6 +55,28 @@ def stop(p: subprocess.Popen) -> None:
         p.kill()
 
 
+def open_inlets(serials, timeout: float = 20.0):
+    """Bare pylsl inlets on the given streams, with the same processing flags as the app's."""
+    import pylsl
+
+    from drivers.eeg.acquisition import PROCESSING
+    from drivers.eeg.discovery import StreamFinder
+
+    finder = StreamFinder()
+    inlets, t0 = {}, time.monotonic()
+    while len(inlets) < len(serials):
+        if time.monotonic() - t0 > timeout:
+            raise RuntimeError(f"streams {serials} not found within {timeout} s")
+        for s in serials:
+            found = finder.find(source_id=s)
+            if s not in inlets and found:
+                inlets[s] = pylsl.StreamInlet(found[0], processing_flags=PROCESSING)
+        time.sleep(0.1)
+    for inlet in inlets.values():
+        inlet.open_stream(5)
+    return [inlets[s] for s in serials]
+
+
 def cpu_percent_during(seconds: float) -> float:
     """Share of one core this process used over the next ``seconds`` (all its threads)."""
     c0, t0 = time.process_time(), time.monotonic()

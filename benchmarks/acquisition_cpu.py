@@ -15,24 +15,14 @@ import time
 from pathlib import Path
 
 import _common  # noqa: F401  (sets sys.path)
-import pylsl
 
 from app.storage.db import Database
 from app.storage.recorder import Recorder, recording_path
 from drivers.eeg.acquisition import Acquisition
-from drivers.eeg.discovery import StreamFinder
 
 
 def bare_inlets(serials, seconds):
-    finder = StreamFinder()
-    inlets = []
-    while len(inlets) < 2:
-        for s in serials:
-            if s not in [i.info().source_id() for i in inlets]:
-                found = finder.find(source_id=s)
-                if found:
-                    inlets.append(pylsl.StreamInlet(found[0], processing_flags=pylsl.proc_clocksync | pylsl.proc_dejitter))
-        time.sleep(0.1)
+    inlets = _common.open_inlets(serials)
     stop = threading.Event()
 
     def pull(inlet):

@@ -18,7 +18,6 @@ import numpy as np
 import pylsl
 
 from drivers.eeg.acquisition import Acquisition
-from drivers.eeg.discovery import StreamFinder
 
 
 def push_times(rows: np.ndarray) -> np.ndarray:
@@ -43,11 +42,7 @@ class Probe:
 
 
 def bare(serials, seconds):
-    finder = StreamFinder()
-    while not finder.find(source_id=serials[0]):
-        time.sleep(0.05)
-    inlet = pylsl.StreamInlet(finder.find(source_id=serials[0])[0])
-    inlet.open_stream(5)
+    (inlet,) = _common.open_inlets(serials[:1])
     lat = []
     t0 = time.monotonic()
     while time.monotonic() - t0 < seconds + 1:

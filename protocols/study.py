@@ -233,14 +233,11 @@ class Study:
         nxt = self.next_run(pr.phase_index)
         if nxt is None:
             self._close_phase(pr.phase_index, "done")
-        if pr.rest_after_s > 0 and (nxt is not None or self._has_more_after(pr.phase_index)):
+        if pr.rest_after_s > 0 and nxt is not None:  # a phase's last run has no rest after it
             self._set(REST)
         else:
             self._after_rest()
         return rec
-
-    def _has_more_after(self, phase_index: int) -> bool:
-        return any(self.phase_open(p.index) for p in self.protocol.phases if p.index > phase_index)
 
     def rest_elapsed(self) -> None:
         self._require("end the rest", REST)
