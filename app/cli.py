@@ -89,6 +89,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="take the researcher's confirmations automatically and quit at the end of the day")
     p.add_argument("--seed", type=int, default=None, help="schedule seed for a new session (default: random, stored)")
     p.add_argument("--new-session", action="store_true", help="start a new session even if one is open")
+    p.add_argument("--partner", action="append", default=[], metavar="CODE",
+                   help="day 0: the participant paired with this one; pre-training uses both participants' "
+                   "day-0 calibration data (repeatable; the paper pairs A+B and C+D)")
+    p.add_argument("--device", default=None, help="torch device for training (default: cuda if available, else cpu)")
     add_data_dir_argument(p)
     _add_gui_options(p)
 
@@ -100,6 +104,10 @@ def build_parser() -> argparse.ArgumentParser:
     from protocols import check as protocol_check
 
     protocol_check.add_arguments(pc)
+
+    from . import decoder_cli
+
+    decoder_cli.add_parsers(sub)
 
     p = sub.add_parser("record", help="record the two headsets to a crash-safe file",
                        description="Records the merged 16-channel raw signal (BDF+, 24 bit, volts in "
@@ -149,6 +157,10 @@ def main(argv=None) -> int:
         return cmd_study(args)
     if args.command == "demo":
         return cmd_demo(args)
+    if args.command in ("train", "finetune", "evaluate", "models", "import", "simulate"):
+        from . import decoder_cli
+
+        return decoder_cli.run(args)
     if args.command == "gui":
         if args.headsets is None:
             parser.error("gui needs --headsets SERIAL1,SERIAL2 (or use `mi-teleop demo`)")

@@ -77,8 +77,12 @@ def cmd_study(args) -> int:
         cleanups.extend(c for c in (getattr(sink, "close", None), camera and camera.stop,
                                     robot and robot.close) if c)
         win = StudyWindow(live, participant_screen=args.participant_screen, video=camera)
+        from .study_trainer import BackgroundTrainer
+
+        partners = [validate_code(p) for p in (getattr(args, "partner", None) or [])]
+        trainer = BackgroundTrainer(partners=partners, device=getattr(args, "device", None))
         controller = StudyController(live, study, store, code, args.day, win.participant, markers, sink,
-                                     autopilot=args.autopilot)
+                                     trainer=trainer, autopilot=args.autopilot)
         win.attach(controller)
         if not args.sim:
             win.statusBar().showMessage("no robot link yet: the intended commands are logged, not sent (the Go1 "

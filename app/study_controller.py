@@ -82,6 +82,7 @@ class StudyController(QtCore.QObject):
         self.markers = markers
         self.sink = sink
         self.trainer = trainer or UnavailableTrainer()
+        self.model_id: int | None = None  #: the model trained in this session's training phase
         self.autopilot = autopilot
         self.protocol = study.protocol
         study.listener = self
@@ -146,9 +147,12 @@ class StudyController(QtCore.QObject):
         return self._act(self.study.mark_bad, key, note)
 
     def skip_phase(self, reason: str):
+        if self.study.state == TRAINING:
+            self.trainer.cancel()  # its late "done" finds the phase over and is ignored
         return self._act(self.study.skip_phase, reason)
 
     def end_day(self, reason: str = "ended by the researcher"):
+        self.trainer.cancel()
         return self._act(self.study.end_day, reason)
 
     def add_note(self, text: str) -> None:
@@ -314,8 +318,14 @@ class StudyController(QtCore.QObject):
 
     # ---- training -----------------------------------------------------------------------
     def _training_done(self, ok: bool, message: str) -> None:
+        if self.study.state != TRAINING:  # skipped or ended meanwhile
+            return
         if not ok:
             self.message.emit(f"training: {message}")
+        res = getattr(self.trainer, "last_result", None)
+        if ok and res is not None and res.model_id is not None:
+            self.model_id = res.model_id
+            self.store.add_note(f"training: {message}", kind="training")
         self._act(self.study.training_finished, ok, message)
 
     # ---- health, countdowns -------------------------------------------------------------
@@ -360,6 +370,9 @@ class StudyController(QtCore.QObject):
 
     # ---- shutdown -----------------------------------------------------------------------
     def close(self) -> None:
+        self.trainer.cancel()
+        if hasattr(self.trainer, "wait"):
+            self.trainer.wait(10.0)
         self._tick.stop()
         self._auto.stop()
         self._cue_timer.stop()

@@ -6,6 +6,7 @@ from PySide6 import QtCore, QtWidgets
 
 from protocols.study import DONE, ENDED, GET_READY, IDLE, PAUSED, READY, REST, RUNNING, SIGNAL_CHECK, TRAINING
 from widgets.study_panel import BLOCK_NAMES, PHASE_NAMES, StudyPanel
+from widgets.training_view import TrainingView
 
 from .main_window import ResearcherWindow
 
@@ -17,9 +18,16 @@ class StudyWindow(ResearcherWindow):
         self.controller = None
         self.video = video
         self.panel = StudyPanel()
+        self.training_view = TrainingView()
+        self.training_view.hide()  # shown from the first training phase on
+        box = QtWidgets.QWidget()
+        lay = QtWidgets.QVBoxLayout(box)
+        lay.setContentsMargins(0, 0, 0, 0)
+        lay.addWidget(self.panel, 1)
+        lay.addWidget(self.training_view)
         dock = QtWidgets.QDockWidget("Study", self)
         dock.setObjectName("study")
-        dock.setWidget(self.panel)
+        dock.setWidget(box)
         dock.setFeatures(QtWidgets.QDockWidget.DockWidgetFeature.DockWidgetMovable)
         dock.setMinimumWidth(520)
         self.addDockWidget(QtCore.Qt.DockWidgetArea.RightDockWidgetArea, dock)
@@ -43,6 +51,14 @@ class StudyWindow(ResearcherWindow):
         p.note_added.connect(c.add_note)
         c.changed.connect(self.refresh_study)
         c.message.connect(self._message)
+        t, tv = c.trainer, self.training_view
+        if hasattr(t, "progress"):  # a BackgroundTrainer (Qt signals, queued from its worker thread)
+            t.started.connect(tv.show)
+            t.started.connect(tv.started)
+            t.status.connect(tv.show_status)
+            t.progress.connect(tv.show_progress)
+            t.result.connect(tv.show_result)
+            tv.cancel_clicked.connect(t.cancel)
         self.status_timer.timeout.connect(self.refresh_study)
         self.participant.set_symbols(c.protocol.symbols)
         self.refresh_study()

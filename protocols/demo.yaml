@@ -22,5 +22,5 @@ phases:
   - {kind: practice, runs: 1, rest_between_runs_s: 5, instructions: "Try the movements, then imagine them."}
   - {kind: calibration, datasets: 2, runs_per_dataset: 1, rest_between_runs_s: 5, rest_between_datasets_s: 5}
   - {kind: validation, datasets: 1, runs_per_dataset: 1, rest_between_runs_s: 5}
-  - {kind: training, mode: pretrain}
+  - {kind: training, mode: pretrain, epochs: 30}   # the demo trains briefly (the paper: 500)
   - {kind: robot, sessions: 1, runs_per_session: 2, rest_between_runs_s: 5, rest_between_sessions_s: 5}

@@ -90,7 +90,8 @@ class Phase:
 
     practice: blocks=1, runs_per_block=runs; calibration/validation: blocks=datasets;
     robot: blocks=sessions; signal_check/training: blocks=0, runs_per_block=0.
-    ``mode`` is "pretrain"/"finetune" for training phases, else None."""
+    ``mode`` is "pretrain"/"finetune" for training phases, else None; ``epochs`` (training
+    phases, optional) overrides the paper's epoch count."""
 
     index: int
     kind: str
@@ -100,6 +101,7 @@ class Phase:
     rest_between_blocks_s: float
     mode: str | None
     instructions: str
+    epochs: int = 0  #: training phases: epochs to train; 0 = the paper's (pre-train 500, fine-tune 15)
 
     @property
     def n_runs(self) -> int:
@@ -256,7 +258,7 @@ _PHASE_KEYS = {
     "validation": {"datasets": ("count", _REQUIRED), "runs_per_dataset": ("count", _REQUIRED),
                    "rest_between_runs_s": ("nonneg", DEFAULT_REST_BETWEEN_RUNS_S),
                    "rest_between_datasets_s": ("nonneg", DEFAULT_REST_BETWEEN_DATASETS_S)},
-    "training": {"mode": ("mode", _REQUIRED)},
+    "training": {"mode": ("mode", _REQUIRED), "epochs": ("count", 0)},
     "robot": {"sessions": ("count", _REQUIRED), "runs_per_session": ("count", _REQUIRED),
               "rest_between_runs_s": ("nonneg", DEFAULT_REST_BETWEEN_RUNS_S),
               "rest_between_sessions_s": ("nonneg", DEFAULT_REST_BETWEEN_SESSIONS_S)},
@@ -538,7 +540,8 @@ class _Parser:
                 rb, rbb = f["rest_between_runs_s"], f["rest_between_sessions_s"]
             else:
                 blocks, rpb, rb, rbb = 0, 0, 0.0, 0.0
-            phases.append(Phase(i, kind, blocks, rpb, rb, rbb, f.get("mode"), f["instructions"]))
+            phases.append(Phase(i, kind, blocks, rpb, rb, rbb, f.get("mode"), f["instructions"],
+                                int(f.get("epochs", 0))))
             nodes.append(pnode)
         return phases, nodes
 

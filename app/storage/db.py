@@ -113,7 +113,22 @@ def _v3(db: sqlite_utils.Database) -> None:
     db["phases"].create_index(["session_id", "phase_index"], unique=True)
 
 
-MIGRATIONS: list[Callable[[sqlite_utils.Database], None]] = [_v1, _v2, _v3]
+def _v4(db: sqlite_utils.Database) -> None:
+    # v4: the model registry: every trained model, what it was trained on and how it scored
+    db["models"].create(
+        {
+            "id": int, "kind": str, "parent_id": int, "arch": str, "path": str, "sha256": str,
+            "participants": str, "days": str, "runs": str, "sessions": str, "n_windows": int,
+            "hyperparameters": str, "metrics": str, "channel_names": str, "created_at": str,
+            "session_id": int, "status": str, "note": str,
+        },
+        pk="id", foreign_keys=[("parent_id", "models", "id")],
+    )
+    db["models"].create_index(["kind", "created_at"])
+
+
+MIGRATIONS: list[Callable[[sqlite_utils.Database], None]] = [_v1, _v2, _v3, _v4]
+MODEL_KINDS = ("pretrained", "finetuned")
 SCHEMA_VERSION = len(MIGRATIONS)
 
 
@@ -246,3 +261,49 @@ class Database:
         if kind:
             where, args = where + " and kind = ?", args + [kind]
         return list(self.db["events"].rows_where(where, args, order_by="sample_index, id"))
+
+    # ---- model registry ---------------------------------------------------------------
+    _MODEL_JSON = ("participants", "days", "runs", "sessions", "hyperparameters", "metrics", "channel_names")
+
+    @_locked
+    def add_model(self, *, kind: str, path: str, sha256: str, arch: str, participants, days, runs,
+                  hyperparameters: dict, metrics: dict, channel_names, n_windows: int, sessions=(),
+                  parent_id: int | None = None, session_id: int | None = None, note: str = "") -> int:
+        if kind not in MODEL_KINDS:
+            raise ValueError(f"model kind {kind!r}; use one of {', '.join(MODEL_KINDS)}")
+        for code in participants:
+            validate_code(code)
+        return self.db["models"].insert({
+            "kind": kind, "parent_id": parent_id, "arch": arch, "path": path, "sha256": sha256,
+            "participants": json.dumps(sorted(participants)), "days": json.dumps(list(days)),
+            "runs": json.dumps(list(runs)), "sessions": json.dumps(list(sessions)), "n_windows": int(n_windows),
+            "hyperparameters": json.dumps(hyperparameters), "metrics": json.dumps(metrics),
+            "channel_names": json.dumps(list(channel_names)), "created_at": now_iso(),
+            "session_id": session_id, "status": "ok", "note": note,
+        }).last_pk
+
+    def _model_row(self, row: dict) -> dict:
+        row = dict(row)
+        for k in self._MODEL_JSON:
+            row[k] = json.loads(row[k]) if row.get(k) else ([] if k not in ("hyperparameters", "metrics") else {})
+        return row
+
+    @_locked
+    def model(self, model_id: int) -> dict:
+        try:
+            return self._model_row(self.db["models"].get(model_id))
+        except sqlite_utils.db.NotFoundError:
+            raise KeyError(f"no model {model_id} in {self.path}") from None
+
+    @_locked
+    def models(self, participant: str | None = None, kind: str | None = None) -> list[dict]:
+        rows = [self._model_row(r) for r in self.db["models"].rows_where(order_by="id")]
+        return [r for r in rows if (participant is None or participant in r["participants"])
+                and (kind is None or r["kind"] == kind)]
+
+    @_locked
+    def update_model(self, model_id: int, **fields) -> None:
+        for k in self._MODEL_JSON:
+            if k in fields:
+                fields[k] = json.dumps(fields[k])
+        self.db["models"].update(model_id, fields)
