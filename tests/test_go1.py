@@ -1,0 +1,492 @@
+"""The Go1 driver against a fake Go1 on 127.0.0.1 (ephemeral UDP ports, never a real network).
+
+The fake decodes every HighCmd with its own ctypes mirror of the SDK's comm.h and checks its
+length and CRC with its own CRC (derived from zlib, see ``ref_unitree_crc``); it answers each
+HighCmd with a HighState built the same independent way."""
+from __future__ import annotations
+
+import ctypes
+import math
+import socket
+import struct
+import threading
+import time
+import zlib
+
+import pytest
+
+from drivers.robot import go1
+from drivers.robot.base import RobotLimits
+from drivers.robot.go1 import Go1LinkError, Go1Robot, HighCmd
+from protocols.commands import RobotCommand
+
+pytestmark = pytest.mark.timeout(60)
+
+# --------------------------------------------------------------------- comm.h mirror (ctypes)
+
+u8, i8, u16, i16, u32, i32, f32 = (ctypes.c_uint8, ctypes.c_int8, ctypes.c_uint16, ctypes.c_int16,
+                                   ctypes.c_uint32, ctypes.c_int32, ctypes.c_float)
+
+
+class _S(ctypes.LittleEndianStructure):
+    _pack_ = 1
+
+
+class BmsCmd(_S):
+    _fields_ = [("off", u8), ("reserve", u8 * 3)]
+
+
+class BmsState(_S):
+    _fields_ = [("version_h", u8), ("version_l", u8), ("bms_status", u8), ("SOC", u8), ("current", i32),
+                ("cycle", u16), ("BQ_NTC", i8 * 2), ("MCU_NTC", i8 * 2), ("cell_vol", u16 * 10)]
+
+
+class Cartesian(_S):
+    _fields_ = [("x", f32), ("y", f32), ("z", f32)]
+
+
+class IMU(_S):
+    _fields_ = [("quaternion", f32 * 4), ("gyroscope", f32 * 3), ("accelerometer", f32 * 3), ("rpy", f32 * 3),
+                ("temperature", i8)]
+
+
+class LED(_S):
+    _fields_ = [("r", u8), ("g", u8), ("b", u8)]
+
+
+class MotorState(_S):
+    _fields_ = [("mode", u8), ("q", f32), ("dq", f32), ("ddq", f32), ("tauEst", f32), ("q_raw", f32),
+                ("dq_raw", f32), ("ddq_raw", f32), ("temperature", i8), ("reserve", u32 * 2)]
+
+
+class CHighState(_S):
+    _fields_ = [("head", u8 * 2), ("levelFlag", u8), ("frameReserve", u8), ("SN", u32 * 2), ("version", u32 * 2),
+                ("bandWidth", u16), ("imu", IMU), ("motorState", MotorState * 20), ("bms", BmsState),
+                ("footForce", i16 * 4), ("footForceEst", i16 * 4), ("mode", u8), ("progress", f32),
+                ("gaitType", u8), ("footRaiseHeight", f32), ("position", f32 * 3), ("bodyHeight", f32),
+                ("velocity", f32 * 3), ("yawSpeed", f32), ("rangeObstacle", f32 * 4),
+                ("footPosition2Body", Cartesian * 4), ("footSpeed2Body", Cartesian * 4),
+                ("wirelessRemote", u8 * 40), ("reserve", u32), ("crc", u32)]
+
+
+class CHighCmd(_S):
+    _fields_ = [("head", u8 * 2), ("levelFlag", u8), ("frameReserve", u8), ("SN", u32 * 2), ("version", u32 * 2),
+                ("bandWidth", u16), ("mode", u8), ("gaitType", u8), ("speedLevel", u8),
+                ("footRaiseHeight", f32), ("bodyHeight", f32), ("position", f32 * 2), ("euler", f32 * 3),
+                ("velocity", f32 * 2), ("yawSpeed", f32), ("bms", BmsCmd), ("led", LED * 4),
+                ("wirelessRemote", u8 * 40), ("reserve", u32), ("crc", u32)]
+
+
+# --------------------------------------------------------------------- an independent CRC
+
+
+def _rev8(b: int) -> int:
+    return int(f"{b:08b}"[::-1], 2)
+
+
+_REV8 = bytes(_rev8(b) for b in range(256))
+
+
+def ref_crc32_mpeg2(data: bytes) -> int:
+    """CRC-32/MPEG-2 (poly 0x04C11DB7, init 0xFFFFFFFF, no reflection, no xorout) from zlib's
+    CRC-32/ISO-HDLC (same poly and init, reflected in and out, xorout 0xFFFFFFFF): feeding
+    bit-reversed bytes to the reflected algorithm processes each byte MSB first, and its register
+    is the bit-reversed MPEG-2 register, so MPEG-2 = rev32(zlib.crc32(rev8(data)) ^ 0xFFFFFFFF)."""
+    reg = zlib.crc32(data.translate(_REV8)) ^ 0xFFFFFFFF
+    return int(f"{reg:032b}"[::-1], 2)
+
+
+def ref_unitree_crc(prefix: bytes) -> int:
+    """The SDK's crc32_core over little-endian words feeds each word MSB first, i.e. each word's
+    bytes in big-endian order: MPEG-2 over the prefix with every 4-byte group reversed."""
+    swapped = b"".join(prefix[i:i + 4][::-1] for i in range(0, len(prefix), 4))
+    return ref_crc32_mpeg2(swapped)
+
+
+def test_reference_crc_matches_the_crc_catalogue():
+    # the CRC RevEng catalogue's check value of CRC-32/MPEG-2 for "123456789"
+    assert ref_crc32_mpeg2(b"123456789") == 0x0376E6E7
+    assert ref_crc32_mpeg2(b"") == 0xFFFFFFFF
+
+
+def test_driver_crc_known_answers():
+    pattern = bytes(range(124))  # the span a HighCmd's CRC covers
+    words = struct.unpack("<31I", pattern)
+    expected = ref_unitree_crc(pattern)
+    assert expected == 0x2B236F6B  # pinned (derived through zlib above)
+    assert go1.crc32_core(words) == expected  # the literal SDK port
+    assert go1.unitree_crc(pattern) == expected  # the table-driven one
+    # random data, HighState-sized
+    blob = bytes((i * 131 + 7) % 256 for i in range(1080))
+    assert go1.unitree_crc(blob) == ref_unitree_crc(blob) == go1.crc32_core(struct.unpack("<270I", blob))
+    assert go1.crc_span(129) == 124 and go1.crc_span(1087) == 1080
+    with pytest.raises(ValueError):
+        go1.unitree_crc(b"abc")
+
+
+def test_struct_layout_matches_comm_h():
+    assert ctypes.sizeof(CHighCmd) == go1.HIGH_CMD_LEN == struct.calcsize(go1.HIGH_CMD_FORMAT) == 129
+    assert ctypes.sizeof(CHighState) == go1.HIGH_STATE_LEN == 1087
+    off = {name: getattr(CHighState, name).offset for name, _ in CHighState._fields_}
+    assert go1.HS_IMU == off["imu"] and go1.HS_IMU_RPY == off["imu"] + IMU.rpy.offset
+    assert go1.HS_IMU_GYRO == off["imu"] + IMU.gyroscope.offset
+    assert go1.HS_MOTOR_STATE == off["motorState"]
+    assert go1.HS_BMS == off["bms"] and go1.HS_BMS_SOC == off["bms"] + BmsState.SOC.offset
+    assert go1.HS_BMS_CURRENT == off["bms"] + BmsState.current.offset
+    for const, name in ((go1.HS_MODE, "mode"), (go1.HS_GAIT, "gaitType"), (go1.HS_POSITION, "position"),
+                        (go1.HS_BODY_HEIGHT, "bodyHeight"), (go1.HS_VELOCITY, "velocity"),
+                        (go1.HS_YAW_SPEED, "yawSpeed"), (go1.HS_CRC, "crc")):
+        assert const == off[name], name
+
+
+def test_high_cmd_packs_as_the_sdk_struct():
+    cmd = HighCmd(mode=2, gait_type=1, velocity=(0.25, 0.0), yaw_speed=-0.5, euler=(0.1, 0.0, 0.0))
+    raw = cmd.pack()
+    c = CHighCmd.from_buffer_copy(raw)
+    assert len(raw) == 129 and tuple(c.head) == (0xFE, 0xEF) and c.levelFlag == 0xEE
+    assert (c.mode, c.gaitType, c.speedLevel) == (2, 1, 0)
+    assert tuple(c.velocity) == (0.25, 0.0) and c.yawSpeed == -0.5
+    assert c.euler[0] == pytest.approx(0.1) and c.bms.off == 0  # 0xA5 would switch the battery off
+    assert c.crc == ref_unitree_crc(raw[:124])
+    assert HighCmd.unpack(raw) == HighCmd(mode=2, gait_type=1, velocity=(0.25, 0.0), yaw_speed=-0.5,
+                                          euler=(c.euler[0], 0.0, 0.0))
+    bad = bytearray(raw)
+    bad[53] ^= 0x01
+    with pytest.raises(ValueError, match="CRC"):
+        HighCmd.unpack(bytes(bad))
+    with pytest.raises(ValueError):
+        HighCmd.unpack(raw[:-1])
+
+
+# --------------------------------------------------------------------- the fake Go1
+
+
+class FakeGo1:
+    """Receives HighCmds on 127.0.0.1:<ephemeral>, records them, answers each with a HighState."""
+
+    def __init__(self):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.02)
+        self.port = self.sock.getsockname()[1]
+        self.packets: list[tuple[float, int, int, float, float, float]] = []  # t, mode, gait, vx, vy, yaw
+        self.bad: list[str] = []
+        self.reply = True
+        self.corrupt = False
+        self.soc = 87
+        self.velocity = (0.0, 0.0, 0.0)
+        self.yaw_speed = 0.0
+        self.report_mode: int | None = None  # None: echo the commanded mode
+        self.lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(2048)
+            except (TimeoutError, socket.timeout):
+                continue
+            except OSError:
+                return
+            t = time.monotonic()
+            if len(data) != 129:
+                self.bad.append(f"length {len(data)}")
+                continue
+            c = CHighCmd.from_buffer_copy(data)
+            if c.crc != ref_unitree_crc(data[:124]) or tuple(c.head) != (0xFE, 0xEF) or c.levelFlag != 0xEE:
+                self.bad.append("crc/head")
+                continue
+            with self.lock:
+                self.packets.append((t, c.mode, c.gaitType, c.velocity[0], c.velocity[1], c.yawSpeed))
+            if self.reply:
+                try:
+                    self.sock.sendto(self.high_state(c.mode), addr)
+                except OSError:
+                    pass
+
+    def high_state(self, mode: int) -> bytes:
+        s = CHighState()
+        s.head[0], s.head[1], s.levelFlag = 0xFE, 0xEF, 0xEE
+        s.mode = mode if self.report_mode is None else self.report_mode
+        s.bms.SOC = self.soc
+        s.velocity[0], s.velocity[1], s.velocity[2] = self.velocity
+        s.yawSpeed = self.yaw_speed
+        s.position[0], s.position[1] = 1.5, -0.5
+        s.imu.rpy[2] = 0.25
+        raw = bytearray(bytes(s))
+        crc = ref_unitree_crc(bytes(raw[:1080]))
+        if self.corrupt:
+            crc ^= 0xDEADBEEF
+        struct.pack_into("<I", raw, 1083, crc)
+        return bytes(raw)
+
+    def since(self, t0: float):
+        with self.lock:
+            return [p for p in self.packets if p[0] >= t0]
+
+    def last(self):
+        with self.lock:
+            return self.packets[-1]
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(1.0)
+        self.sock.close()
+
+
+@pytest.fixture
+def fake():
+    f = FakeGo1()
+    yield f
+    f.close()
+
+
+def make_robot(fake: FakeGo1, **kw) -> Go1Robot:
+    kw.setdefault("standup_time", 0.2)
+    return Go1Robot("127.0.0.1", fake.port, local_host="127.0.0.1", local_port=0, **kw)
+
+
+def hold(robot, command, seconds, every=0.05):
+    """Refresh ``command`` like the app's CommandStreamer does."""
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        robot.command(command, "decoder")
+        time.sleep(every)
+
+
+def wait_for(cond, timeout=1.0):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return cond()
+
+
+# --------------------------------------------------------------------- behaviour
+
+
+def test_commands_arrive_at_the_documented_rate(fake):
+    robot = make_robot(fake)
+    try:
+        time.sleep(0.1)
+        t0 = time.monotonic()
+        time.sleep(1.0)
+        pk = fake.since(t0)
+        rate = (len(pk) - 1) / (pk[-1][0] - pk[0][0])
+        assert robot.rate_hz == 50.0 and 40 <= rate <= 60, rate
+        assert not fake.bad and robot.send_errors == 0
+        assert all(p[1] == go1.MODE_FORCE_STAND and p[3:] == (0.0, 0.0, 0.0) for p in pk)  # idle: stand
+    finally:
+        robot.close()
+
+
+def test_each_command_gives_its_mode_velocity_and_yaw_speed(fake):
+    robot = make_robot(fake)  # default limits: 0.3 m/s, 0.6 rad/s
+    try:
+        expected = {
+            RobotCommand.FORWARD: (2, 1, 0.3, 0.0, 0.0),
+            RobotCommand.YAW_LEFT: (2, 1, 0.0, 0.0, 0.6),
+            RobotCommand.YAW_RIGHT: (2, 1, 0.0, 0.0, -0.6),
+            RobotCommand.STAND: (1, 0, 0.0, 0.0, 0.0),
+        }
+        for command, (mode, gait, vx, vy, yaw) in expected.items():
+            hold(robot, command, 0.15)
+            t0 = time.monotonic()
+            hold(robot, command, 0.15)
+            pk = fake.since(t0)
+            assert len(pk) >= 4
+            for _, m, g, x, y, w in pk:
+                assert (m, g) == (mode, gait) and (x, y, w) == pytest.approx((vx, vy, yaw), abs=1e-6), command
+            assert robot.state().command is command
+        robot.command("yaw_left", "cue")  # the string value is accepted
+        with pytest.raises(ValueError):
+            robot.command("backflip", "cue")
+    finally:
+        robot.close()
+
+
+def test_speeds_are_clamped_to_the_limits(fake):
+    robot = make_robot(fake, limits=RobotLimits(forward=2.0, yaw_rate=3.0))
+    try:
+        hold(robot, RobotCommand.FORWARD, 0.12)
+        assert fake.last()[3] == RobotLimits.MAX_FORWARD == 0.5
+        hold(robot, RobotCommand.YAW_RIGHT, 0.12)
+        assert fake.last()[5] == -RobotLimits.MAX_YAW_RATE == -1.0
+    finally:
+        robot.close()
+    lim = RobotLimits()
+    object.__setattr__(lim, "forward", 9.0)  # a limits object that escaped its own clamp
+    robot = make_robot(fake, limits=lim)
+    try:
+        hold(robot, RobotCommand.FORWARD, 0.12)
+        assert fake.last()[3] == 0.5
+    finally:
+        robot.close()
+
+
+def test_emergency_stop_damps_at_once_and_latches_until_rearm(fake):
+    robot = make_robot(fake)
+    try:
+        hold(robot, RobotCommand.FORWARD, 0.15)
+        assert fake.last()[1] == go1.MODE_WALK
+        t_stop = time.monotonic()
+        robot.emergency_stop()
+        assert wait_for(lambda: fake.last()[1] == go1.MODE_DAMPING, 0.1)
+        hold(robot, RobotCommand.FORWARD, 0.3)  # ignored while latched
+        pk = fake.since(t_stop)  # may start with a walk packet that was already on its way
+        first = next(i for i, p in enumerate(pk) if p[1] == go1.MODE_DAMPING)
+        assert pk[first][0] - t_stop < 0.1 and all(p[1] == go1.MODE_DAMPING for p in pk[first:])
+        assert robot.ignored_commands >= 5
+        st = robot.state()
+        assert st.estopped and st.mode == "damp" and st.command is RobotCommand.STAND and st.source == "estop"
+        t_rearm = time.monotonic()
+        robot.rearm()
+        time.sleep(0.35)
+        pk = fake.since(t_rearm)
+        first = next(i for i, p in enumerate(pk) if p[1] != go1.MODE_DAMPING)
+        assert pk[first][0] - t_rearm < 0.1
+        modes = [p[1] for p in pk[first:]]
+        # stand up (mode 6) for standup_time, then stand (mode 1): nothing else
+        assert modes[0] == go1.MODE_STAND_UP and modes[-1] == go1.MODE_FORCE_STAND
+        assert set(modes) == {go1.MODE_STAND_UP, go1.MODE_FORCE_STAND}
+        assert modes == sorted(modes, reverse=True)
+        st = robot.state()
+        assert not st.estopped and st.command is RobotCommand.STAND and st.source == "safety"
+        hold(robot, RobotCommand.YAW_LEFT, 0.12)
+        assert fake.last()[1] == go1.MODE_WALK and fake.last()[5] == pytest.approx(0.6)
+    finally:
+        robot.close()
+
+
+def test_emergency_stop_can_stand_instead_of_damping(fake):
+    robot = make_robot(fake, estop_mode="stand")
+    try:
+        hold(robot, RobotCommand.YAW_RIGHT, 0.12)
+        t_stop = time.monotonic()
+        robot.emergency_stop()
+        hold(robot, RobotCommand.FORWARD, 0.2)
+        pk = fake.since(t_stop)
+        first = next(i for i, p in enumerate(pk) if p[1] == go1.MODE_FORCE_STAND)
+        assert pk[first][0] - t_stop < 0.1 and len(pk) - first >= 5
+        assert all(p[1] == go1.MODE_FORCE_STAND and p[3:] == (0.0, 0.0, 0.0) for p in pk[first:])
+        t_rearm = time.monotonic()
+        robot.rearm()  # from a stand there is no stand-up phase
+        time.sleep(0.1)
+        assert {p[1] for p in fake.since(t_rearm)} == {go1.MODE_FORCE_STAND}
+    finally:
+        robot.close()
+    with pytest.raises(ValueError):
+        make_robot(fake, estop_mode="sit")
+
+
+def test_a_command_that_is_not_refreshed_times_out_to_stand(fake):
+    robot = make_robot(fake)
+    try:
+        t0 = time.monotonic()
+        robot.command(RobotCommand.FORWARD, "decoder")  # once, then the app goes quiet
+        time.sleep(0.85)
+        pk = fake.since(t0)
+        walking = [p for p in pk if p[1] == go1.MODE_WALK]
+        assert walking and walking[0][0] - t0 < 0.05  # sent at once
+        assert 0.4 <= walking[-1][0] - t0 <= 0.6  # held for the 0.5 s timeout, not longer
+        assert all(p[1] == go1.MODE_FORCE_STAND for p in pk if p[0] > walking[-1][0])
+        assert len([p for p in pk if p[0] > walking[-1][0]]) >= 10  # the driver's own stand is streamed
+        st = robot.state()
+        assert st.command is RobotCommand.STAND and st.source == "timeout"
+    finally:
+        robot.close()
+
+
+def test_high_state_gives_battery_mode_motion_and_the_link(fake):
+    fake.soc, fake.velocity, fake.yaw_speed = 64, (0.28, 0.0, 0.0), 0.125
+    robot = make_robot(fake)
+    try:
+        st = robot.state()
+        assert not st.link_ok and math.isnan(st.battery)  # nothing received yet
+        hold(robot, RobotCommand.FORWARD, 0.2)
+        st = robot.state()
+        assert st.link_ok and st.battery == 64 and st.mode == "walk"
+        assert st.v == pytest.approx(0.28) and st.yaw_rate == 0.125
+        assert st.pose == pytest.approx((1.5, -0.5, 0.25))
+        assert robot.high_state().mode == go1.MODE_WALK and robot.states_received > 3
+        fake.report_mode = go1.MODE_DAMPING  # the robot says it is damping (e.g. its remote's e-stop)
+        time.sleep(0.1)
+        assert robot.state().mode == "damp"
+        fake.reply = False  # the robot goes silent
+        t_silent = time.monotonic()
+        assert wait_for(lambda: not robot.state().link_ok, 1.5)
+        assert time.monotonic() - t_silent >= 0.4
+        st = robot.state()
+        assert st.battery == 64  # the last known value is kept
+        fake.reply = True
+        assert wait_for(lambda: robot.state().link_ok, 0.5)
+    finally:
+        robot.close()
+    assert not robot.state().link_ok  # closed
+
+
+def test_a_high_state_with_a_bad_crc_is_ignored(fake):
+    fake.corrupt, fake.soc = True, 11
+    robot = make_robot(fake)
+    try:
+        assert wait_for(lambda: robot.crc_errors >= 5, 1.0)
+        st = robot.state()
+        assert not st.link_ok and math.isnan(st.battery) and robot.high_state() is None
+        fake.corrupt, fake.soc = False, 90
+        assert wait_for(lambda: robot.state().link_ok, 0.5)
+        assert robot.state().battery == 90
+        # a short datagram is ignored too
+        junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            bad_before = robot.bad_packets
+            junk.sendto(b"\xfe\xef\xee\x00" * 8, robot.local)
+            assert wait_for(lambda: robot.bad_packets > bad_before, 0.5)
+        finally:
+            junk.close()
+    finally:
+        robot.close()
+
+
+def test_close_sends_stand_then_stops(fake):
+    robot = make_robot(fake)
+    hold(robot, RobotCommand.FORWARD, 0.15)
+    t_close = time.monotonic()
+    robot.close()
+    time.sleep(0.1)
+    pk = fake.since(t_close)[-5:]  # the last packets (an earlier walk packet may arrive just after t_close)
+    assert len(pk) == 5 and all(p[1] == go1.MODE_FORCE_STAND and p[3:] == (0.0, 0.0, 0.0) for p in pk)
+    n = len(fake.packets)
+    robot.command(RobotCommand.FORWARD, "decoder")  # ignored, no error
+    robot.close()  # idempotent
+    time.sleep(0.15)
+    assert len(fake.packets) == n
+    assert robot.closed and robot.state().command is RobotCommand.STAND
+
+
+def test_a_host_with_its_port_and_the_with_statement(fake):
+    with Go1Robot(f"127.0.0.1:{fake.port}", local_host="127.0.0.1", local_port=0) as robot:
+        assert wait_for(lambda: robot.state().link_ok, 0.5)
+    assert robot.closed
+
+
+def test_a_port_in_use_is_a_clear_error():
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))
+    port = taken.getsockname()[1]
+    try:
+        with pytest.raises(Go1LinkError, match=f"127.0.0.1:{port}.*in use"):
+            Go1Robot("127.0.0.1", 9, local_host="127.0.0.1", local_port=port)
+    finally:
+        taken.close()
+
+
+def test_an_invalid_address_is_a_clear_error():
+    with pytest.raises(ValueError, match="999.1.2.3"):
+        Go1Robot("999.1.2.3", local_host="127.0.0.1", local_port=0)
+    with pytest.raises(ValueError, match="192.168.12.1:eighty"):
+        Go1Robot("192.168.12.1:eighty", local_host="127.0.0.1", local_port=0)
+    with pytest.raises(ValueError, match="70000"):
+        Go1Robot("127.0.0.1", 70000, local_host="127.0.0.1", local_port=0)
