@@ -45,7 +45,7 @@ from torch.utils.data import DistributedSampler
 
 from decoder.training import (N_CLASSES, EpochStats, Progress, TrainConfig, TrainingError,
                               _predict_logits, balanced_accuracy, build_model,
-                              check_training_data, forward_module, index_batches, run_epoch,
+                              check_training_data, forward_module, index_batches, make_optimizer, run_epoch,
                               MIN_PER_CLASS)
 
 
@@ -135,7 +135,7 @@ def _train(args, hparams, X, y, X_val, y_val, rank, world, device) -> int:
     model = build_model(X.shape[1], X.shape[2], n_classes, seed=args.seed, **hparams).to(device)
     torch.manual_seed(args.seed + 1_000_003 * (rank + 1))  # dropout differs between ranks
     forward = DDP(forward_module(model), device_ids=[device.index] if device.type == "cuda" else None)
-    optimizer = torch.optim.Adam(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    optimizer = make_optimizer(model.parameters(), config)
     sampler = DistributedSampler(range(len(Xt)), num_replicas=world, rank=rank, shuffle=True,
                                  seed=args.seed, drop_last=False)
     per_batch = max(1, args.batch_size // world)

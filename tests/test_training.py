@@ -260,10 +260,12 @@ def test_finetune_updates_only_the_conv_block_and_the_heads(data):
     for k in original:
         if not k.startswith(trainable_prefix):
             assert k not in changed, f"{k} changed during fine-tuning"
-    # every trainable tensor and the conv block's BatchNorm statistics moved
+    # every trainable tensor and the conv block's BatchNorm statistics moved, except bn1's
+    # bias: in training mode its gradient is exactly 0 (a constant per filter passes the linear
+    # depthwise conv and is removed by bn2's batch mean), so it stays where it started
     for name, p in tuned.named_parameters():
         assert p.requires_grad == name.startswith(trainable_prefix)
-        if p.requires_grad:
+        if p.requires_grad and name != "conv_block.bn1.bias":
             assert name in changed, name
     for k in ("conv_block.bn1.running_mean", "conv_block.bn2.running_var", "conv_block.bn3.running_mean",
               "conv_block.bn1.num_batches_tracked"):

@@ -1,0 +1,263 @@
+"""ATCNet speed, side by side in one run: direct eager PyTorch vs the accelerated path (vs braindecode).
+
+    python benchmarks/decoder_speed.py [--quick] [--json FILE] [--threads auto|N]
+
+(a) "direct": the plain ``decoder.models.ATCNet`` module run eagerly, the way a straightforward
+    implementation runs it; (b) "accelerated": ``decoder.models.fast_atcnet.accelerate(model)``, which
+    shares that model's weights; (c) braindecode's ATCNet with the nearest settings, if importable.
+
+Measured on random data of the right shape (16 channels x 1750 samples, 4 classes):
+  * single-window inference latency (median, p99) under torch.inference_mode, after warm-up;
+  * fine-tuning time for the paper's day-N set: 1296 windows x 15 epochs, batch 32, Adam, only
+    conv_block.* and max_norm_linears.* trainable, the frozen parts' BatchNorm in eval mode
+    (the direct path is timed on part of the run and extrapolated, and says so);
+  * pre-training throughput: train mode, all parameters, batch 32, Adam, windows/s;
+  * the largest |difference| between the two paths' eval-mode logits.
+"""
+from __future__ import annotations
+
+import argparse
+import inspect
+import json
+import os
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from decoder.models import ATCNet  # noqa: E402
+from decoder.models.fast_atcnet import accelerate  # noqa: E402
+
+warnings.filterwarnings("ignore", message="Using padding='same' with even kernel lengths")
+
+N_CHANS, N_TIMES, N_CLASSES = 16, 1750, 4
+FT_WINDOWS, FT_EPOCHS, BATCH = 1296, 15, 32
+TARGETS = {"latency_median_ms": 3.0, "latency_p99_ms": 10.0, "finetune_s": 60.0, "pretrain_ratio": 5.0}
+
+
+def pick_threads(arg: str) -> int:
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if arg != "auto":
+        return max(1, int(arg))
+    # intra-op threads that have to share cores with other busy processes make every op wait for the
+    # slowest thread (2 threads on 2 busy cores ran ~15x slower here), so use 1 on a loaded machine
+    return cores if os.getloadavg()[0] < 0.5 else 1
+
+
+def latency(net, n_calls: int, warmup: int = 20) -> tuple[float, float]:
+    x = torch.randn(1, N_CHANS, N_TIMES)
+    with torch.inference_mode():
+        for _ in range(warmup):
+            net(x)
+        ts = np.empty(n_calls)
+        for i in range(n_calls):
+            t0 = time.perf_counter()
+            net(x)
+            ts[i] = time.perf_counter() - t0
+    return float(np.median(ts) * 1e3), float(np.percentile(ts, 99) * 1e3)
+
+
+def _constrain(model):
+    if hasattr(model, "apply_constraints"):
+        model.apply_constraints()
+
+
+def pretrain_throughput(model, net, n_steps: int, warmup: int = 2) -> float:
+    """Windows/s for train-mode steps over all parameters (forward, backward, Adam, max-norm)."""
+    model.train()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    x = torch.randn(BATCH, N_CHANS, N_TIMES)
+    y = torch.randint(0, N_CLASSES, (BATCH,))
+    loss_fn = torch.nn.CrossEntropyLoss()
+
+    def step():
+        loss = loss_fn(net(x), y)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        _constrain(model)
+
+    for _ in range(warmup):
+        step()
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        step()
+    return n_steps * BATCH / (time.perf_counter() - t0)
+
+
+def setup_finetune(model):
+    for name, p in model.named_parameters():
+        p.requires_grad_(name.startswith(("conv_block.", "max_norm_linears.")))
+    model.train()
+    model.attention_blocks.eval()      # frozen parts: BN uses running stats, no dropout
+    model.temporal_conv_nets.eval()
+    return torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-3)
+
+
+def finetune_time(model, net, data, labels, n_epochs: int, max_batches: int | None = None) -> tuple[float, int]:
+    """Seconds for n_epochs over the set (or for max_batches batches), and the number of batches run."""
+    opt = setup_finetune(model)
+    loss_fn = torch.nn.CrossEntropyLoss()
+    gen = torch.Generator().manual_seed(0)
+    # warm-up step (not timed)
+    loss = loss_fn(net(data[:BATCH]), labels[:BATCH])
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    opt.step()
+    done = 0
+    t0 = time.perf_counter()
+    for _ in range(n_epochs):
+        order = torch.randperm(len(data), generator=gen)
+        for i in range(0, len(data), BATCH):
+            idx = order[i:i + BATCH]
+            loss = loss_fn(net(data[idx]), labels[idx])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            model.apply_constraints()
+            done += 1
+            if max_batches is not None and done >= max_batches:
+                return time.perf_counter() - t0, done
+    return time.perf_counter() - t0, done
+
+
+def braindecode_model():
+    try:
+        from braindecode.models import ATCNet as BDATCNet  # noqa: N811
+    except Exception:  # noqa: BLE001 - any import failure means "not available"
+        return None, "not installed"
+    wanted = dict(n_chans=N_CHANS, n_outputs=N_CLASSES, n_times=N_TIMES, sfreq=250,
+                  input_window_seconds=N_TIMES / 250, conv_block_n_filters=8, conv_block_kernel_length_1=266,
+                  conv_block_kernel_length_2=16, conv_block_pool_size_1=8, conv_block_pool_size_2=7,
+                  conv_block_depth_mult=2, conv_block_dropout=0.3, n_windows=15, att_head_dim=8, att_num_heads=2,
+                  att_dropout=0.5, att_drop_prob=0.5, tcn_depth=3, tcn_kernel_size=3, tcn_n_filters=12,
+                  tcn_dropout=0.3, tcn_drop_prob=0.3, max_norm_const=0.25)
+    accepted = inspect.signature(BDATCNet).parameters
+    try:
+        return BDATCNet(**{k: v for k, v in wanted.items() if k in accepted}), "installed"
+    except Exception as exc:  # noqa: BLE001
+        return None, f"could not build ({exc})"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="fewer calls/steps; fine-tuning extrapolated for both")
+    ap.add_argument("--json", type=Path, help="also write the figures to this file")
+    ap.add_argument("--threads", default="auto", help="torch intra-op threads (auto: all cores if idle, else 1)")
+    args = ap.parse_args(argv)
+
+    threads = pick_threads(args.threads)
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    load = os.getloadavg()
+    print(f"torch {torch.__version__}, {threads} thread(s), {os.cpu_count()} CPUs, "
+          f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}"
+          + ("  (other processes are busy: timings are noisy)" if load[0] >= 0.5 else ""))
+
+    n_lat = 100 if args.quick else 300
+    n_lat_direct = 50 if args.quick else 300
+    n_pre_direct, n_pre_fast = (2, 6) if args.quick else (5, 20)
+
+    direct = ATCNet()
+    fast = accelerate(direct)
+    res: dict = {"threads": threads, "loadavg": load, "quick": args.quick}
+
+    # ---- equality check
+    direct.eval()
+    x = torch.randn(8, N_CHANS, N_TIMES) * 3 + 1
+    with torch.inference_mode():
+        diff = float((direct(x) - fast(x)).abs().max())
+        diff1 = float((direct(x[:1]) - fast(x[:1])).abs().max())
+    res["max_abs_diff_eval"] = max(diff, diff1)
+    print(f"max |direct - accelerated| on eval logits: {res['max_abs_diff_eval']:.2e} (batch 8 and single window)")
+
+    # ---- inference latency
+    res["latency_direct_ms"] = latency(direct, n_lat_direct)
+    res["latency_fast_ms"] = latency(fast, n_lat)
+    bd, bd_status = braindecode_model()
+    res["braindecode"] = bd_status
+    if bd is not None:
+        bd.eval()
+        res["latency_braindecode_ms"] = latency(bd, n_lat_direct)
+    print("latency done", flush=True)
+
+    # ---- pre-training throughput (fresh models so fine-tuning freezes don't leak in)
+    m = ATCNet()
+    res["pretrain_direct_wps"] = pretrain_throughput(m, m, n_pre_direct)
+    m = ATCNet()
+    res["pretrain_fast_wps"] = pretrain_throughput(m, accelerate(m), n_pre_fast)
+    if bd is not None:
+        res["pretrain_braindecode_wps"] = pretrain_throughput(bd, bd, n_pre_direct)
+    print("pre-training done", flush=True)
+
+    # ---- fine-tuning: 1296 windows x 15 epochs
+    data = torch.randn(FT_WINDOWS, N_CHANS, N_TIMES)
+    labels = torch.randint(0, N_CLASSES, (FT_WINDOWS,))
+    total_batches = FT_EPOCHS * -(-FT_WINDOWS // BATCH)
+    m = ATCNet()
+    n_direct = 10 if args.quick else -(-FT_WINDOWS // BATCH)  # a few batches, or one epoch
+    t, done = finetune_time(m, m, data, labels, 1, max_batches=n_direct)
+    res["finetune_direct_s"] = t * total_batches / done
+    res["finetune_direct_note"] = f"extrapolated from {done} of {total_batches} batches"
+    m = ATCNet()
+    if args.quick:
+        t, done = finetune_time(m, accelerate(m), data, labels, 2)
+        res["finetune_fast_s"] = t * total_batches / done
+        res["finetune_fast_note"] = f"extrapolated from {done} of {total_batches} batches"
+    else:
+        t, done = finetune_time(m, accelerate(m), data, labels, FT_EPOCHS)
+        res["finetune_fast_s"] = t
+        res["finetune_fast_note"] = f"measured, all {done} batches"
+
+    # ---- report
+    ld, lf = res["latency_direct_ms"], res["latency_fast_ms"]
+    ratio_pre = res["pretrain_fast_wps"] / res["pretrain_direct_wps"]
+    res["pretrain_ratio"] = ratio_pre
+    met = {
+        "latency_median_ms": lf[0] <= TARGETS["latency_median_ms"],
+        "latency_p99_ms": lf[1] <= TARGETS["latency_p99_ms"],
+        "finetune_s": res["finetune_fast_s"] <= TARGETS["finetune_s"],
+        "pretrain_ratio": ratio_pre >= TARGETS["pretrain_ratio"],
+        "max_abs_diff_eval": res["max_abs_diff_eval"] <= 1e-5,
+    }
+    res["targets"] = TARGETS
+    res["met"] = met
+    bdl = res.get("latency_braindecode_ms")
+    bdp = res.get("pretrain_braindecode_wps")
+    yes = {True: "yes", False: "NO"}
+    rows = [
+        ("inference latency median (ms)", f"{ld[0]:.2f}", f"{lf[0]:.2f}", f"{bdl[0]:.2f}" if bdl else bd_status,
+         f"{ld[0] / lf[0]:.1f}x", f"<= {TARGETS['latency_median_ms']:g}: {yes[met['latency_median_ms']]}"),
+        ("inference latency p99 (ms)", f"{ld[1]:.2f}", f"{lf[1]:.2f}", f"{bdl[1]:.2f}" if bdl else "",
+         f"{ld[1] / lf[1]:.1f}x", f"<= {TARGETS['latency_p99_ms']:g}: {yes[met['latency_p99_ms']]}"),
+        ("fine-tune 1296 x 15 ep (s)", f"{res['finetune_direct_s']:.1f}*", f"{res['finetune_fast_s']:.1f}"
+         + ("*" if args.quick else ""), "", f"{res['finetune_direct_s'] / res['finetune_fast_s']:.1f}x",
+         f"<= {TARGETS['finetune_s']:g}: {yes[met['finetune_s']]}"),
+        ("pre-training (windows/s)", f"{res['pretrain_direct_wps']:.1f}", f"{res['pretrain_fast_wps']:.1f}",
+         f"{bdp:.1f}" if bdp else "", f"{ratio_pre:.1f}x",
+         f">= {TARGETS['pretrain_ratio']:g}x: {yes[met['pretrain_ratio']]}"),
+    ]
+    head = ("", "direct", "accelerated", "braindecode", "ratio", "target met")
+    widths = [max(len(str(r[i])) for r in rows + [head]) for i in range(len(head))]
+    line = "  ".join("-" * w for w in widths)
+    print()
+    print("  ".join(str(h).ljust(w) for h, w in zip(head, widths)))
+    print(line)
+    for r in rows:
+        print("  ".join(str(c).ljust(w) for c, w in zip(r, widths)))
+    print(line)
+    print(f"* direct fine-tuning: {res['finetune_direct_note']}; accelerated: {res['finetune_fast_note']}.")
+    print(f"eval logits agree to {res['max_abs_diff_eval']:.1e} (target 1e-5: {yes[met['max_abs_diff_eval']]}); "
+          f"{threads} thread(s); Adam as torch.optim.Adam defaults (same for both paths).")
+    if args.json:
+        args.json.write_text(json.dumps(res, indent=2, default=float))
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
