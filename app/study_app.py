@@ -135,4 +135,11 @@ def summary(store, study) -> str:
         by.setdefault(r["phase_kind"], []).append(r["status"])
     parts = [f"{k}: {v.count('complete')} complete" + (f", {v.count('incomplete')} incomplete" if 'incomplete' in v else "")
              + (f", {v.count('bad')} bad" if 'bad' in v else "") for k, v in by.items()]
-    return f"study: {study.state}; " + "; ".join(parts)
+    lines = [f"study: {study.state}; " + "; ".join(parts)]
+    for m in store.db.models():
+        if m["session_id"] == store.session_id:
+            val = (m["metrics"] or {}).get("validation")
+            lines.append(f"study: model {m['id']} ({m['kind']}, {m['n_windows']} windows): "
+                         + (f"validation accuracy {val['balanced_accuracy']:.1%}, kappa {val['kappa']:.2f}"
+                            if val else "no validation dataset"))
+    return "\n".join(lines)

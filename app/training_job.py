@@ -228,7 +228,13 @@ class TrainingJob:
                 folder = self.data_dir / "models" / req.participant
                 folder.mkdir(parents=True, exist_ok=True)
                 ckpt = folder / f"pretrain-d{req.day_index}-s{req.seed}.ckpt"
-                result = T.pretrain(train.X, train.y, checkpoint=ckpt, **kw)
+                try:
+                    result = T.pretrain(train.X, train.y, checkpoint=ckpt, **kw)
+                except T.CheckpointMismatch as e:  # left by a training on other data or settings
+                    stale = ckpt.with_name(ckpt.name + f".stale-{datetime.now():%Y%m%dT%H%M%S}")
+                    ckpt.rename(stale)
+                    self.status(f"{e}; set aside as {stale.name}, training from the start")
+                    result = T.pretrain(train.X, train.y, checkpoint=ckpt, **kw)
             else:
                 result = T.finetune(base, train.X, train.y, **kw)
         except T.TrainingError as e:

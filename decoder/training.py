@@ -103,6 +103,11 @@ class TrainingError(ValueError):
     """Training cannot start (or resume): the message names the problem."""
 
 
+class CheckpointMismatch(TrainingError):
+    """A checkpoint that cannot be resumed here (other data, config, model, or unreadable);
+    it is never loaded silently. Callers may set it aside and train from the start."""
+
+
 # ---------------------------------------------------------------------------------------------
 # data checks
 
@@ -416,18 +421,18 @@ def _load_checkpoint(path: Path, *, config: TrainConfig, model: nn.Module, phase
     try:
         ck = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - any unreadable file
-        raise TrainingError(f"checkpoint {path} cannot be read ({type(e).__name__}: {e}); "
+        raise CheckpointMismatch(f"checkpoint {path} cannot be read ({type(e).__name__}: {e}); "
                             f"delete it to start over") from e
     if not isinstance(ck, dict) or ck.get("version") != CHECKPOINT_VERSION:
-        raise TrainingError(f"checkpoint {path} is not a training checkpoint of this version")
+        raise CheckpointMismatch(f"checkpoint {path} is not a training checkpoint of this version")
     saved = ck["config"]
     now = config.to_dict()
     diff = [f"{k}: checkpoint {saved.get(k)!r}, now {now[k]!r}" for k in _RESUME_KEYS
             if saved.get(k) != now[k]]
     if diff:
-        raise TrainingError(f"checkpoint {path} was written with another config ({'; '.join(diff)})")
+        raise CheckpointMismatch(f"checkpoint {path} was written with another config ({'; '.join(diff)})")
     if ck["phase"] != phase:
-        raise TrainingError(f"checkpoint {path} is from phase {ck['phase']!r}, now {phase!r}")
+        raise CheckpointMismatch(f"checkpoint {path} is from phase {ck['phase']!r}, now {phase!r}")
     shape = _model_shape(model)
     if ck["model_shape"] != shape:
         a, b = ck["model_shape"], shape
@@ -437,16 +442,16 @@ def _load_checkpoint(path: Path, *, config: TrainConfig, model: nn.Module, phase
         parts = ([f"only in checkpoint: {missing[:5]}"] if missing else []) + \
                 ([f"only in model: {extra[:5]}"] if extra else []) + \
                 ([f"shape checkpoint vs model: {changed[:5]}"] if changed else [])
-        raise TrainingError(f"checkpoint {path} does not match the model's shape ({'; '.join(parts)})")
+        raise CheckpointMismatch(f"checkpoint {path} does not match the model's shape ({'; '.join(parts)})")
     hp = getattr(model, "hparams", None)
     if isinstance(hp, dict) and ck.get("hparams") is not None and ck["hparams"] != _plain(hp):
-        raise TrainingError(f"checkpoint {path} was written for another model: hparams "
+        raise CheckpointMismatch(f"checkpoint {path} was written for another model: hparams "
                             f"{ck['hparams']} vs {_plain(hp)}")
     if ck["trainable"] != trainable:
-        raise TrainingError(f"checkpoint {path} trained other parameters "
+        raise CheckpointMismatch(f"checkpoint {path} trained other parameters "
                             f"({len(ck['trainable'])} vs {len(trainable)} trainable tensors)")
     if ck["data"] != data:
-        raise TrainingError(f"checkpoint {path} was written for other training data")
+        raise CheckpointMismatch(f"checkpoint {path} was written for other training data")
     return ck
 
 

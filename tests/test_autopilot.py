@@ -42,7 +42,14 @@ def test_autopilot_runs_the_demo_day_and_everything_it_stored_agrees(tmp_path, s
     assert all(r["status"] == "complete" and r["attempt"] == 0 for r in runs)
     phases = {r["kind"]: (r["status"], r["reason"]) for r in con.execute("select * from phases")}
     assert phases["signal_check"] == ("done", "") and phases["calibration"] == ("done", "")
-    assert phases["training"][0] == "skipped" and "not available" in phases["training"][1]
+    assert phases["training"][0] == "done"
+    # the training phase pre-trained a model on the day's calibration runs and validated it
+    (model,) = con.execute("select * from models").fetchall()
+    assert (model["kind"], model["session_id"], json.loads(model["participants"])) == ("pretrained", session["id"], ["P01"])
+    val = json.loads(model["metrics"])["validation"]
+    assert val["n_windows"] == 72  # one validation run: 4 classes x 3 cues x 6 windows
+    assert model["n_windows"] == 144 and json.loads(model["hyperparameters"])["epochs"] == 30
+    assert f"validation accuracy {val['balanced_accuracy']:.1%}" in res.stdout
     quality = con.execute("select count(*) from quality_checks").fetchone()[0]
     assert quality >= 16 * (len(plan.runs) + 1)  # the signal check and every run's start
 

@@ -137,3 +137,28 @@ def test_background_training_keeps_the_gui_responsive_and_shows_the_result(qtbot
     gaps = [b - a for a, b in zip(ticks, ticks[1:])]
     assert max(gaps) < 0.5, f"the GUI froze for {max(gaps):.2f} s during training"
     assert db.models("G01")[0]["session_id"] == sid
+
+
+def test_interrupted_pretraining_resumes_and_a_stale_checkpoint_is_set_aside(tmp_path):
+    import threading
+
+    db = _db(tmp_path)
+    simulate_day(db, tmp_path, "R01", 0, datasets=1, runs_per_dataset=1, validation_runs=0)
+    cancel = threading.Event()
+    req = TrainRequest("pretrain", "R01", 0, epochs=3)
+    first = TrainingJob(db, tmp_path, req, cancel=cancel,
+                        progress=lambda p: cancel.set() if p.epoch == 1 else None).run()
+    assert first.cancelled and "resumes from its checkpoint" in first.message
+    assert list((tmp_path / "models" / "R01").glob("*.ckpt"))
+    epochs_seen = []
+    second = TrainingJob(db, tmp_path, req, progress=lambda p: epochs_seen.append(p.epoch)).run()
+    assert not second.cancelled and epochs_seen == [2, 3]  # epoch 1 was not trained again
+    assert not list((tmp_path / "models" / "R01").glob("*.ckpt"))  # done: the checkpoint is removed
+
+    cancel.clear()
+    TrainingJob(db, tmp_path, req, cancel=cancel, progress=lambda p: cancel.set()).run()
+    simulate_day(db, tmp_path, "R01", 0, datasets=1, runs_per_dataset=1, validation_runs=0, seed=5)
+    status = []
+    third = TrainingJob(db, tmp_path, req, status=status.append).run()  # more data now: not resumable
+    assert not third.cancelled
+    assert any("other training data" in s and "set aside" in s for s in status), status
