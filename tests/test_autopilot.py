@@ -47,8 +47,11 @@ def test_autopilot_runs_the_demo_day_and_everything_it_stored_agrees(tmp_path, s
     (model,) = con.execute("select * from models").fetchall()
     assert (model["kind"], model["session_id"], json.loads(model["participants"])) == ("pretrained", session["id"], ["P01"])
     val = json.loads(model["metrics"])["validation"]
-    assert val["n_windows"] == 72  # one validation run: 4 classes x 3 cues x 6 windows
-    assert model["n_windows"] == 144 and json.loads(model["hyperparameters"])["epochs"] == 30
+    # demo runs hold 1 cue of each of R, L, K (6 windows after the first): at most 4 x 6 balanced
+    # windows per run, fewer when a simulated dropout falls into one
+    assert val["n_windows"] % 4 == 0 and 16 <= val["n_windows"] <= 24
+    assert model["n_windows"] % 4 == 0 and 32 <= model["n_windows"] <= 48
+    assert json.loads(model["hyperparameters"])["epochs"] == 30
     assert f"validation accuracy {val['balanced_accuracy']:.1%}" in res.stdout
     quality = con.execute("select count(*) from quality_checks").fetchone()[0]
     assert quality >= 16 * (len(plan.runs) + 1)  # the signal check and every run's start
