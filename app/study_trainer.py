@@ -7,6 +7,7 @@ between batches; a cancelled pre-training keeps its checkpoint and resumes next 
 from __future__ import annotations
 
 import logging
+import os
 import threading
 
 from PySide6 import QtCore
@@ -14,6 +15,13 @@ from PySide6 import QtCore
 from .training_job import TrainingJob, TrainingJobError, TrainRequest
 
 log = logging.getLogger(__name__)
+
+
+def training_threads() -> int:
+    """Torch threads for training beside a live session: all cores but one, which stays for the
+    GUI, acquisition and cue timing (on a 2-core machine torch's 2 threads made a 30-epoch demo
+    training take 2 min instead of 20 s while the cue spin-waits went from 0.3 to 4 ms)."""
+    return max(1, (os.cpu_count() or 2) - 1)
 
 
 class BackgroundTrainer(QtCore.QObject):
@@ -43,7 +51,7 @@ class BackgroundTrainer(QtCore.QObject):
         req = TrainRequest(mode=phase.mode, participant=controller.code, day_index=controller.day_index,
                            partners=self.partners if phase.mode == "pretrain" else [], epochs=phase.epochs,
                            seed=controller.study.plan.seed, session_id=controller.live.session_id,
-                           device=self.device)
+                           device=self.device, num_threads=training_threads())
         self._done = done
         self._cancel.clear()
         job = TrainingJob(controller.live.db, controller.live.data_dir, req, progress=self.progress.emit,

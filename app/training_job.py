@@ -139,6 +139,7 @@ class TrainRequest:
     seed: int = 0
     session_id: int | None = None
     device: str | None = None
+    num_threads: int | None = None  #: torch intra-op threads (None: torch's default)
 
 
 @dataclass
@@ -220,7 +221,7 @@ class TrainingJob:
         epochs = req.epochs or (PRETRAIN_EPOCHS if req.mode == "pretrain" else FINETUNE_EPOCHS)
         config = (T.PRETRAIN if req.mode == "pretrain" else T.FINETUNE)
         config = type(config)(**{**config.to_dict(), "epochs": epochs, "seed": req.seed,
-                                 "device": req.device or config.device})
+                                 "device": req.device or config.device, "num_threads": req.num_threads})
         kw = dict(config=config, X_val=None if val is None else val.X, y_val=None if val is None else val.y,
                   progress=self.progress, cancel=self.cancel)
         try:
