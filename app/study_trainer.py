@@ -19,8 +19,8 @@ log = logging.getLogger(__name__)
 
 def training_threads() -> int:
     """Torch threads for training beside a live session: all cores but one, which stays for the
-    GUI, acquisition and cue timing (on a 2-core machine torch's 2 threads made a 30-epoch demo
-    training take 2 min instead of 20 s while the cue spin-waits went from 0.3 to 4 ms)."""
+    GUI, acquisition and cue timing. On this shared 2-core machine torch's 2 threads slowed a
+    training step up to 10x when another process was busy (benchmarks/decoder_speed.py)."""
     return max(1, (os.cpu_count() or 2) - 1)
 
 
