@@ -29,7 +29,7 @@ from typing import Callable
 import numpy as np
 
 from decoder import windows as W
-from decoder.filters import highpass
+from decoder.filters import NUMTAPS, highpass
 from decoder.metrics import Evaluation, evaluate
 from decoder.model_files import ModelFileError, load_model, save_model
 from drivers.eeg import unicorn
@@ -106,8 +106,15 @@ def load_windows(db: Database, data_dir: Path, runs: list[dict], *, balance_seed
         if rec.channel_names != list(unicorn.CHANNEL_NAMES):
             raise TrainingJobError(f"{where}: the recording {path} has channels {rec.channel_names}, "
                                    f"not the 16-channel montage")
+        filtered = highpass(rec.data)
+        with np.errstate(invalid="ignore"):
+            std = np.nanstd(filtered[NUMTAPS:], axis=0)  # after the filter's start-up
+        dead = [unicorn.CHANNEL_NAMES[c] for c in np.flatnonzero(~(std > 0.01))]  # < 0.01 uV rms, or all NaN
+        if dead:
+            raise TrainingJobError(f"{where}: electrode {', '.join(dead)} is flat in its recording (dead or "
+                                   f"unplugged); mark the run bad (it is then left out) or redo it")
         try:
-            X, y, ends, _owner, erep = W.extract(highpass(rec.data), rec.annotations, rec.sfreq)
+            X, y, ends, _owner, erep = W.extract(filtered, rec.annotations, rec.sfreq)
         except W.WindowError as e:
             raise TrainingJobError(f"{where}: {e} ({path})") from e
         rep.dropped_gaps += erep.with_gaps
@@ -185,6 +192,18 @@ class TrainingJob:
         train, trep = load_windows(self.db, self.data_dir, train_runs, balance_seed=req.seed)
         val, vrep = (load_windows(self.db, self.data_dir, val_runs, balance_seed=req.seed)
                      if val_runs else (None, None))
+        from decoder.training import TrainingError, check_training_data
+        from protocols.markers import CLASSES
+
+        for ws, what, minimum in ((train, "training", None), (val, "validation", 1)):
+            if ws is None:
+                continue
+            try:
+                check_training_data(ws.X, ws.y, what=what, channel_names=unicorn.CHANNEL_NAMES,
+                                    class_names=CLASSES, **({"min_per_class": minimum} if minimum else {}))
+            except TrainingError as e:
+                raise TrainingJobError(f"the {what} data of {req.participant} day {req.day_index} cannot be "
+                                       f"used: {e}") from e
         return train_runs, train, trep, val_runs, val, vrep
 
     def _base_model(self):

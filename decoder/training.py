@@ -112,13 +112,20 @@ class CheckpointMismatch(TrainingError):
 # data checks
 
 def check_training_data(X, y, n_classes: int = N_CLASSES, min_per_class: int = MIN_PER_CLASS,
-                        what: str = "training") -> None:
+                        what: str = "training", channel_names=None, class_names=None) -> None:
     """Raise :class:`TrainingError` when ``X`` (n, C, T) / ``y`` (n,) cannot be trained on.
 
     Checks, in order: shapes and dtypes, labels in ``[0, n_classes)``, NaN/inf (names the first
     bad window, channel and sample), flat channels (std over all windows ~0), and the number of
-    windows per class (a missing class, or fewer than ``min_per_class``).
+    windows per class (a missing class, or fewer than ``min_per_class``). With
+    ``channel_names`` / ``class_names`` the messages name electrodes and classes.
     """
+    def ch(c: int) -> str:
+        return f"channel {c} ({channel_names[c]})" if channel_names is not None else f"channel {c}"
+
+    def cl(k: int) -> str:
+        return f"class {class_names[k]}" if class_names is not None else f"class {k}"
+
     X = np.asarray(X)
     y = np.asarray(y)
     if X.ndim != 3:
@@ -153,23 +160,23 @@ def check_training_data(X, y, n_classes: int = N_CLASSES, min_per_class: int = M
         kind = "NaN" if np.isnan(X[w, c, s]) else "inf"
         n_bad = int(bad_wc.any(axis=1).sum())
         chans = np.flatnonzero(bad_wc.any(axis=0)).tolist()
-        raise TrainingError(f"{what} window {w} contains {kind} on channel {c} (sample {s}); "
+        raise TrainingError(f"{what} window {w} contains {kind} on {ch(c)} (sample {s}); "
                             f"{n_bad} of {len(X)} windows have non-finite values "
                             f"(channels {chans})")
     std = np.array([np.std(X[:, c, :], dtype=np.float64) for c in range(X.shape[1])])
     flat = np.flatnonzero(std <= max(1e-10, 1e-6 * float(std.max())))
     if flat.size:
-        raise TrainingError(f"{what} channel {int(flat[0])} is flat (std {std[flat[0]]:.3g} over "
+        raise TrainingError(f"{what} {ch(int(flat[0]))} is flat (std {std[flat[0]]:.3g} over "
                             f"all windows): electrode or channel dead"
                             + (f"; flat channels: {flat.tolist()}" if flat.size > 1 else ""))
     counts = np.bincount(y, minlength=n_classes)
     for k in range(n_classes):
         if counts[k] == 0:
-            raise TrainingError(f"{what} data has no windows of class {k} "
+            raise TrainingError(f"{what} data has no windows of {cl(k)} "
                                 f"(windows per class: {counts.tolist()})")
     for k in range(n_classes):
         if counts[k] < min_per_class:
-            raise TrainingError(f"{what} class {k} has {int(counts[k])} windows; at least "
+            raise TrainingError(f"{what} {cl(k)} has {int(counts[k])} windows; at least "
                                 f"{min_per_class} are needed (windows per class: {counts.tolist()})")
 
 

@@ -162,3 +162,22 @@ def test_interrupted_pretraining_resumes_and_a_stale_checkpoint_is_set_aside(tmp
     third = TrainingJob(db, tmp_path, req, status=status.append).run()  # more data now: not resumable
     assert not third.cancelled
     assert any("other training data" in s and "set aside" in s for s in status), status
+
+
+def test_a_dead_electrode_in_the_training_data_is_named_and_nothing_is_trained(tmp_path):
+    import numpy as np
+
+    from app.offline_runs import write_run
+    from drivers.eeg.recording import read_recording
+
+    db = _db(tmp_path)
+    simulate_day(db, tmp_path, "E01", 0, datasets=1, runs_per_dataset=1, validation_runs=0)
+    (row,) = db.recordings()
+    rec = read_recording(tmp_path / row["path"])
+    data = rec.data.copy()
+    data[:, 4] = 0.0  # AF4 dead (flat) in a second run of the same day
+    sid = db.start_session("E01", 0, headsets=["x"])
+    write_run(db, tmp_path, sid, "E01", data, rec.annotations, phase_kind="calibration", block=0, run=0)
+    with pytest.raises(TrainingJobError, match=r"run 1 of dataset 1 .*electrode AF4 is flat .*mark the run bad"):
+        TrainingJob(db, tmp_path, TrainRequest("pretrain", "E01", 0, epochs=1)).run()
+    assert db.models() == []
