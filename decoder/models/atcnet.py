@@ -40,10 +40,15 @@ step; ``forward`` never renormalises.
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 from torch import nn
 import torch.nn.functional as F
+
+# "same" padding of the even 266-tap kernel is what the network specifies; torch's note that it
+# pads a copy of the input is not a problem for the user to act on
+warnings.filterwarnings("ignore", message="Using padding='same' with even kernel lengths", category=UserWarning)
 
 __all__ = ["ATCNet", "MaxNormLinear", "CausalConv1d", "TCNResidualBlock", "TemporalConvNet",
            "AttentionBlock", "ConvBlock"]
