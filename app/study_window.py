@@ -51,14 +51,8 @@ class StudyWindow(ResearcherWindow):
         p.note_added.connect(c.add_note)
         c.changed.connect(self.refresh_study)
         c.message.connect(self._message)
-        t, tv = c.trainer, self.training_view
-        if hasattr(t, "progress"):  # a BackgroundTrainer (Qt signals, queued from its worker thread)
-            t.started.connect(tv.show)
-            t.started.connect(tv.started)
-            t.status.connect(tv.show_status)
-            t.progress.connect(tv.show_progress)
-            t.result.connect(tv.show_result)
-            tv.cancel_clicked.connect(t.cancel)
+        if hasattr(c.trainer, "progress"):  # a BackgroundTrainer
+            self.training_view.follow(c.trainer)
         self.status_timer.timeout.connect(self.refresh_study)
         self.participant.set_symbols(c.protocol.symbols)
         self.refresh_study()

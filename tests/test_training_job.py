@@ -115,11 +115,7 @@ def test_background_training_keeps_the_gui_responsive_and_shows_the_result(qtbot
     trainer = BackgroundTrainer()
     view = TrainingView()
     qtbot.addWidget(view)
-    trainer.started.connect(view.started)
-    trainer.status.connect(view.show_status)
-    trainer.progress.connect(view.show_progress)
-    trainer.result.connect(view.show_result)
-    view.show()
+    view.follow(trainer)
 
     ticks = []
     timer = QtCore.QTimer()
@@ -130,6 +126,7 @@ def test_background_training_keeps_the_gui_responsive_and_shows_the_result(qtbot
     qtbot.waitUntil(lambda: bool(done), timeout=240_000)
     timer.stop()
     assert done[0][0], done[0][1]
+    assert view.isVisible() and not view.cancel_button.isEnabled()
     assert view.bar.value() == view.bar.maximum() == protocol.phases[training_phase].epochs
     assert view.accuracy.text().startswith("validation accuracy") and view.matrix.isVisible()
     total = sum(int(view.matrix.item(i, j).text()) for i in range(4) for j in range(4))

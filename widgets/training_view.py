@@ -47,6 +47,15 @@ class TrainingView(QtWidgets.QGroupBox):
         lay.addWidget(self.accuracy)
         lay.addWidget(self.matrix)
 
+    def follow(self, trainer) -> None:
+        """Show a trainer's progress: its signals (queued from its worker thread) drive this view."""
+        trainer.started.connect(self.show)
+        trainer.started.connect(self.started)
+        trainer.status.connect(self.show_status)
+        trainer.progress.connect(self.show_progress)
+        trainer.result.connect(self.show_result)
+        self.cancel_clicked.connect(trainer.cancel)
+
     def show_status(self, text: str) -> None:
         self.status.setText(text)
 
