@@ -195,7 +195,9 @@ def _check_model_fits(model: nn.Module, X: np.ndarray, n_classes: int) -> None:
 
 def make_optimizer(params, config: "TrainConfig") -> torch.optim.Optimizer:
     """The paper's Adam (L2 weight decay, as ``torch.optim.Adam``). The fused kernel gives the
-    same update and takes about 4 ms per step here instead of 21 ms for ATCNet's 549 tensors."""
+    same update and takes about 4 ms per step here instead of 21 ms for ATCNet's 549 tensors.
+    It updates parameters without bumping their version counters, so whoever caches weights
+    (the accelerated ATCNet) must be invalidated after each step, as :func:`run_epoch` does."""
     params = list(params)
     try:
         return torch.optim.Adam(params, lr=config.lr, weight_decay=config.weight_decay, fused=True)
@@ -343,6 +345,8 @@ def run_epoch(model: nn.Module, optimizer: torch.optim.Optimizer, X: torch.Tenso
         loss = loss_fn(logits, yb)
         loss.backward()
         optimizer.step()
+        if hasattr(forward, "invalidate"):  # the fused step bypasses the version counters that
+            forward.invalidate()            # the accelerated path's weight cache keys on
         if callable(constrain):
             constrain()
         with torch.no_grad():
@@ -369,16 +373,17 @@ def balanced_accuracy(y_true, y_pred, n_classes: int = N_CLASSES) -> float:
 @torch.no_grad()
 def _predict_logits(model: nn.Module, forward: nn.Module, X: np.ndarray, batch_size: int,
                     device: torch.device) -> torch.Tensor:
-    was_training = [(m, m.training) for m in (model, forward)]
+    was_training = [(m, m.training) for m in model.modules()]  # per module: frozen BNs stay frozen
     model.eval()
-    forward.eval()
+    if hasattr(forward, "invalidate"):
+        forward.invalidate()
     try:
         Xt = torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32))
         out = [forward(Xt[i:i + batch_size].to(device)).float().cpu()
                for i in range(0, len(Xt), batch_size)]
     finally:
         for m, flag in was_training:
-            m.train(flag)
+            m.training = flag
     return torch.cat(out) if out else torch.zeros((0, 0))
 
 

@@ -330,3 +330,18 @@ def test_train_dist_runs_without_a_launcher_and_refuses_bad_data(tmp_path):
     np.savez(windows, X=X, y=y)
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "window 5 contains NaN on channel 2" in proc.stderr
+
+
+def test_reported_validation_accuracy_is_that_of_the_returned_model(data):
+    """Every epoch's validation figure comes from the weights of that epoch (the accelerated
+    path caches folded weights; a stale cache would report an earlier epoch's accuracy)."""
+    from decoder.metrics import balanced_accuracy
+
+    X, y = data
+    half = len(y) // 2
+    res = train(tiny(), X[:half], y[:half], config=cfg(epochs=4), X_val=X[half:], y_val=y[half:])
+    final = balanced_accuracy(y[half:], predict_proba(res.model, X[half:]).argmax(1))
+    assert res.history[-1].val_accuracy == pytest.approx(final)
+    assert not res.model.training
+    predict_proba(res.model, X[:4])
+    assert not res.model.training  # predicting leaves the model's mode as it was
