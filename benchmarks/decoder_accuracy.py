@@ -1,7 +1,7 @@
 """Decoder accuracy on real EEG: ATCNet (the app's decoder) against its peers, eegmmidb layout.
 
     python benchmarks/decoder_accuracy.py --data ../shared/data/eegmmidb --subjects S001 S002 S003 S004
-        [--json FILE] [--epochs N] [--quick] [--dev]
+        [--json FILE] [--epochs N] [--quick] [--dev] [--cache DIR]
 
 Data (PhysioNet EEG Motor Movement/Imagery, any ``<folder>/Sxxx/SxxxRyy.edf``), per subject:
 four classes as in the paper: L = imagined left fist (T1 of runs 4/8/12), R = imagined right
@@ -13,25 +13,37 @@ run, exactly as live. One epoch per cue: ``--epoch-s`` seconds (default 4.0 s = 
 from the cue onset (cues last 4.1-4.2 s).
 
 Split: train on runs 4, 6, 8, 10; test on runs 12 and 14. The training set is balanced (N
-epochs subsampled, seeded, to the size of the largest other class); the test set keeps every
-epoch (balanced accuracy is insensitive to the class imbalance; kappa is computed on all
-epochs). The test runs are read only for the final scores: no training, early stopping or
-model choice sees them. ``--dev`` replaces them by runs 8 and 10 (training then uses runs 4
-and 6 only, pre-training the other subjects' runs 4-10; runs 12 and 14 of no subject are
-read): this is how the settings below were chosen.
+epochs subsampled, seeded, to the size of the largest other class: about 15 epochs per class);
+the test set keeps every epoch (about 7 per task class and 30 N; balanced accuracy is
+insensitive to the imbalance, kappa is computed on all epochs). The test runs are read only
+for the final scores: no training, early stopping or model choice sees them.
+
+``--dev`` (how the settings were chosen) never reads runs 12 and 14 of any subject: two folds
+within the training runs, runs 4 + 6 -> 8 + 10 and 8 + 10 -> 4 + 6 (each fold trains on one run
+of each kind), predictions of both folds pooled; pre-training uses the other subjects' runs
+4-10. The choices it led to (mean balanced accuracy over S001-S004 on --dev, every number
+there carries about +-0.03 of seed-to-seed noise): fine-tuning for 60 epochs instead of the
+paper's 15 (15: 0.41, 60: 0.52, 100: 0.54 with 5 networks; our data sets are ten times
+smaller than the paper's, so 15 epochs are very few optimizer steps); an ensemble of 5
+networks (seeds 0-4; single network 0.44-0.46, five 0.52); 40 pre-training epochs (100 epochs
+overfit the other subjects: 0.43 vs 0.46); whole 4 s epochs rather than crops (3 s crops every
+0.25/0.5 s or 2 s crops gave no gain, 0.41-0.46, at 3-5 times the cost); no Euclidean alignment
+(``--align``: 0.53 vs 0.52, within noise, and not in the app); no 8-30 Hz band-pass for the
+networks (``--net-band``: no gain).
 
 Methods, same epochs and split:
 
 1. ``ATCNet (subject only)``: the app's ATCNet (paper settings: F1 = 8, D = 2, Kc = 266 taps,
    pooling 8 and 7, TCN depth 3 with 12 filters, 2 attention heads, max-norm 0.25, Adam lr
-   1e-3, weight decay 5e-4, batch 32) with ``n_times`` = the crop length. The paper's 7 s
-   windows give Tc = 31 steps after pooling and 15 sliding windows of Tw = 17; a shorter input
-   keeps the paper's ratio Tw / Tc = 17/31: ``Tw = round(Tc * 17 / 31)``,
-   ``n_windows = Tc - Tw + 1`` (printed).
-2. ``ATCNet pre-trained + fine-tuned`` (the paper's recipe): pre-trained on the other listed
-   subjects (all their imagery runs 4-14, balanced per subject), then fine-tuned on this
-   subject's training runs with the paper's fine-tuning settings (15 epochs, only the conv
-   block and the heads trained, :func:`decoder.training.finetune`).
+   1e-3, weight decay 5e-4, batch 32) with ``n_times`` = the network input length. The paper's
+   7 s windows give Tc = 31 steps after pooling and 15 sliding windows of Tw = 17; a shorter
+   input keeps the paper's ratio Tw / Tc = 17/31: ``Tw = round(Tc * 17 / 31)``,
+   ``n_windows = Tc - Tw + 1`` (4 s: Tc = 17, 9 windows of Tw = 9; printed).
+2. ``ATCNet pre-trained + fine-tuned`` (the paper's recipe, :func:`decoder.training.pretrain` /
+   :func:`decoder.training.finetune`): pre-trained on the other listed subjects (all their
+   imagery runs 4-14, balanced per subject), then fine-tuned on this subject's training runs
+   as the paper does (only the conv block and the heads trained, BatchNorms outside the conv
+   block frozen, Adam lr 1e-3, weight decay 5e-4, batch 32), for ``--finetune-epochs``.
 3. ``CSP+LDA``: 8-30 Hz band-pass (zero-phase FIR, MNE's defaults, on the high-passed run), MNE's
    multi-class CSP (8 components, log-variance features, mutual-information order) +
    scikit-learn's LDA (lsqr, Ledoit-Wolf shrinkage).
@@ -41,10 +53,11 @@ Methods, same epochs and split:
 5. ``EEGNet (subject only)``: EEGNet-v4 (F1 = 8, D = 2, F2 = 16, 64 taps, dropout 0.25),
    trained exactly like (1).
 
-Data augmentation for the neural networks (what the app's sliding window does online): each
-training epoch gives crops of ``--crop-s`` seconds every ``--crop-step-s``; a test epoch's
-class probabilities are the mean over its crops (same grid). The classical peers use the whole
-epoch. ``--crop-s`` equal to ``--epoch-s`` turns cropping off.
+Every network method is an ensemble of ``--ensemble`` networks (seeds seed .. seed+k-1; for (2)
+each has its own pre-training), class probabilities averaged. Optional crops (what the app's
+sliding window does online): ``--crop-s`` shorter than ``--epoch-s`` trains on crops every
+``--crop-step-s`` and averages a test epoch's probabilities over its crops; the classical
+peers always use the whole epoch.
 
 Benchmark-only dependencies: scikit-learn and pyriemann (imported here, never by the decoder).
 """
@@ -52,7 +65,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -87,12 +99,13 @@ SHORT = {"atcnet-ft": M_ATC_FT, "atcnet": M_ATC, "eegnet": M_EEGNET, "csp": M_CS
 
 @dataclass
 class Settings:
+    """Defaults chosen on ``--dev`` (see the module docstring)."""
     epoch_s: float = 4.0
-    crop_s: float = 3.0
-    crop_step_s: float = 0.25
+    crop_s: float = 4.0        # = epoch_s: no crops
+    crop_step_s: float = 0.5
     epochs: int = 150          # subject-only networks (ATCNet, EEGNet)
-    pretrain_epochs: int = 150
-    finetune_epochs: int = 15  # paper
+    pretrain_epochs: int = 40
+    finetune_epochs: int = 60  # paper: 15 on ten times more data
     lr: float = 1e-3           # paper
     weight_decay: float = 5e-4  # paper
     batch_size: int = 32       # paper
@@ -100,7 +113,7 @@ class Settings:
     threads: int | None = None
     align: bool = False        # Euclidean alignment of the networks' input (not in the app)
     net_band: bool = False     # feed the networks the peers' 8-30 Hz band too (not in the app)
-    ensemble: int = 1          # networks per method (seeds seed..seed+k-1), probabilities averaged
+    ensemble: int = 5          # networks per method (seeds seed..seed+k-1), probabilities averaged
 
     @property
     def epoch_len(self) -> int:
@@ -263,11 +276,9 @@ def riemann_ts_lr(Xtr, ytr, Xte):
 
 
 def have_pyriemann() -> bool:
-    try:
-        import pyriemann  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    import importlib.util
+
+    return importlib.util.find_spec("pyriemann") is not None
 
 
 # ----------------------------------------------------------------------------- main
@@ -345,15 +356,21 @@ def run(args) -> dict:
     print(f"loaded {len(subjects)} subject(s) in {time.perf_counter() - t0:.1f} s")
 
     L, W = s.epoch_len, s.crop_len
-    print(f"epochs: {s.epoch_s:g} s ({L} samples at 250 Hz) from each cue onset; network crops "
-          f"{W / SFREQ:g} s ({W} samples) every {s.crop_step_s:g} s: {len(s.crop_starts)} per epoch")
+    if W < L:
+        crop = (f"network crops {W / SFREQ:g} s ({W} samples) every {s.crop_step_s:g} s: "
+                f"{len(s.crop_starts)} per epoch")
+    else:
+        crop = "networks see the whole epoch (no crops)"
+    print(f"epochs: {s.epoch_s:g} s ({L} samples at 250 Hz) from each cue onset; {crop}")
     hp = atcnet_hparams(W)
     tc = W // 56
     print(f"ATCNet n_times={W}: Tc={tc}, n_windows={hp['n_windows']}, Tw={tc - hp['n_windows'] + 1} "
           f"(paper: 1750 samples, Tc=31, 15 windows, Tw=17)")
     split = " and ".join(f"train runs {tr} -> test runs {te}" for tr, te in folds)
     print(f"{split}{' (--dev: validation folds, runs 12 and 14 unread)' if args.dev else ''}; "
-          f"epochs {s.epochs} (subject-only nets), pre-train {s.pretrain_epochs}, fine-tune {s.finetune_epochs}")
+          f"epochs {s.epochs} (subject-only nets), pre-train {s.pretrain_epochs}, fine-tune {s.finetune_epochs}, "
+          f"ensembles of {s.ensemble}{', Euclidean alignment' if s.align else ''}"
+          f"{', 8-30 Hz band for the networks' if s.net_band else ''}")
 
     results: dict[str, dict[str, dict]] = {}
     timings: dict[str, float] = {m: 0.0 for m in methods}
@@ -440,35 +457,39 @@ def main(argv=None) -> int:
     ap.add_argument("--data", required=True, help="eegmmidb-layout folder (<DIR>/S001/S001R04.edf)")
     ap.add_argument("--subjects", nargs="+", required=True, help="e.g. S001 S002 S003 S004")
     ap.add_argument("--json", help="write {subject: {method: {balanced_accuracy, kappa}}} here")
-    ap.add_argument("--epochs", type=int, help="training epochs of the subject-only networks and of "
-                    "pre-training (default 150; --quick 8)")
-    ap.add_argument("--pretrain-epochs", type=int, help="pre-training epochs (default: --epochs)")
-    ap.add_argument("--finetune-epochs", type=int, default=15, help="fine-tuning epochs (paper: 15)")
-    ap.add_argument("--epoch-s", type=float, default=Settings.epoch_s, help="epoch length from the cue onset (s)")
-    ap.add_argument("--crop-s", type=float, default=Settings.crop_s, help="network input length (s)")
-    ap.add_argument("--crop-step-s", type=float, default=Settings.crop_step_s, help="crop spacing (s)")
+    d = Settings()
+    ap.add_argument("--epochs", type=int, help=f"training epochs of the subject-only networks (default {d.epochs}; "
+                    "--quick 8)")
+    ap.add_argument("--pretrain-epochs", type=int, help=f"pre-training epochs (default {d.pretrain_epochs}; --quick 8)")
+    ap.add_argument("--finetune-epochs", type=int, help=f"fine-tuning epochs (default {d.finetune_epochs}, "
+                    "paper 15; --quick 8)")
+    ap.add_argument("--ensemble", type=int, help=f"networks per method, probabilities averaged (default "
+                    f"{d.ensemble}; --quick 1)")
+    ap.add_argument("--epoch-s", type=float, default=d.epoch_s, help="epoch length from the cue onset (s)")
+    ap.add_argument("--crop-s", type=float, help="network input length (s; default: the epoch, no crops)")
+    ap.add_argument("--crop-step-s", type=float, default=d.crop_step_s, help="crop spacing (s)")
     ap.add_argument("--lr", type=float, default=Settings.lr)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, help="torch threads (default: torch's)")
     ap.add_argument("--methods", nargs="+", choices=sorted(SHORT), help="subset of methods")
     ap.add_argument("--align", action="store_true", help="Euclidean alignment of the networks' input")
     ap.add_argument("--net-band", action="store_true", help="8-30 Hz band-pass for the networks too")
-    ap.add_argument("--ensemble", type=int, default=1, help="networks per method (seeds), probabilities averaged")
     ap.add_argument("--quick", action="store_true", help="few epochs, for a smoke test (minutes)")
     ap.add_argument("--dev", action="store_true", help="validation mode: folds 4,6 -> 8,10 and 8,10 -> 4,6 "
                     "(runs 12, 14 never read)")
     ap.add_argument("--cache", help="folder to keep pre-trained models in (reused when settings match)")
     ap.add_argument("--verbose", "-v", action="store_true", help="print training progress")
     args = ap.parse_args(argv)
-    epochs = args.epochs if args.epochs is not None else (8 if args.quick else Settings.epochs)
-    pre = args.pretrain_epochs if args.pretrain_epochs is not None else epochs
-    fine = min(args.finetune_epochs, 5) if args.quick and args.finetune_epochs == 15 else args.finetune_epochs
-    args.settings = Settings(epoch_s=args.epoch_s, crop_s=args.crop_s, crop_step_s=args.crop_step_s,
-                             epochs=epochs, pretrain_epochs=pre, finetune_epochs=fine, lr=args.lr,
-                             seed=args.seed, threads=args.threads, align=args.align, ensemble=args.ensemble,
-                             net_band=args.net_band)
-    if args.quick and args.crop_step_s == Settings.crop_step_s:
-        args.settings.crop_step_s = 0.5
+    def pick(value, default, quick):
+        return value if value is not None else (quick if args.quick else default)
+
+    args.settings = Settings(
+        epoch_s=args.epoch_s, crop_s=args.crop_s if args.crop_s is not None else args.epoch_s,
+        crop_step_s=args.crop_step_s, epochs=pick(args.epochs, d.epochs, 8),
+        pretrain_epochs=pick(args.pretrain_epochs, d.pretrain_epochs, 8),
+        finetune_epochs=pick(args.finetune_epochs, d.finetune_epochs, 8), lr=args.lr, seed=args.seed,
+        threads=args.threads, align=args.align, net_band=args.net_band,
+        ensemble=pick(args.ensemble, d.ensemble, 1))
     results = run(args)
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))

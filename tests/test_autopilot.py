@@ -70,7 +70,9 @@ def test_autopilot_runs_the_demo_day_and_everything_it_stored_agrees(tmp_path, s
         expected = onsets[0] + np.array([c["onset"] for c in schedule]) * unicorn.SFREQ
         assert np.abs(onsets - expected).max() <= 1  # every cue on its 7 s grid, within one sample
         lsl = np.array([m["lsl_time"] for m in cues])
-        assert np.abs(np.diff(lsl) - protocol.cue_seconds).max() < 0.002  # cue marker jitter
+        # cue marker jitter: 0.3 ms p99 on a quiet machine (benchmarks/cue_timing.py); 5 ms, under a
+        # third of a 60 Hz frame, leaves room for a CI machine busy with other jobs
+        assert np.abs(np.diff(lsl) - protocol.cue_seconds).max() < 0.005
         starts = [m["sample_index"] for m in markers if m["value"] == "run/start"]
         ends = [m["sample_index"] for m in markers if m["value"] == "run/end"]
         assert starts == [onsets[0]] and ends and ends[0] - starts[0] == round(planned.schedule.duration * 250)

@@ -91,7 +91,8 @@ def test_recording_without_markers_is_named(tmp_path):
 
     db = _db(tmp_path)
     sid = db.start_session("Q03", 0, headsets=["x"])
-    write_run(db, tmp_path, sid, "Q03", np.zeros((5000, 16)), [], phase_kind="calibration", block=0, run=0)
+    eeg = np.random.default_rng(0).normal(0, 10, (5000, 16))
+    write_run(db, tmp_path, sid, "Q03", eeg, [], phase_kind="calibration", block=0, run=0)
     with pytest.raises(TrainingJobError, match="run 1 of dataset 1 .*no cue markers"):
         TrainingJob(db, tmp_path, TrainRequest("pretrain", "Q03", 0)).run()
 
