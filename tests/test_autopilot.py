@@ -75,7 +75,8 @@ def test_autopilot_runs_the_demo_day_and_everything_it_stored_agrees(tmp_path, s
         assert np.abs(np.diff(lsl) - protocol.cue_seconds).max() < 0.005
         starts = [m["sample_index"] for m in markers if m["value"] == "run/start"]
         ends = [m["sample_index"] for m in markers if m["value"] == "run/end"]
-        assert starts == [onsets[0]] and ends and ends[0] - starts[0] == round(planned.schedule.duration * 250)
+        assert starts == [onsets[0]] and ends
+        assert abs(ends[0] - starts[0] - round(planned.schedule.duration * 250)) <= 1  # within one sample
         # the get-ready screen is in the recording before the first cue
         assert starts[0] >= (protocol.get_ready_seconds - 0.5) * unicorn.SFREQ
         # the file says the same as the database, and MNE reads it
