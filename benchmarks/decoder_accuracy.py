@@ -59,6 +59,21 @@ sliding window does online): ``--crop-s`` shorter than ``--epoch-s`` trains on c
 ``--crop-step-s`` and averages a test epoch's probabilities over its crops; the classical
 peers always use the whole epoch.
 
+Result (full run, defaults, S001-S004, 2-core CPU shared with other jobs: 976 s), balanced
+accuracy / kappa on runs 12 + 14:
+
+    method                            S001        S002        S003        S004        mean
+    ATCNet pre-trained + fine-tuned   0.612/+0.31 0.666/+0.32 0.486/+0.29 0.523/+0.42 0.572/+0.33
+    ATCNet (subject only)             0.698/+0.44 0.557/+0.26 0.463/+0.20 0.680/+0.65 0.600/+0.39
+    EEGNet (subject only)             0.480/+0.32 0.423/+0.17 0.461/+0.14 0.601/+0.56 0.491/+0.30
+    CSP+LDA                           0.607/+0.46 0.573/+0.31 0.204/-0.04 0.724/+0.70 0.527/+0.36
+    Riemann TS+LR                     0.607/+0.46 0.642/+0.43 0.244/+0.02 0.697/+0.69 0.548/+0.40
+
+About 53 test epochs per subject (7-8 per task class): one subject's balanced accuracy carries
+a standard error of about 0.07, the mean over four about 0.035, so the ranking of the top three
+is not significant. The networks' kappa trails their balanced accuracy because they call
+rest (N, 30 of the 53 test epochs) a task more often than the classical peers do.
+
 Benchmark-only dependencies: scikit-learn and pyriemann (imported here, never by the decoder).
 """
 from __future__ import annotations
