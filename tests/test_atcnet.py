@@ -3,11 +3,10 @@ import copy
 import json
 
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-
-from decoder.models import ATCNet  # noqa: E402
-from decoder.models.fast_atcnet import accelerate  # noqa: E402
+from decoder.models import ATCNet
+from decoder.models.fast_atcnet import accelerate
 
 pytestmark = pytest.mark.filterwarnings("ignore:Using padding='same' with even kernel lengths")
 

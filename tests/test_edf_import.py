@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 from scipy import signal
 
+import mne
+import torch
+
+from decoder import edf_import
 from drivers.eeg.unicorn import CHANNEL_NAMES
 from tests.conftest import SHARED_DATA
 
-edf_import = pytest.importorskip("decoder.edf_import")
-mne = pytest.importorskip("mne")
-
 EEGMMIDB = SHARED_DATA / "eegmmidb"
 R04 = EEGMMIDB / "S001" / "S001R04.edf"
-needs_data = pytest.mark.skipif(not R04.is_file(), reason=f"{R04} not available")
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +28,6 @@ def imported():
     return edf_import.read_labelled_edf(R04, edf_import.eegmmidb_event_map(4))
 
 
-@needs_data
 def test_montage_rate_duration(imported, source):
     assert imported.data.shape[1] == 16 and imported.data.dtype == np.float64
     assert imported.channel_names == list(CHANNEL_NAMES)
@@ -38,7 +37,6 @@ def test_montage_rate_duration(imported, source):
     assert imported.source == R04
 
 
-@needs_data
 def test_cue_annotations_match_source_events(imported, source):
     src = collections.Counter(source.annotations.description)
     texts = collections.Counter(t for _, _, t in imported.annotations)
@@ -54,7 +52,6 @@ def test_cue_annotations_match_source_events(imported, source):
     assert [c[2] for c in imported.cues()] == [cls[d] for d in source.annotations.description]
 
 
-@needs_data
 def test_values_in_microvolts_and_resampled_faithfully(imported, source):
     rms = np.sqrt(np.mean((imported.data - imported.data.mean(0)) ** 2, axis=0))
     assert np.all((rms > 5) & (rms < 200)), rms
@@ -68,7 +65,6 @@ def test_values_in_microvolts_and_resampled_faithfully(imported, source):
         assert abs(y.mean() - x.mean()) < 1.0
 
 
-@needs_data
 def test_unmapped_events_are_noted():
     run = edf_import.read_labelled_edf(EEGMMIDB / "S001" / "S001R06.edf", edf_import.eegmmidb_event_map(6),
                                        describe=edf_import.eegmmidb_describe(6))
@@ -77,7 +73,6 @@ def test_unmapped_events_are_noted():
     assert any("T1" in n and "not mapped" in n and "run 6" in n for n in run.notes), run.notes
 
 
-@needs_data
 def test_missing_channel_names_it(tmp_path):
     raw = bytearray(R04.read_bytes())
     ns = int(raw[252:256].decode())
@@ -93,7 +88,6 @@ def test_missing_channel_names_it(tmp_path):
     assert isinstance(exc.value, ValueError)
 
 
-@needs_data
 @pytest.mark.parametrize("how", ["half", "header", "garbage"])
 def test_corrupt_files_name_the_file(tmp_path, how):
     data = R04.read_bytes()
@@ -144,7 +138,6 @@ def test_channel_name_normalisation():
 
 
 def test_eegnet_shapes_and_constraints():
-    torch = pytest.importorskip("torch")
     from decoder.models.eegnet import EEGNet
 
     torch.manual_seed(0)
