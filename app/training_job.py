@@ -50,6 +50,17 @@ class TrainingJobError(ValueError):
 # ----------------------------------------------------------------------------- data
 
 
+def stored_path(data_dir: str | Path, path: str) -> Path:
+    """A path as the database stores it (relative to the data folder, or absolute)."""
+    return Path(path) if Path(path).is_absolute() else Path(data_dir) / path
+
+
+def load_registered(db: Database, data_dir: str | Path, row: dict):
+    """The registered model of ``row``, checked against its hash and the montage."""
+    return load_model(stored_path(data_dir, row["path"]), expected_sha256=row["sha256"],
+                      channel_names=unicorn.CHANNEL_NAMES)[0]
+
+
 def select_runs(db: Database, participant: str, *, day_index: int | None = None,
                 phase_kind: str = "calibration", session_id: int | None = None) -> list[dict]:
     """Done runs of one participant (optionally one day or session), with session and path."""
@@ -98,7 +109,7 @@ def load_windows(db: Database, data_dir: Path, runs: list[dict], *, balance_seed
         where = f"run {r['run'] + 1} of dataset {r['block'] + 1} ({r['phase_kind']}, {r['participant']}, day {r['day_index']})"
         if not r.get("path"):
             raise TrainingJobError(f"{where} has no recording")
-        path = Path(r["path"]) if Path(r["path"]).is_absolute() else Path(data_dir) / r["path"]
+        path = stored_path(data_dir, r["path"])
         try:
             rec = read_recording(path)
         except (RecordingError, OSError) as e:
@@ -217,9 +228,7 @@ class TrainingJob:
                     f"there is no pre-trained model that includes {req.participant}: pre-train on day 0 "
                     f"first (mi-teleop train), or name a model with --base-model")
             row = rows[-1]
-        path = Path(row["path"]) if Path(row["path"]).is_absolute() else self.data_dir / row["path"]
-        model, _info = load_model(path, expected_sha256=row["sha256"], channel_names=unicorn.CHANNEL_NAMES)
-        return row, model
+        return row, load_registered(self.db, self.data_dir, row)
 
     def run(self) -> JobResult:
         from decoder import training as T
@@ -295,10 +304,7 @@ class TrainingJob:
 def evaluate_model(db: Database, data_dir: str | Path, model_id: int, participant: str, day_index: int,
                    phase_kind: str = "validation") -> tuple[Evaluation, DataReport]:
     """A registered model's accuracy on one participant's runs of one day (balanced windows)."""
-    row = db.model(model_id)
-    data_dir = Path(data_dir)
-    path = Path(row["path"]) if Path(row["path"]).is_absolute() else data_dir / row["path"]
-    model, _ = load_model(path, expected_sha256=row["sha256"], channel_names=unicorn.CHANNEL_NAMES)
+    model = load_registered(db, data_dir, db.model(model_id))
     runs = select_runs(db, participant, day_index=day_index, phase_kind=phase_kind)
     if not runs:
         raise TrainingJobError(f"{participant} has no complete {phase_kind} runs on day {day_index}")
