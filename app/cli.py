@@ -35,6 +35,8 @@ def _add_headsets(p: argparse.ArgumentParser, default=unicorn.DEFAULT_SIM_SERIAL
 def build_parser() -> argparse.ArgumentParser:
     from drivers.eeg import replay, simulator
 
+    from . import study_app
+
     parser = argparse.ArgumentParser(
         prog="mi-teleop",
         description="Motor-imagery BCI studies that steer a Unitree Go1: two Unicorn headsets over "
@@ -57,6 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bad-electrode", default=None, metavar="NAME", help="simulate one bad electrode")
     p.add_argument("--dropouts", type=float, default=0.5, metavar="PER_MIN",
                    help="simulated Bluetooth dropouts per minute and headset (default 0.5)")
+    study_app.add_robot_arguments(p)
     _add_gui_options(p)
 
     p = sub.add_parser("gui", help="the researcher window on real headsets",
@@ -93,6 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="day 0: the participant paired with this one; pre-training uses both participants' "
                    "day-0 calibration data (repeatable; the paper pairs A+B and C+D)")
     p.add_argument("--device", default=None, help="torch device for training (default: cuda if available, else cpu)")
+    study_app.add_robot_arguments(p)
     add_data_dir_argument(p)
     _add_gui_options(p)
 

@@ -62,31 +62,24 @@ def cmd_study(args) -> int:
         study = Study(build_day(protocol, seed), runs, phases)
         print(f"study: {code} day {args.day}, protocol {protocol.name} (seed {seed}), session {session_id}"
               + (" resumed" if resumed else ""), flush=True)
-        robot = camera = None
-        if args.sim:  # the simulated robot in its arena, and its first-person camera
-            from drivers.robot.sim import SimulatedRobot
-            from drivers.robot.streamer import CommandStreamer
-            from drivers.video.simcam import SimulatedCamera
-
-            robot = SimulatedRobot()
-            camera = SimulatedCamera.for_robot(robot)
-            camera.start()
-            sink = CommandStreamer(robot)
-        else:  # the Go1 link arrives with the robot driver; until then commands are only logged
-            sink = RecordingSink()
+        try:
+            robot, camera, sink = open_robot_and_camera(args)
+        except (OSError, ValueError) as e:
+            print(f"study: {e}", file=sys.stderr)
+            return 2
+        # closed in this order: the command stream (it sends a last stand), the camera, the robot link
         cleanups.extend(c for c in (getattr(sink, "close", None), camera and camera.stop,
                                     robot and robot.close) if c)
-        win = StudyWindow(live, participant_screen=args.participant_screen, video=camera)
+        win = StudyWindow(live, participant_screen=args.participant_screen, video=camera, robot=robot)
         from .study_trainer import BackgroundTrainer
 
         partners = [validate_code(p) for p in (getattr(args, "partner", None) or [])]
         trainer = BackgroundTrainer(partners=partners, device=getattr(args, "device", None))
         controller = StudyController(live, study, store, code, args.day, win.participant, markers, sink,
-                                     trainer=trainer, autopilot=args.autopilot)
+                                     trainer=trainer, autopilot=args.autopilot, robot=robot)
         win.attach(controller)
-        if not args.sim:
-            win.statusBar().showMessage("no robot link yet: the intended commands are logged, not sent (the Go1 "
-                                        "driver comes with the online-control release)")
+        if robot is None:
+            win.statusBar().showMessage("--robot none: the intended commands are logged, not sent")
         win.show()
         win.show_participant_action.setChecked(True)
         outcome = {"state": None}
@@ -120,6 +113,61 @@ def cmd_study(args) -> int:
         stop_sim()
 
 
+def open_robot_and_camera(args):
+    """The robot (``--robot sim|go1|none``), its camera (``--camera sim|go1|URL|SDP-FILE|none``) and
+    the command streamer in front of the robot. Raises OSError/ValueError with a clear message."""
+    from drivers.robot.base import RobotLimits
+    from drivers.robot.streamer import CommandStreamer
+
+    kind = getattr(args, "robot", None) or ("sim" if args.sim else "go1")
+    limits = RobotLimits(forward=getattr(args, "forward_speed", 0.3), yaw_rate=getattr(args, "yaw_rate", 0.6))
+    if kind == "sim":
+        from drivers.robot.sim import SimulatedRobot
+
+        robot = SimulatedRobot(limits=limits)
+    elif kind == "go1":
+        from drivers.robot.go1 import Go1Robot
+
+        address = getattr(args, "robot_address", None) or "192.168.123.161:8082"
+        robot = Go1Robot(address, limits=limits)
+    elif kind == "none":
+        robot = None
+    else:
+        raise ValueError(f"--robot {kind!r}: use sim, go1 or none")
+    spec = getattr(args, "camera", None) or ("sim" if kind == "sim" else "go1" if kind == "go1" else "none")
+    camera = None
+    if spec != "none":
+        from drivers.video.network import open_camera
+
+        try:
+            camera = open_camera(spec, robot=robot)
+        except Exception:
+            if robot is not None:
+                robot.close()
+            raise
+        camera.start()
+    sink = CommandStreamer(robot) if robot is not None else RecordingSink()
+    return robot, camera, sink
+
+
+def add_robot_arguments(p) -> None:
+    """The robot and camera choices shared by ``demo`` and ``study``."""
+    p.add_argument("--robot", choices=("sim", "go1", "none"), default=None,
+                   help="the robot: the simulated one (default with --sim and for demo), a Unitree Go1 over UDP "
+                   "(default otherwise), or none (commands are only logged)")
+    p.add_argument("--robot-address", default=None, metavar="HOST:PORT",
+                   help="the Go1's high-level UDP endpoint (default 192.168.123.161:8082, wired; Wi-Fi: "
+                   "192.168.12.1:8082)")
+    p.add_argument("--camera", default=None, metavar="sim|go1|URL|SDP-FILE|none",
+                   help="the video on the participant screen: the simulated robot's view, the Go1's front "
+                   "camera (H.264 over RTP on UDP 9201), any FFmpeg URL or file, an SDP file, a webcam "
+                   "(/dev/video0) or none (default: sim for the simulated robot, go1 for the Go1)")
+    p.add_argument("--forward-speed", type=float, default=0.3, metavar="M_S",
+                   help="walking speed for 'forward' (default 0.3 m/s; at most 0.5)")
+    p.add_argument("--yaw-rate", type=float, default=0.6, metavar="RAD_S",
+                   help="turning rate for 'yaw left/right' (default 0.6 rad/s; at most 1.0)")
+
+
 def _screenshot_and_close(win, path) -> None:
     if path:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -136,6 +184,11 @@ def summary(store, study) -> str:
     parts = [f"{k}: {v.count('complete')} complete" + (f", {v.count('incomplete')} incomplete" if 'incomplete' in v else "")
              + (f", {v.count('bad')} bad" if 'bad' in v else "") for k, v in by.items()]
     lines = [f"study: {study.state}; " + "; ".join(parts)]
+    for r in rows:
+        if r["phase_kind"] == "robot" and r["status"] == "complete":
+            acc = r.get("robot_accuracy")
+            lines.append(f"study: robot run {r['block'] + 1}.{r['run'] + 1}: robot-control accuracy "
+                         + (f"{acc:.1%}" if acc is not None else "— (no scored decision)"))
     for m in store.db.models():
         if m["session_id"] == store.session_id:
             val = (m["metrics"] or {}).get("validation")

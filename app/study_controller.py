@@ -29,6 +29,7 @@ from protocols.study import (DONE, ENDED, GET_READY, PAUSED, READY, REST, RUNNIN
                              PhaseRecord, RunRecord, Study, TransitionError, key_of)
 
 from .live import LiveSession
+from .robot_control import RobotControl
 from .storage.study_store import StudyStore
 
 log = logging.getLogger(__name__)
@@ -71,7 +72,7 @@ class StudyController(QtCore.QObject):
 
     def __init__(self, live: LiveSession, study: Study, store: StudyStore, participant_code: str,
                  day_index: int, screen, markers: MarkerOutlet, sink: CommandSink, trainer=None,
-                 autopilot: bool = False, parent=None):
+                 autopilot: bool = False, robot=None, robot_control: RobotControl | None = None, parent=None):
         super().__init__(parent)
         self.live = live
         self.study = study
@@ -85,6 +86,11 @@ class StudyController(QtCore.QObject):
         self.model_id: int | None = None  #: the model trained in this session's training phase
         self.autopilot = autopilot
         self.protocol = study.protocol
+        self.robot = robot
+        self.robot_control = robot_control or RobotControl(live, sink, store, study.protocol, participant_code,
+                                                           day_index, robot=robot, parent=self)
+        self.robot_control.message.connect(self.message)
+        self._stall_reported = False
         study.listener = self
         self.run: RunClock | None = None
         self.recorder = None
@@ -132,7 +138,35 @@ class StudyController(QtCore.QObject):
     def begin(self):
         if self.study.state == "idle":
             return self.start()
+        if self.robot_control.estopped:
+            self.message.emit("the emergency stop is latched: re-arm the robot before the next run")
+            self.changed.emit()
+            return None
+        pr = self.study.current
+        if pr is not None and pr.phase_kind == "robot" and self.study.state in (READY, PAUSED):
+            problem = self.robot_control.load_model(self.model_id)
+            if problem:
+                self.message.emit(f"robot run not started: {problem}")
+                self.changed.emit()
+                return None
         return self._act(self.study.begin)
+
+    def emergency_stop(self) -> None:
+        """Stop the robot at once (latched until :meth:`rearm`); a running run is aborted."""
+        self.robot_control.emergency_stop()
+        self.store.add_note("emergency stop", kind="estop")
+        self.message.emit("EMERGENCY STOP: the robot is stopped; re-arm it to go on")
+        if self.study.state in (GET_READY, RUNNING):
+            self._act(self.study.abort_run, "emergency stop")
+        self.changed.emit()
+
+    def rearm(self) -> None:
+        if not self.robot_control.estopped:
+            return
+        self.robot_control.rearm()
+        self.store.add_note("robot re-armed", kind="estop")
+        self.message.emit("robot re-armed: it stands and waits")
+        self.changed.emit()
 
     def pause(self):
         r = self._act(self.study.pause)
@@ -256,6 +290,9 @@ class StudyController(QtCore.QObject):
             self.store.attach(rec.key, rec.attempt, recording_id=self.recorder.recording_id,
                               quality=self.current_quality)
         self.markers.push(mk.RUN_START, t0)
+        if pr.phase_kind == "robot":  # the decoder drives the robot from the run's first window on
+            self._stall_reported = False
+            self.robot_control.start_run(pr, self.store.run_row(rec.key, rec.attempt), self.recorder, t0)
         self._schedule_next()
 
     def _schedule_next(self) -> None:
@@ -292,16 +329,16 @@ class StudyController(QtCore.QObject):
             self._act(self.study.run_finished)
 
     def _send_command(self, pr: PlannedRun, cls: str) -> None:
-        if pr.phase_kind in CUED_COMMAND_PHASES:
+        if pr.phase_kind in CUED_COMMAND_PHASES and not self.robot_control.estopped:
             self.sink.command(RobotCommand(self.protocol.mapping[cls]), "cue")
-        else:  # robot runs: the decoded class drives the robot (the decoder is not plugged in yet)
-            self.sink.command(RobotCommand.STAND, "decoder")
+        # robot runs: the decoder worker sends the decoded command itself
 
     def _run_unfinished(self) -> bool:
         return self.run is not None and self.run.next_event < len(self.run.events)
 
     def _leave_run(self, aborted: bool) -> None:
         self._cue_timer.stop()
+        self.robot_control.end_run(completed=not self._run_unfinished())
         if aborted:
             self.markers.push("run/abort")
         self.run = None
@@ -346,6 +383,9 @@ class StudyController(QtCore.QObject):
                 self._act(self.study.stream_lost, msg)
         if state == RUNNING and self.live.acq.error:
             self.message.emit(f"acquisition: {self.live.acq.error}")
+        if state == RUNNING and self.robot_control.stalled() and not self._stall_reported:
+            self._stall_reported = True  # the command streamer has already stood the robot
+            self.message.emit("the decoder has made no decision for 2 s: the robot stands")
 
     def _on_screen_closed(self) -> None:
         if self.study.state in (GET_READY, RUNNING):
@@ -364,6 +404,12 @@ class StudyController(QtCore.QObject):
             marker_reader = self.live.acq.marker_reader
             if (all(s.state == "connected" for s in self.live.acq.status()) and self.markers.have_consumers()
                     and (marker_reader is None or marker_reader.connected)):
+                pr = self.study.current
+                if pr is not None and pr.phase_kind == "robot":
+                    problem = self.robot_control.load_model(self.model_id)
+                    if problem:  # nothing can drive the robot: the phase is skipped, saying why
+                        self.skip_phase(f"autopilot: {problem}")
+                        return
                 self.begin()
             else:
                 self._auto.start(250)
@@ -379,7 +425,9 @@ class StudyController(QtCore.QObject):
         self._phase_timer.stop()
         if self.study.state == RUNNING:
             self.study.abort_run("the app was closed during the run")
-        self.sink.command(RobotCommand.STAND, "idle")
+        self.robot_control.worker.disarm()
+        self.sink.command(RobotCommand.STAND, "safety")
+        self.robot_control.close()
         if self.recorder is not None:
             self.live.stop_recording()
             self.recorder = None

@@ -2,17 +2,20 @@
 :class:`~app.study_controller.StudyController`; and the camera feed on the participant screen."""
 from __future__ import annotations
 
-from PySide6 import QtCore, QtWidgets
+import math
+
+from PySide6 import QtCore, QtGui, QtWidgets
 
 from protocols.study import DONE, ENDED, GET_READY, IDLE, PAUSED, READY, REST, RUNNING, SIGNAL_CHECK, TRAINING
 from widgets.study_panel import BLOCK_NAMES, PHASE_NAMES, StudyPanel
+from widgets.robot_panel import RobotPanel
 from widgets.training_view import TrainingView
 
 from .main_window import ResearcherWindow
 
 
 class StudyWindow(ResearcherWindow):
-    def __init__(self, live, participant_screen: int | None = None, video=None):
+    def __init__(self, live, participant_screen: int | None = None, video=None, robot=None):
         super().__init__(live, participant_screen=participant_screen)
         self.setWindowTitle("mi-teleop — study")
         self.controller = None
@@ -31,6 +34,16 @@ class StudyWindow(ResearcherWindow):
         dock.setFeatures(QtWidgets.QDockWidget.DockWidgetFeature.DockWidgetMovable)
         dock.setMinimumWidth(520)
         self.addDockWidget(QtCore.Qt.DockWidgetArea.RightDockWidgetArea, dock)
+        self.robot = robot
+        self.robot_panel = RobotPanel()
+        rdock = QtWidgets.QDockWidget("Robot", self)
+        rdock.setObjectName("robot")
+        rdock.setWidget(self.robot_panel)
+        rdock.setFeatures(QtWidgets.QDockWidget.DockWidgetFeature.DockWidgetMovable)
+        self.addDockWidget(QtCore.Qt.DockWidgetArea.BottomDockWidgetArea, rdock)
+        # Space stops the robot from this window (the participant screen has its own)
+        self.estop_shortcut = QtGui.QShortcut(QtGui.QKeySequence(QtCore.Qt.Key.Key_Space), self)
+        self._run_t0 = {}
         self.record_box.hide()  # the study records every run itself
         self._frame_index = -1
         self.video_timer = QtCore.QTimer(self)
@@ -49,13 +62,73 @@ class StudyWindow(ResearcherWindow):
         p.skip_clicked.connect(c.skip_phase)
         p.end_day_clicked.connect(c.end_day)
         p.note_added.connect(c.add_note)
+        self.robot_panel.estop_clicked.connect(c.emergency_stop)
+        self.robot_panel.rearm_clicked.connect(c.rearm)
+        self.estop_shortcut.activated.connect(c.emergency_stop)
+        self.participant.estop_requested.connect(c.emergency_stop)
+        rc = c.robot_control
+        labels = {k: v.replace("_", " ") for k, v in c.protocol.mapping.items()}
+        self.robot_panel.timeline.set_classes(["N", "K", "L", "R"], labels)
+        rc.run_started.connect(self.robot_panel.timeline.start_run)
+        rc.decided.connect(self._on_decision)
+        rc.run_scored.connect(lambda _s: self.refresh_accuracy_curve())
+        self.refresh_accuracy_curve()
         c.changed.connect(self.refresh_study)
         c.message.connect(self._message)
         if hasattr(c.trainer, "progress"):  # a BackgroundTrainer
             self.training_view.follow(c.trainer)
         self.status_timer.timeout.connect(self.refresh_study)
+        self.status_timer.timeout.connect(self.refresh_robot)
         self.participant.set_symbols(c.protocol.symbols)
         self.refresh_study()
+
+    def _on_decision(self, r) -> None:
+        t = r.plan.context.get("t_first_cue", 0.0) + (r.decision.end - r.plan.anchor) / 250.0
+        if r.cued is not None:
+            self.robot_panel.timeline.add_decision(t, r.cued, r.decision.cls, r.scored)
+
+    def refresh_accuracy_curve(self) -> None:
+        """Robot-control accuracy per run of every day of this participant (Figs. 2-3)."""
+        c = self.controller
+        db = c.live.db
+        with db._lock:
+            rows = db.db.execute(
+                "select s.day_index, r.phase_index, r.block, r.run, r.robot_accuracy from runs r "
+                "join sessions s on r.session_id = s.id where s.participant = ? and r.phase_kind = 'robot' "
+                "and r.status = 'complete' order by s.day_index, r.block, r.run, r.attempt", [c.code]).fetchall()
+        days: dict[int, dict] = {}
+        ph = next((p for p in c.protocol.phases if p.kind == "robot"), None)
+        per = ph.runs_per_block if ph is not None else 6
+        for day, _pi, block, run, acc in rows:
+            days.setdefault(day, {})[block * per + run + 1] = None if acc is None else acc * 100
+        curve = self.robot_panel.curve
+        for day, runs in sorted(days.items()):
+            curve.set_runs(f"day {day}", sorted(runs.items()))
+        sessions = ph.blocks if ph is not None else 1
+        curve.set_rests([k * per + 0.5 for k in range(1, sessions)])
+
+    def refresh_robot(self) -> None:
+        c = self.controller
+        latched = c.robot_control.estopped
+        self.robot_panel.set_estopped(latched)
+        if self.robot is None:
+            cmd, src = getattr(c.sink, "current", (None, ""))
+            self.robot_panel.show_status("no robot: commands are logged, not sent"
+                                         + (f" · intended {cmd.value} ({src})" if cmd else ""), alarm=latched)
+            return
+        st = self.robot.state()
+        parts = [f"robot {st.mode}", f"command {st.command.value} ({st.source})",
+                 "link ok" if st.link_ok else "NO LINK"]
+        if not math.isnan(st.battery):
+            parts.append(f"battery {st.battery:.0f} %")
+        lat = c.robot_control.latencies[-60:]
+        if lat:
+            import numpy as np
+
+            parts.append(f"decision latency median {np.median(lat) * 1e3:.1f} ms")
+        if latched:
+            parts.insert(0, "EMERGENCY STOP LATCHED")
+        self.robot_panel.show_status(" · ".join(parts), alarm=latched or not st.link_ok)
 
     def _signal_ok(self) -> None:
         bad = [q for q in self.session.quality() if not q.good]

@@ -61,6 +61,20 @@ def load_registered(db: Database, data_dir: str | Path, row: dict):
                       channel_names=unicorn.CHANNEL_NAMES)[0]
 
 
+def choose_model(db: Database, participant: str, day_index: int, session_id: int | None = None) -> dict | None:
+    """The model robot runs use: this session's newest, else the newest fine-tuned on this day,
+    else the newest fine-tuned one, else the newest pre-trained one that includes the participant."""
+    rows = [r for r in db.models(participant=participant) if (r.get("status") or "ok") == "ok"]
+    for pick in (lambda r: session_id is not None and r["session_id"] == session_id,
+                 lambda r: r["kind"] == "finetuned" and day_index in r["days"],
+                 lambda r: r["kind"] == "finetuned",
+                 lambda r: r["kind"] == "pretrained"):
+        found = [r for r in rows if pick(r)]
+        if found:
+            return found[-1]
+    return None
+
+
 def select_runs(db: Database, participant: str, *, day_index: int | None = None,
                 phase_kind: str = "calibration", session_id: int | None = None) -> list[dict]:
     """Done runs of one participant (optionally one day or session), with session and path."""
@@ -135,6 +149,9 @@ def load_windows(db: Database, data_dir: Path, runs: list[dict], *, balance_seed
             "dataset": np.full(n, r["session_id"] * 1000 + r["phase_index"] * 100 + r["block"]),
             "day": np.full(n, r["day_index"]),
             "participant": np.full(n, r["participant"], dtype=object)}, ends, list(rec.channel_names)))
+    if not sum(len(x.y) for x in sets):
+        raise TrainingJobError(f"the {len(runs)} selected runs hold no labelled {W.WINDOW / 250:g} s window "
+                               "(are the cues shorter than 2 s?)")
     ws = W.WindowSet.concat(sets)
     if balance_seed is not None:
         ws = W.balance(ws, "dataset", balance_seed)

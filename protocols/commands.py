@@ -25,9 +25,11 @@ class CommandSink(Protocol):
     """Whatever carries the intended command to the robot (driver, simulator, logger).
 
     ``source`` says why: ``"cue"`` (collection/validation run), ``"decoder"`` (robot run),
-    ``"idle"`` (any other state: stand), ``"safety"`` (a fault or the emergency stop)."""
+    ``"idle"`` (any other state: stand), ``"safety"`` (a fault or the emergency stop). ``hold``
+    (seconds, optional): the command turns into a stand unless it is given again within that time
+    (the decoder's commands carry one, so a stalled decoder stands the robot)."""
 
-    def command(self, command: RobotCommand, source: str) -> None: ...
+    def command(self, command: RobotCommand, source: str, hold: float | None = None) -> None: ...
 
 
 class RecordingSink:
@@ -36,5 +38,5 @@ class RecordingSink:
     def __init__(self):
         self.commands: list[tuple[RobotCommand, str]] = []
 
-    def command(self, command: RobotCommand, source: str) -> None:
+    def command(self, command: RobotCommand, source: str, hold: float | None = None) -> None:
         self.commands.append((RobotCommand(command), source))

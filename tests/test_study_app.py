@@ -192,7 +192,11 @@ def test_a_crash_in_the_middle_of_a_run_resumes_at_that_run_and_repeats_nothing(
     assert [r for r in runs if r[0] == "practice"] == [("practice", 0, 0, 0, "complete")]
     crashed = [r for r in runs if r[0] == "calibration" and r[1] == 0]
     assert crashed == [("calibration", 0, 0, 0, "incomplete"), ("calibration", 0, 0, 1, "complete")]
-    assert sum(r[4] == "complete" for r in runs) == 6
+    # practice, 2 calibration and 1 validation runs; 1 s cues hold no 7 s training window, so no model is
+    # trained and the autopilot skips the robot runs, saying why (nothing could drive the robot)
+    assert sum(r[4] == "complete" for r in runs) == 4
+    (reason,) = con.execute("select reason from phases where kind = 'robot'").fetchone()
+    assert "no decoder model for P09" in reason
     statuses = [r[0] for r in con.execute("select status from recordings order by id")]
     assert "recovered" in statuses  # the interrupted run's recording was finished from its file
     note = con.execute("select note from runs where status = 'incomplete'").fetchone()[0]

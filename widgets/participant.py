@@ -1,6 +1,9 @@
 """The participant screen: the robot's camera image filling the screen, a small crosshair in the
 centre, a small arrow on it for the cued class (the plain crosshair means "no movement"), and
 full-screen messages for rest, countdowns and instructions. Nothing else moves on this screen.
+
+The emergency stop works here too: the Space key, or the small STOP button in the bottom-right
+corner (for a researcher at the participant's monitor), emits ``estop_requested``.
 """
 from __future__ import annotations
 
@@ -13,6 +16,7 @@ _ANGLES = {"right": 0.0, "down": 90.0, "left": 180.0, "up": 270.0}
 
 class ParticipantScreen(QtWidgets.QWidget):
     closed = QtCore.Signal()
+    estop_requested = QtCore.Signal()
 
     def __init__(self, symbols: dict | None = None, parent=None):
         super().__init__(parent)
@@ -27,6 +31,15 @@ class ParticipantScreen(QtWidgets.QWidget):
         self.setAutoFillBackground(False)
         self.setMinimumSize(320, 240)
         self.setCursor(QtCore.Qt.CursorShape.BlankCursor)
+        self.stop_button = QtWidgets.QPushButton("STOP", self)
+        self.stop_button.setToolTip("emergency stop (Space)")
+        self.stop_button.setFocusPolicy(QtCore.Qt.FocusPolicy.NoFocus)
+        self.stop_button.setCursor(QtCore.Qt.CursorShape.PointingHandCursor)
+        self.stop_button.setStyleSheet("QPushButton { background: rgba(198, 40, 40, 150); color: white; "
+                                       "font-weight: bold; border-radius: 4px; padding: 4px 10px; }")
+        self.stop_button.clicked.connect(self.estop_requested)
+        self.estop_shortcut = QtGui.QShortcut(QtGui.QKeySequence(QtCore.Qt.Key.Key_Space), self)
+        self.estop_shortcut.activated.connect(self.estop_requested)
 
     # ---- state --------------------------------------------------------------------------
     def set_frame(self, image) -> None:
@@ -43,6 +56,12 @@ class ParticipantScreen(QtWidgets.QWidget):
     def set_symbols(self, symbols: dict) -> None:
         self.symbols = dict(symbols)
         self.update()
+
+    def resizeEvent(self, ev) -> None:
+        super().resizeEvent(ev)
+        b = self.stop_button
+        b.adjustSize()
+        b.move(self.width() - b.width() - 8, self.height() - b.height() - 8)
 
     def closeEvent(self, ev) -> None:
         super().closeEvent(ev)

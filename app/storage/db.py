@@ -127,7 +127,25 @@ def _v4(db: sqlite_utils.Database) -> None:
     db["models"].create_index(["kind", "created_at"])
 
 
-MIGRATIONS: list[Callable[[sqlite_utils.Database], None]] = [_v1, _v2, _v3, _v4]
+def _v5(db: sqlite_utils.Database) -> None:
+    # v5: online control: every decision of the decoder in robot runs, and each run's robot-control
+    # accuracy (the paper's metric over the run's scored decisions; recomputable from the decisions)
+    db["decisions"].create(
+        {
+            "id": int, "session_id": int, "run_id": int, "recording_id": int, "model_id": int, "k": int,
+            "end_sample": int, "rec_end_sample": int, "wall_time": str, "cued": str, "scored": int,
+            "cls": str, "probs": str, "command": str, "source": str, "reason": str, "latency_ms": float,
+            "compute_ms": float,
+        },
+        pk="id", foreign_keys=[("session_id", "sessions", "id"), ("run_id", "runs", "id"),
+                               ("model_id", "models", "id")],
+    )
+    db["decisions"].create_index(["run_id", "k"])
+    db["runs"].add_column("robot_accuracy", float)
+    db["runs"].add_column("model_id", int)
+
+
+MIGRATIONS: list[Callable[[sqlite_utils.Database], None]] = [_v1, _v2, _v3, _v4, _v5]
 MODEL_KINDS = ("pretrained", "finetuned")
 SCHEMA_VERSION = len(MIGRATIONS)
 
@@ -261,6 +279,24 @@ class Database:
         if kind:
             where, args = where + " and kind = ?", args + [kind]
         return list(self.db["events"].rows_where(where, args, order_by="sample_index, id"))
+
+    # ---- decisions (online control) -------------------------------------------------------
+    @_locked
+    def add_decisions(self, rows: list[dict]) -> None:
+        """Decoder decisions (``probs`` a list, stored as JSON)."""
+        if rows:
+            self.db["decisions"].insert_all(
+                [{**r, "probs": json.dumps(r["probs"]) if r.get("probs") is not None else None} for r in rows])
+
+    @_locked
+    def decisions(self, run_id: int | None = None, session_id: int | None = None) -> list[dict]:
+        where, args = [], []
+        for col, val in (("run_id", run_id), ("session_id", session_id)):
+            if val is not None:
+                where.append(f"{col} = ?")
+                args.append(val)
+        rows = self.db["decisions"].rows_where(" and ".join(where) or None, args, order_by="run_id, k, id")
+        return [{**r, "probs": json.loads(r["probs"]) if r["probs"] else None} for r in rows]
 
     # ---- model registry ---------------------------------------------------------------
     _MODEL_JSON = ("participants", "days", "runs", "sessions", "hyperparameters", "metrics", "channel_names")

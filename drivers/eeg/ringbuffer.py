@@ -4,6 +4,8 @@ readers always get copies, indexed by the absolute sample index of the merged 25
 from __future__ import annotations
 
 import threading
+import time
+from collections import deque
 
 import numpy as np
 
@@ -16,6 +18,9 @@ class RingBuffer:
         self._lock = threading.Lock()
         self._end = 0  # absolute index one past the newest sample
         self.changed = threading.Condition(self._lock)
+        # (end after the write, time.monotonic() of the write) of recent writes: when a sample
+        # became available to readers (the decoder's latency starts there)
+        self._writes: deque[tuple[int, float]] = deque(maxlen=8192)
 
     @property
     def capacity(self) -> int:
@@ -48,6 +53,7 @@ class RingBuffer:
             self._data[i:i + k] = block[:k]
             self._data[: len(block) - k] = block[k:]
             self._end = start + n
+            self._writes.append((self._end, time.monotonic()))
             self.changed.notify_all()
 
     def latest(self, n: int, cols: slice = slice(None)) -> tuple[np.ndarray, int]:
@@ -66,6 +72,25 @@ class RingBuffer:
                     f"{max(0, self._end - self.capacity)}:{self._end})"
                 )
             return self._copy(start, stop, cols)
+
+    def written_at(self, index: int) -> float:
+        """``time.monotonic()`` of the write that made sample ``index`` available (NaN if it is not
+        written yet or too old to be remembered)."""
+        with self._lock:
+            if index >= self._end or not self._writes:
+                return float("nan")
+            t = float("nan")
+            for end, when in reversed(self._writes):  # the sample is almost always a recent one
+                if end <= index:
+                    return t
+                t = when
+            return float("nan")  # older than the writes remembered
+
+    @property
+    def last_write(self) -> float:
+        """``time.monotonic()`` of the newest write (-inf before the first)."""
+        with self._lock:
+            return self._writes[-1][1] if self._writes else float("-inf")
 
     def wait_for(self, index: int, timeout: float) -> bool:
         """Block until sample ``index`` has been written (``end > index``) or timeout."""

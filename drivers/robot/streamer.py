@@ -6,6 +6,11 @@ the intended command when it changes, and the streamer's own thread repeats it a
 The GUI thread proves it is alive with :meth:`heartbeat`; when no heartbeat came for
 ``stall_after`` seconds (a frozen or crashed app) the streamer stops sending, so the robot's own
 timeout makes it stand. Closing sends an explicit stand first.
+
+A command may carry a ``hold`` (seconds): the decoder's commands hold until shortly after the next
+decision is due, so a stalled or dead decoder thread makes the robot stand (source ``"safety"``,
+counted in :attr:`CommandStreamer.expired`) within ``hold`` of its last decision, even while the
+GUI thread is alive and beating.
 """
 from __future__ import annotations
 
@@ -22,6 +27,8 @@ class CommandStreamer:
         self.stall_after = stall_after
         self._command = RobotCommand.STAND
         self._source = "idle"
+        self._expires = float("inf")
+        self.expired = 0
         self._lock = threading.Lock()
         self._beat = time.monotonic()
         self._stop = threading.Event()
@@ -30,9 +37,12 @@ class CommandStreamer:
         self._thread = threading.Thread(target=self._run, name="robot-commands", daemon=True)
         self._thread.start()
 
-    def command(self, command: RobotCommand, source: str) -> None:
+    def command(self, command: RobotCommand, source: str, hold: float | None = None) -> None:
+        """Make ``command`` the one sent (at once, then repeated); with ``hold`` it turns into a
+        stand unless it is given again within ``hold`` seconds."""
         with self._lock:
             self._command, self._source = RobotCommand(command), source
+            self._expires = float("inf") if hold is None else time.monotonic() + float(hold)
         self._send()
 
     def heartbeat(self) -> None:
@@ -55,6 +65,12 @@ class CommandStreamer:
                 self.stalled = True  # the app is not alive: let the robot's timeout stand it
                 continue
             self.stalled = False
+            with self._lock:
+                if time.monotonic() > self._expires:  # the decoder did not refresh its command
+                    self._expires = float("inf")
+                    if self._command is not RobotCommand.STAND:
+                        self._command, self._source = RobotCommand.STAND, "safety"
+                        self.expired += 1
             try:
                 self._send()
             except Exception:  # the link is gone: the robot stands by itself
