@@ -58,6 +58,7 @@ class RobotControl(QtCore.QObject):
         self.model_row: dict | None = None
         self.run_context: dict | None = None
         self.estopped = False
+        self._backend = None  # the decoder process
         self.safety_events: list[str] = []  #: why the worker stood the robot between windows
         self._pending: list[dict] = []  # completed runs whose last window is still being decoded
         self.latencies: list[float] = []
@@ -85,16 +86,22 @@ class RobotControl(QtCore.QObject):
                     "before robot runs")
         if self.model_row is not None and self.model_row["id"] == row["id"]:
             return None
-        try:
-            model = load_registered(db, self.live.data_dir, row)
+        from decoder.inference_process import InferenceProcess
+
+        from .training_job import stored_path
+
+        try:  # every check in this process first (hash, montage, rate, classes), for a clear message at once
+            load_registered(db, self.live.data_dir, row)
         except (ModelFileError, OSError) as e:
             return f"model {row['id']} cannot be used: {e}"
-        import torch
-
-        torch.set_num_threads(1)  # one window per second: one thread is fastest and leaves the GUI a core
-        decoder = OnlineDecoder(model, self.classes, unicorn.CHANNEL_NAMES,
+        # the model runs in its own process: no Python thread here can delay its inference
+        backend = InferenceProcess(stored_path(self.live.data_dir, row["path"]), expected_sha256=row["sha256"],
+                                   channel_names=unicorn.CHANNEL_NAMES)
+        if self._backend is not None:
+            self._backend.close()
+        self._backend = backend
+        decoder = OnlineDecoder(backend, self.classes, unicorn.CHANNEL_NAMES,
                                 **({"max_abs_uv": self.max_abs_uv} if self.max_abs_uv else {}))
-        decoder.warm_up()
         self.worker.set_decoder(decoder)
         self.model_row = row
         self.message.emit(f"robot runs use model {row['id']} ({row['kind']}, {', '.join(row['participants'])})")
@@ -228,3 +235,6 @@ class RobotControl(QtCore.QObject):
         for ctx in list(self._pending):
             self._score_run(ctx)
         self.worker.close()
+        if self._backend is not None:
+            self._backend.close()
+            self._backend = None

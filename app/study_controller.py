@@ -36,6 +36,9 @@ log = logging.getLogger(__name__)
 
 LEAD_S = 0.040  # the timer fires this much before an onset; the rest is spun off
 RUN_PHASES = ("practice", "calibration", "validation", "robot")
+#: robot runs: the recording starts at least this long before the run, so that it holds all of the
+#: first decoded window (7 s ending 1 s into the run) and a replay sees what the decoder saw
+ROBOT_GET_READY_S = 6.5
 CUED_COMMAND_PHASES = ("practice", "calibration", "validation")
 
 
@@ -260,7 +263,10 @@ class StudyController(QtCore.QObject):
             participant=self.code, day_index=self.day_index, kind=pr.phase_kind, report=report,
             on_done=self._recording_done.emit)
         self.pending_recordings += 1
-        self._countdown("Get ready", self.protocol.get_ready_seconds, "the run starts in {:.0f} s")
+        seconds = self.protocol.get_ready_seconds
+        if pr.phase_kind == "robot":  # the recording must hold every decoded window (replay, analysis)
+            seconds = max(seconds, ROBOT_GET_READY_S)
+        self._countdown("Get ready", seconds, "the run starts in {:.0f} s")
 
     def _discard_get_ready(self) -> None:
         if self.recorder is not None:

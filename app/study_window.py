@@ -18,6 +18,7 @@ class StudyWindow(ResearcherWindow):
     def __init__(self, live, participant_screen: int | None = None, video=None, robot=None):
         super().__init__(live, participant_screen=participant_screen)
         self.setWindowTitle("mi-teleop — study")
+        self.resize(1600, 1000)
         self.controller = None
         self.video = video
         self.panel = StudyPanel()
@@ -126,6 +127,13 @@ class StudyWindow(ResearcherWindow):
             import numpy as np
 
             parts.append(f"decision latency median {np.median(lat) * 1e3:.1f} ms")
+        if self.video is not None:
+            frame = self.video.latest()
+            state = getattr(self.video, "state", "streaming")
+            if state != "streaming" and getattr(self.video, "message", ""):
+                parts.append(f"video: {self.video.message}")
+            elif frame is not None:
+                parts.append(f"video frame {frame.age() * 1e3:.0f} ms old")
         if latched:
             parts.insert(0, "EMERGENCY STOP LATCHED")
         self.robot_panel.show_status(" · ".join(parts), alarm=latched or not st.link_ok)

@@ -93,31 +93,41 @@ class Decision:
 
 class OnlineDecoder:
     """A trained model applied to single windows. ``model``: a torch module taking
-    ``(batch, channels, samples)`` float32 µV and returning logits over ``classes``."""
+    ``(batch, channels, samples)`` float32 µV and returning logits over ``classes``, run in this
+    process; or a backend with ``probabilities(window)`` such as
+    :class:`decoder.inference_process.InferenceProcess` (the app's: the model in its own process)."""
 
-    def __init__(self, model: torch.nn.Module, classes, channel_names, *, window: int = WINDOW,
+    def __init__(self, model, classes, channel_names, *, window: int = WINDOW,
                  max_abs_uv: float = MAX_ABS_UV):
-        self.model = model.eval()
         self.classes = list(classes)
         self.channel_names = list(channel_names)
         self.window = int(window)
         self.max_abs_uv = float(max_abs_uv)
-        try:
-            from .training import forward_module
+        self.backend = model if hasattr(model, "probabilities") else None
+        self.model = self.forward = None
+        if self.backend is None:
+            self.model = model.eval()
+            try:
+                from .training import forward_module
 
-            self.forward = forward_module(model)
-        except Exception:  # pragma: no cover - the plain module is always correct
-            self.forward = model
-        if hasattr(self.forward, "invalidate"):
-            self.forward.invalidate()
+                self.forward = forward_module(model)
+            except Exception:  # pragma: no cover - the plain module is always correct
+                self.forward = model
+            if hasattr(self.forward, "invalidate"):
+                self.forward.invalidate()
 
     def warm_up(self) -> None:
         """One inference on zeros (the first call allocates and plans)."""
+        if self.backend is not None:
+            self.backend.probabilities(np.zeros((self.window, len(self.channel_names)), np.float32))
+            return
         with torch.inference_mode():
             self.forward(torch.zeros(1, len(self.channel_names), self.window))
 
     def probabilities(self, window: np.ndarray) -> np.ndarray:
         """Class probabilities of one (samples, channels) window (no checks)."""
+        if self.backend is not None:
+            return self.backend.probabilities(window)
         x = torch.from_numpy(np.ascontiguousarray(np.asarray(window, dtype=np.float32).T))[None]
         with torch.inference_mode():
             logits = self.forward(x)

@@ -21,3 +21,45 @@ def serials():
     """Unique headset serials per test so concurrent LSL streams never mix."""
     tag = uuid.uuid4().hex[:8]
     return (f"UN-T{tag}.01", f"UN-T{tag}.02")
+
+
+class _Study:
+    """What :func:`autopilot_study` made: ``data`` (the data folder), ``day0``/``day1`` (the two
+    ``mi-teleop study`` runs' CompletedProcess)."""
+
+    def __init__(self, data, day0, day1):
+        self.data, self.day0, self.day1 = data, day0, day1
+
+
+@pytest.fixture(scope="session")
+def autopilot_study(tmp_path_factory):
+    """A study made by the real application: the simulated participant P01 through day 0 of
+    demo.yaml (pre-training, 2 robot runs) and day 1 of demo-dayN.yaml (fine-tuning, 2 robot runs),
+    `mi-teleop study --sim --autopilot`, offscreen (about 9 minutes; made once per test session).
+    Tests must not change it: copy ``data`` first to write."""
+    import subprocess
+    import sys
+
+    repo = Path(__file__).resolve().parents[1]
+    data = tmp_path_factory.mktemp("autopilot") / "data"
+    reuse = os.environ.get("MI_TELEOP_REUSE_STUDY")  # development only: a copy of an earlier autopilot study
+    if reuse:
+        import shutil
+
+        shutil.copytree(reuse, data)
+        done = subprocess.CompletedProcess([], 0, stdout=(Path(reuse) / "stdout.txt").read_text()
+                                           if (Path(reuse) / "stdout.txt").exists() else "", stderr="")
+        return _Study(data, done, done)
+    tag = uuid.uuid4().hex[:8]
+    headsets = f"UN-A{tag}.01,UN-A{tag}.02"
+    env = dict(os.environ, QT_QPA_PLATFORM="offscreen")
+    runs = []
+    for protocol, day, seed in (("demo", 0, 42), ("demo-dayN", 1, 43)):
+        res = subprocess.run(
+            [sys.executable, "-m", "app.cli", "study", "--protocol", protocol, "--participant", "P01", "--day",
+             str(day), "--sim", "--autopilot", "--seed", str(seed), "--data-dir", str(data), "--headsets", headsets],
+            cwd=repo, env=env, capture_output=True, text=True, timeout=900)
+        assert res.returncode == 0, f"day {day}: " + res.stdout + res.stderr
+        assert "study: done" in res.stdout, res.stdout
+        runs.append(res)
+    return _Study(data, *runs)

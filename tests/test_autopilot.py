@@ -1,10 +1,7 @@
 """A whole demo day through the real application, offscreen: `mi-teleop study --sim --autopilot`
 on demo.yaml, then the database rows, the LSL markers and the recordings checked together."""
 import json
-import os
 import sqlite3
-import subprocess
-import sys
 from pathlib import Path
 
 import mne
@@ -19,15 +16,10 @@ from protocols.schema import load_named
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.timeout(900)  # a whole demo day: about 5 minutes of cues and rests
-def test_autopilot_runs_the_demo_day_and_everything_it_stored_agrees(tmp_path, serials):
-    data = tmp_path / "data"
-    res = subprocess.run(
-        [sys.executable, "-m", "app.cli", "study", "--protocol", "demo", "--participant", "P01", "--day", "0",
-         "--sim", "--autopilot", "--seed", "42", "--data-dir", str(data), "--headsets", ",".join(serials)],
-        cwd=REPO, env=dict(os.environ, QT_QPA_PLATFORM="offscreen"), capture_output=True, text=True, timeout=900)
-    assert res.returncode == 0, res.stdout + res.stderr
-    assert "study: done" in res.stdout
+@pytest.mark.timeout(1500)  # two demo days: about 5 + 4 minutes of cues and rests (the fixture)
+def test_autopilot_runs_the_demo_days_and_everything_it_stored_agrees(autopilot_study):
+    data = autopilot_study.data
+    res, res1 = autopilot_study.day0, autopilot_study.day1
 
     protocol = load_named("demo")
     plan = build_day(protocol, 42)
@@ -87,3 +79,56 @@ def test_autopilot_runs_the_demo_day_and_everything_it_stored_agrees(tmp_path, s
         raw = mne.io.read_raw(path, verbose="error")
         assert raw.ch_names == list(unicorn.CHANNEL_NAMES) and raw.n_times == rec_row["n_samples"]
         assert not np.isnan(rec.data[starts[0]:ends[0]]).any()  # no gaps inside the run
+        if planned.phase_kind == "robot":
+            check_robot_run(con, r, cues, model["id"], res.stdout, data)
+
+    # day 1: the day-0 model fine-tuned on the day's calibration run, validated, driving
+    con = sqlite3.connect(data / "mi-teleop.sqlite")
+    con.row_factory = sqlite3.Row
+    day1 = con.execute("select * from sessions where day_index = 1").fetchone()
+    tuned = con.execute("select * from models where session_id = ?", [day1["id"]]).fetchone()
+    assert tuned["kind"] == "finetuned" and tuned["parent_id"] == model["id"]
+    assert json.loads(tuned["hyperparameters"])["epochs"] == 15  # the paper's fine-tuning
+    val1 = json.loads(tuned["metrics"])["validation"]
+    assert f"validation accuracy {val1['balanced_accuracy']:.1%}" in res1.stdout
+    robot1 = con.execute("select * from runs where session_id = ? and phase_kind = 'robot'", [day1["id"]]).fetchall()
+    assert len(robot1) == 2 and all(r["status"] == "complete" for r in robot1)
+    for r in robot1:
+        rec_row = con.execute("select * from recordings where id = ?", [r["recording_id"]]).fetchone()
+        markers = con.execute("select value, sample_index from events where recording_id = ? and kind = 'marker' "
+                              "order by sample_index, id", [rec_row["id"]]).fetchall()
+        cues = [m for m in markers if m["value"].startswith("cue/") and m["value"] != "cue/end"]
+        check_robot_run(con, r, cues, tuned["id"], res1.stdout, data)
+
+
+def check_robot_run(con, run, cues, model_id, stdout, data_dir):
+    """A robot run's decisions: one a second from the session's model, labelled with the cue the
+    recording's own markers show at the window's end, and the run's accuracy recomputed from them."""
+    rows = con.execute("select * from decisions where run_id = ? order by k", [run["id"]]).fetchall()
+    n_cues = len(cues)
+    assert [d["k"] for d in rows] == list(range(7 * n_cues))  # 7 windows per 7 s cue
+    assert {d["model_id"] for d in rows} == {model_id} == {run["model_id"]}
+    onsets = [m["sample_index"] for m in cues]
+    for d in rows:
+        last = d["rec_end_sample"] - 1
+        i = int(np.searchsorted(onsets, last - 10, side="right")) - 1  # 10 samples inside, never at a border
+        assert d["cued"] == cues[i]["value"][4:]
+        assert bool(d["scored"]) == (last - onsets[i] >= 250)  # the cue's first window is not scored
+        if d["cls"] is not None:
+            assert d["command"] in ("stand", "forward", "yaw_left", "yaw_right") and len(json.loads(d["probs"])) == 4
+        assert d["latency_ms"] < 1000
+    # replayed offline from the recording through the same model, the decisions are the ones made live
+    from app.replay_decisions import replay_run
+    from app.storage.db import Database
+
+    db = Database(data_dir / "mi-teleop.sqlite")
+    replay = replay_run(db, data_dir, run["id"], model_id)["rows"]
+    db.close()
+    assert [r["cls"] for r in replay] == [d["cls"] for d in rows]
+    assert max(np.abs(np.subtract(r["probs"], json.loads(d["probs"]))).max() for r, d in zip(replay, rows)) < 5e-3
+    # the paper's accuracy, recomputed here: mean per-class recall over the scored decisions
+    scored = [d for d in rows if d["scored"]]
+    assert len(scored) == 6 * n_cues
+    recall = [np.mean([d["cls"] == c for d in scored if d["cued"] == c]) for c in sorted({d["cued"] for d in scored})]
+    assert run["robot_accuracy"] == pytest.approx(np.mean(recall))
+    assert f"robot run {run['block'] + 1}.{run['run'] + 1}: robot-control accuracy {np.mean(recall):.1%}" in stdout

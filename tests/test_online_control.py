@@ -138,7 +138,7 @@ def test_a_robot_run_follows_the_decoder_and_stores_every_decision(qtbot, rig):
     sent = []
     c.robot_control.decided.connect(lambda r: sent.append(r))
     c.begin()
-    qtbot.waitUntil(lambda: c.study.state == "running", timeout=5000)
+    qtbot.waitUntil(lambda: c.study.state == "running", timeout=10000)
     qtbot.waitUntil(lambda: c.study.state != "running", timeout=30000)
     qtbot.wait(300)
     run = c.store.runs()[0]
@@ -184,7 +184,7 @@ def test_collection_runs_send_the_cued_command(qtbot, rig):
     c.signal_ok()
     assert c.study.current.phase_kind == "practice"
     c.begin()
-    qtbot.waitUntil(lambda: c.study.state == "running", timeout=5000)
+    qtbot.waitUntil(lambda: c.study.state == "running", timeout=10000)
     run = c.run
     onsets = [(t, payload.cls) for t, kind, payload in run.events if kind == "cue"]
     qtbot.waitUntil(lambda: c.study.state != "running", timeout=30000)
@@ -202,7 +202,7 @@ def test_space_on_the_participant_screen_is_an_emergency_stop_latched_until_rear
     c, fake = rig.c, rig.fake
     to_robot_phase(c)
     c.begin()
-    qtbot.waitUntil(lambda: c.study.state == "running", timeout=5000)
+    qtbot.waitUntil(lambda: c.study.state == "running", timeout=10000)
     qtbot.waitUntil(lambda: walking(fake.last()), timeout=5000)  # the model always says K: forward
     t = time.monotonic()
     qtbot.keyClick(rig.win.participant, QtCore.Qt.Key.Key_Space)
@@ -223,7 +223,7 @@ def test_space_on_the_participant_screen_is_an_emergency_stop_latched_until_rear
     qtbot.waitUntil(lambda: any(p[1] != MODE_DAMPING for p in fake.since(t2)), timeout=1000)
     assert not any(walking(p) for p in fake.since(t2))
     c.begin()
-    qtbot.waitUntil(lambda: c.study.state == "running", timeout=5000)
+    qtbot.waitUntil(lambda: c.study.state == "running", timeout=10000)
     qtbot.waitUntil(lambda: walking(fake.last()), timeout=5000)
     # and Space in the researcher window stops it too
     t3 = time.monotonic()
@@ -236,7 +236,7 @@ def test_killing_the_eeg_process_stands_the_robot_within_half_a_second(qtbot, ri
     c, fake = rig.c, rig.fake
     to_robot_phase(c)
     c.begin()
-    qtbot.waitUntil(lambda: c.study.state == "running", timeout=5000)
+    qtbot.waitUntil(lambda: c.study.state == "running", timeout=10000)
     qtbot.waitUntil(lambda: walking(fake.last()), timeout=5000)
     qtbot.wait(300)
     t = time.monotonic()
@@ -255,7 +255,7 @@ def test_closing_the_app_during_a_robot_run_stands_the_robot_and_the_commands_st
     c, fake = rig.c, rig.fake
     to_robot_phase(c)
     c.begin()
-    qtbot.waitUntil(lambda: c.study.state == "running", timeout=5000)
+    qtbot.waitUntil(lambda: c.study.state == "running", timeout=10000)
     qtbot.waitUntil(lambda: walking(fake.last()), timeout=5000)
     t = time.monotonic()
     rig.win.close()  # the researcher closes the window (the study controller closes with it)
@@ -269,3 +269,19 @@ def test_closing_the_app_during_a_robot_run_stands_the_robot_and_the_commands_st
     n = len(fake.since(t))
     time.sleep(0.3)
     assert len(fake.since(t)) == n  # no command stream left: the robot's own timeout holds it
+
+
+def test_a_corrupted_model_file_is_refused_with_a_message_and_no_run_starts(qtbot, rig):
+    c = rig.c
+    path = rig.live.data_dir / rig.live.db.model(rig.model_id)["path"]
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    to_robot_phase(c)
+    messages = []
+    c.message.connect(messages.append)
+    c.begin()
+    assert c.study.state == "ready"
+    assert any(f"model {rig.model_id} cannot be used" in m and "robot run not started" in m for m in messages), messages
+    assert not rig.c.robot_control.worker.armed
+    assert not any(walking(p) for p in rig.fake.since(0))

@@ -21,7 +21,7 @@ class RobotPanel(QtWidgets.QWidget):
 
     def __init__(self, labels: dict | None = None, parent=None):
         super().__init__(parent)
-        self.estop = QtWidgets.QPushButton("EMERGENCY STOP  [Space]")
+        self.estop = QtWidgets.QPushButton("EMERGENCY STOP\n[Space]")
         self.estop.setStyleSheet(ESTOP_STYLE)
         self.estop.setToolTip("stops the robot at once (damping) and keeps it stopped until re-armed; "
                               "Space works in both windows")
@@ -32,21 +32,28 @@ class RobotPanel(QtWidgets.QWidget):
         self.rearm.clicked.connect(self.rearm_clicked)
         self.status = QtWidgets.QLabel("robot: —")
         self.status.setWordWrap(True)
+        self.status.setAlignment(QtCore.Qt.AlignmentFlag.AlignTop | QtCore.Qt.AlignmentFlag.AlignLeft)
         self.timeline = DecoderTimeline(labels=labels)
         self.curve = AccuracyCurve()
-        top = QtWidgets.QHBoxLayout()
-        top.addWidget(self.estop, 2)
-        top.addWidget(self.rearm, 1)
-        lay = QtWidgets.QVBoxLayout(self)
+        self.estop.setMinimumHeight(70)
+        self.status.setMinimumWidth(260)
+        side = QtWidgets.QVBoxLayout()
+        side.addWidget(self.estop)
+        side.addWidget(self.rearm)
+        side.addWidget(self.status, 1)
+        side_box = QtWidgets.QWidget()
+        side_box.setLayout(side)
+        side_box.setFixedWidth(300)
+        lay = QtWidgets.QHBoxLayout(self)
         lay.setContentsMargins(4, 4, 4, 4)
-        lay.addLayout(top)
-        lay.addWidget(self.status)
+        lay.addWidget(side_box)
         lay.addWidget(self.timeline, 3)
         lay.addWidget(self.curve, 2)
+        self.setMinimumHeight(280)
 
     def set_estopped(self, latched: bool) -> None:
         self.rearm.setEnabled(latched)
-        self.estop.setText("STOPPED — re-arm to go on" if latched else "EMERGENCY STOP  [Space]")
+        self.estop.setText("STOPPED\nre-arm to go on" if latched else "EMERGENCY STOP\n[Space]")
 
     def show_status(self, text: str, alarm: bool = False) -> None:
         self.status.setText(text)

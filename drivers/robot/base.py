@@ -12,9 +12,9 @@ Command timeout
     continuously (every app tick, ~10-50 Hz). If no ``command()`` call arrives within
     ``command_timeout`` seconds (default 0.5 s) a moving robot stands by itself. The Go1's
     high-level controller has the same behaviour (it stands when its UDP commands stop), so a
-    crashed or frozen app never leaves the robot walking. A driver for the real robot
-    therefore sends its UDP packet only in response to ``command()`` (or a stand it decided
-    on itself) and never repeats the last command on its own.
+    crashed or frozen app never leaves the robot walking. A driver for the real robot may keep
+    its link alive at a steady rate (the Go1 driver sends at 50 Hz), but it repeats the last
+    command for at most ``command_timeout`` after the last ``command()`` and then sends stand.
 Emergency stop
     :meth:`Robot.emergency_stop` stops the robot at once (the Go1 goes to damping mode and
     lowers itself; the simulator stops dead) and *latches*: every ``command()`` is ignored,

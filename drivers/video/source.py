@@ -4,8 +4,8 @@ A :class:`VideoSource` produces :class:`Frame` s in its own thread and keeps onl
 :meth:`VideoSource.latest` never blocks and never queues, so a slow consumer (the participant
 screen repainting at its own rate, which draws the crosshair on top) always shows the most
 recent image and never falls behind. Implementations: the simulated first-person camera
-(:class:`drivers.video.simcam.SimulatedCamera`) and, later, the Go1's RTP/H.264 stream
-(decoded with PyAV).
+(:class:`drivers.video.simcam.SimulatedCamera`) and the Go1's RTP/H.264 stream, any FFmpeg URL
+or a webcam, decoded with PyAV (:class:`drivers.video.network.StreamCamera`).
 
 Rules for implementations
 -------------------------

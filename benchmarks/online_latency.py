@@ -1,0 +1,253 @@
+"""Online control latency and GUI frame time, in the real study window, while it draws.
+
+Budgets (issue 5): from the arrival of a window's last sample to the robot command leaving the
+socket, p99 under 15 ms on this 2-core machine while the GUI draws the scope and the video; GUI
+frame time during robot runs p99 under 20 ms (unaffected by decoding).
+
+Set-up: the simulated participant in a separate process (two Unicorn-like LSL streams, as real
+headsets), the study window with the scope at 30 frames/s and the participant screen (800x600)
+showing the simulated camera at 30 fps, a registered ATCNet (the paper's variant, seeded random
+weights: the timing does not depend on what it learnt), the command streamer and the Go1 driver
+sending to a fake Go1 on 127.0.0.1 (tests/fake_go1.py) that timestamps each packet it decodes.
+One practice run (cued commands, no decoding) is the baseline; then robot runs with the decoder.
+
+Measured per decision: ``ready -> sent``: the window's last sample written to the ring buffer
+(merged, high-passed) -> the decoded command handed to the UDP socket (``sendto`` returned);
+``ready -> received``: -> the first packet with the new command received by the fake Go1 (for
+every decision: the benchmark's policy alternates forward and stand, so each decision changes the
+command and the driver sends it at once instead of with its next 50 Hz packet).
+GUI: the duration of each scope refresh and each participant-screen paint, and the lateness of
+a 16 ms precise timer on the GUI thread (how long the event loop was busy).
+
+    QT_QPA_PLATFORM=offscreen python benchmarks/online_latency.py [--robot-runs 2] [--json out.json]
+
+Measured on this shared 2-core VM (load ~1.5 from other jobs), 2 robot runs = 84 decisions:
+see the closing note of issue 5 (figures printed by this command).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import _common
+import numpy as np
+import torch
+from PySide6 import QtCore, QtWidgets
+
+from app.cli import start_simulated_participant
+from app.live import LiveSession
+from app.storage.study_store import StudyStore, open_session
+from app.study_controller import StudyController
+from app.study_window import StudyWindow
+from decoder.model_files import save_model
+from decoder.models.atcnet import ATCNet
+from drivers.eeg import unicorn
+from drivers.markers import MarkerOutlet
+from drivers.robot.go1 import Go1Robot
+from drivers.robot.streamer import CommandStreamer
+from drivers.video.simcam import SimulatedCamera
+from protocols.commands import RobotCommand
+from protocols.schedule import build_day
+from protocols.schema import parse_protocol
+from protocols.study import Study
+from tests.fake_go1 import FakeGo1
+
+REPO = _common.REPO
+
+
+def protocol_text(robot_runs: int) -> str:
+    text = (REPO / "protocols" / "demo.yaml").read_text()
+    return (text.replace("runs_per_session: 2", f"runs_per_session: {robot_runs}").replace("name: demo", "name: bench"))
+
+
+def pct(a, q):
+    a = np.asarray(a, float)
+    return float(np.percentile(a, q)) if len(a) else float("nan")
+
+
+def summary(ms) -> dict:
+    return {"n": len(ms), "median_ms": pct(ms, 50), "p99_ms": pct(ms, 99), "max_ms": float(np.max(ms)) if len(ms) else None}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--robot-runs", type=int, default=2)
+    ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--switch-interval", type=float, default=None, metavar="S",
+                    help="Python's GIL switch interval (default: what the app sets)")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    if args.switch_interval:
+        sys.setswitchinterval(args.switch_interval)
+    print(f"GIL switch interval {sys.getswitchinterval() * 1e3:.1f} ms")
+    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
+    tmp = Path(tempfile.mkdtemp(prefix="mi-bench-online-"))
+    fake = FakeGo1()
+    markers = MarkerOutlet()
+    serials = (f"UN-B{markers.source_id[-6:]}.1", f"UN-B{markers.source_id[-6:]}.2")
+    stop_sim = start_simulated_participant(serials, seed=1, skill=0.8, marker_source_id=markers.source_id)
+    live = LiveSession(serials, tmp, markers=True, marker_source_id=markers.source_id).start()
+    protocol = parse_protocol(protocol_text(args.robot_runs), "bench.yaml")
+    sid, seed, _ = open_session(live.db, "B01", 0, protocol, serials, seed=3)
+    live.session_id = sid
+    store = StudyStore(live.db, sid)
+    torch.manual_seed(0)
+    model = ATCNet(n_chans=16, n_outputs=4, n_times=1750)
+    path = tmp / "models" / "bench.pt"
+    sha = save_model(path, model, channel_names=unicorn.CHANNEL_NAMES)
+    live.db.add_model(kind="pretrained", path="models/bench.pt", sha256=sha, arch="ATCNet", participants=["B01"],
+                      days=[0], runs=[], hyperparameters={}, metrics={}, channel_names=unicorn.CHANNEL_NAMES,
+                      n_windows=0)
+    robot = Go1Robot("127.0.0.1", fake.port, local_host="127.0.0.1", local_port=0, standup_time=0.0)
+    streamer = CommandStreamer(robot)
+    t_start = time.monotonic()
+    camera = SimulatedCamera(lambda: (3.0 + 0.5 * np.sin(time.monotonic() - t_start), 2.0,
+                                      0.3 * (time.monotonic() - t_start)))
+    camera.start()
+    win = StudyWindow(live, video=camera, robot=robot)
+    c = StudyController(live, Study(build_day(protocol, seed)), store, "B01", 0, win.participant, markers, streamer,
+                        robot=robot)
+    win.attach(c)
+    win.show()
+    win.participant.resize(800, 600)
+    win.participant.show()
+
+    phase = {"name": "setup"}
+    frames: dict[str, list[float]] = {"baseline": [], "robot": []}
+    late: dict[str, list[float]] = {"baseline": [], "robot": []}
+
+    def timed(fn, kind):
+        def wrapper(*a, **k):
+            t = time.perf_counter()
+            out = fn(*a, **k)
+            if phase["name"] in frames:
+                frames[phase["name"]].append((time.perf_counter() - t) * 1e3)
+            return out
+        return wrapper
+
+    win.scope_timer.timeout.disconnect()
+    win.scope_timer.timeout.connect(timed(win.refresh_scope, "scope"))
+    paint = win.participant.paintEvent
+    win.participant.paintEvent = timed(paint, "paint")
+    probe = QtCore.QTimer()
+    probe.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
+    last = {"t": None}
+
+    def on_probe():
+        now = time.perf_counter()
+        if last["t"] is not None and phase["name"] in late:
+            late[phase["name"]].append(max(0.0, (now - last["t"]) * 1e3 - 16.0))
+        last["t"] = now
+    probe.timeout.connect(on_probe)
+    probe.start(16)
+
+    results = []
+    c.robot_control.decided.connect(results.append)
+
+    class Alternate:
+        """The decoded class -> command policy, except that every decision changes the command
+        (forward, stand, forward, ...), so that each one goes out on the socket at once and its
+        arrival at the fake Go1 can be timed (a random model decodes one class all the time)."""
+
+        def __init__(self, policy):
+            self.policy, self.n = policy, 0
+
+        def reset(self):
+            self.policy.reset()
+
+        def __call__(self, decision):
+            _cmd, followed = self.policy(decision)
+            self.n += 1
+            return (RobotCommand.FORWARD if self.n % 2 else RobotCommand.STAND), followed
+
+    c.robot_control.worker.policy = Alternate(c.robot_control.worker.policy)
+
+    def wait(cond, timeout):
+        t_end = time.monotonic() + timeout
+        while not cond():
+            if time.monotonic() > t_end:
+                raise RuntimeError(f"timed out waiting ({c.study.state})")
+            app.processEvents(QtCore.QEventLoop.ProcessEventsFlag.AllEvents, 20)
+
+    wait(lambda: all(s.state == "connected" for s in live.acq.status()) and live.acq.end > 2500
+         and live.acq.marker_reader.connected and markers.have_consumers(), 60)
+    c.start()
+    c.signal_ok()
+    assert c.study.current.phase_kind == "practice"
+    c.begin()
+    wait(lambda: c.study.state == "running", 10)
+    phase["name"] = "baseline"
+    wait(lambda: c.study.state != "running", 120)
+    phase["name"] = "setup"
+    while c.study.current is not None and c.study.current.phase_kind != "robot":
+        c.skip_phase("benchmark: straight to the robot runs")
+    for _ in range(args.robot_runs):
+        wait(lambda: c.study.state in ("ready", "paused", "rest"), 30)
+        if c.study.state == "rest":
+            c._act(c.study.rest_elapsed)
+        c.begin()
+        wait(lambda: c.study.state == "running", 10)
+        phase["name"] = "robot"
+        wait(lambda: c.study.state != "running", 120)
+        phase["name"] = "setup"
+    wait(lambda: not c.robot_control._pending, 5)
+
+    sent = [(r.t_sent - r.decision.t_ready) * 1e3 for r in results if r.sent]
+    received, changed = [], 0
+    prev = None
+    for r in results:
+        if not r.sent:
+            continue
+        if prev is not None and r.command != prev:
+            changed += 1
+            want = r.command.value
+            for p in fake.since(r.decision.t_ready):
+                mode, vx, yaw = p[1], p[3], p[5]
+                ok = {"stand": mode != 2, "forward": mode == 2 and vx > 0,
+                      "yaw_left": mode == 2 and yaw > 0, "yaw_right": mode == 2 and yaw < 0}[want]
+                if ok:
+                    received.append((p[0] - r.decision.t_ready) * 1e3)
+                    break
+        prev = r.command
+    compute = [r.decision.compute_s * 1e3 for r in results if r.decision.cls is not None]
+    out = {
+        "decisions": len(results), "no_decision": sum(r.decision.cls is None for r in results),
+        "ready_to_sent": summary(sent), "ready_to_received": summary(received),
+        "inference": summary(compute),
+        "gui_frame_baseline": summary(frames["baseline"]), "gui_frame_robot": summary(frames["robot"]),
+        "event_loop_late_baseline": summary(late["baseline"]), "event_loop_late_robot": summary(late["robot"]),
+    }
+    print(f"decisions: {out['decisions']} ({out['no_decision']} without a decision), command changes: {changed}")
+    for key, label in (("ready_to_sent", "last sample -> command on the socket"),
+                       ("ready_to_received", "last sample -> packet at the fake Go1"),
+                       ("inference", "window checks + ATCNet inference"),
+                       ("gui_frame_baseline", "GUI frame (scope/paint), practice run"),
+                       ("gui_frame_robot", "GUI frame (scope/paint), robot runs"),
+                       ("event_loop_late_baseline", "event loop busy, practice run"),
+                       ("event_loop_late_robot", "event loop busy, robot runs")):
+        s = out[key]
+        print(f"  {label:<42} median {s['median_ms']:6.2f} ms   p99 {s['p99_ms']:6.2f} ms   (n={s['n']})")
+    b, r = out["gui_frame_baseline"], out["gui_frame_robot"]
+    print(f"  GUI frame p99 robot/baseline ratio: {r['p99_ms'] / b['p99_ms']:.2f}")
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=2))
+    probe.stop()
+    c.close()
+    c.wait_for_recordings()
+    win.close()
+    camera.stop()
+    streamer.close()
+    robot.close()
+    live.close()
+    markers.close()
+    stop_sim()
+    fake.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
