@@ -109,9 +109,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     protocol_check.add_arguments(pc)
 
-    from . import decoder_cli
+    from . import bids_export, browser_window, decoder_cli, report
 
     decoder_cli.add_parsers(sub)
+    report.add_parser(sub)
+    bids_export.add_parser(sub)
+    browser_window.add_parser(sub)
 
     p = sub.add_parser("record", help="record the two headsets to a crash-safe file",
                        description="Records the merged 16-channel raw signal (BDF+, 24 bit, volts in "
@@ -161,7 +164,19 @@ def main(argv=None) -> int:
         return cmd_study(args)
     if args.command == "demo":
         return cmd_demo(args)
-    if args.command in ("train", "finetune", "evaluate", "models", "import", "simulate"):
+    if args.command == "report":
+        from . import report
+
+        return report.run(args)
+    if args.command == "export-bids":
+        from . import bids_export
+
+        return bids_export.run(args)
+    if args.command == "browse":
+        from . import browser_window
+
+        return browser_window.run(args)
+    if args.command in ("train", "finetune", "evaluate", "models", "import", "simulate", "replay-decisions"):
         from . import decoder_cli
 
         return decoder_cli.run(args)

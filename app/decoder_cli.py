@@ -11,6 +11,14 @@ from .paths import DB_NAME, add_data_dir_argument, resolve_data_dir
 
 
 def add_parsers(sub) -> None:
+    p = sub.add_parser("replay-decisions", help="the decisions a registered model makes on stored robot runs",
+                       description="Replays stored robot runs (their recordings, on the grid they were decoded on) "
+                       "through a registered model faster than real time and prints the robot-control accuracy it "
+                       "would have had, beside the live one. Nothing is written.")
+    p.add_argument("--run", type=int, action="append", required=True, metavar="RUN_ID", help="a robot run's id (repeatable)")
+    p.add_argument("--model", type=int, required=True, metavar="ID", help="a registered model")
+    p.add_argument("--json", action="store_true", help="every decision as JSON")
+    add_data_dir_argument(p)
     p = sub.add_parser("train", help="pre-train the group model on day-0 calibration data (the paper's pairs)",
                        description="Pre-trains ATCNet on the day's complete calibration runs of the participant "
                        "and of each --partner (their day-0 data), validates on the participant's validation "
@@ -121,8 +129,44 @@ def _open(args):
 
 
 def run(args) -> int:
-    return {"train": cmd_train, "finetune": cmd_train, "evaluate": cmd_evaluate,
-            "models": cmd_models, "import": cmd_import, "simulate": cmd_simulate}[args.command](args)
+    return {"train": cmd_train, "finetune": cmd_train, "evaluate": cmd_evaluate, "models": cmd_models,
+            "import": cmd_import, "simulate": cmd_simulate, "replay-decisions": cmd_replay}[args.command](args)
+
+
+def cmd_replay(args) -> int:
+    """The decisions a registered model makes on stored robot runs, faster than real time."""
+    import json
+
+    from .replay_decisions import ReplayError, replay_run
+
+    data_dir, db = _open(args)
+    try:
+        out = []
+        for run_id in args.run:
+            try:
+                res = replay_run(db, data_dir, run_id, args.model)
+            except ReplayError as e:
+                print(f"replay-decisions: {e}", file=sys.stderr)
+                return 1
+            stored = db.decisions(run_id=run_id)
+            live = None
+            if stored:
+                from decoder.live_scores import live_accuracy
+
+                live = live_accuracy((d["cued"], d["cls"], bool(d["scored"])) for d in stored if d["cued"])[0]
+            out.append({**res, "live_accuracy": live, "live_model_id": stored[0]["model_id"] if stored else None})
+        if args.json:
+            print(json.dumps(out, indent=1))
+        else:
+            for r in out:
+                acc = "—" if r["accuracy"] is None else f"{r['accuracy']:.1%}"
+                live = "" if r["live_accuracy"] is None else (f"; live with model {r['live_model_id']}: "
+                                                              f"{r['live_accuracy']:.1%}")
+                print(f"run {r['run_id']}: model {r['model_id']} robot-control accuracy {acc} "
+                      f"({r['n_correct']} of {r['n_scored']} scored decisions, {r['n_none']} no decision){live}")
+        return 0
+    finally:
+        db.close()
 
 
 def _progress_printer(every_s: float = 5.0):

@@ -24,6 +24,7 @@ log = logging.getLogger(__name__)
 class ResearcherWindow(QtWidgets.QMainWindow):
     recording_started = QtCore.Signal(str)
     recording_stopped = QtCore.Signal(str)
+    report_done = QtCore.Signal(str, bool)  #: message, ok (from the report thread, queued)
 
     def __init__(self, session: LiveSession, scope_fps: float = 30.0, participant_screen: int | None = None):
         super().__init__()
@@ -97,6 +98,15 @@ class ResearcherWindow(QtWidgets.QMainWindow):
             act.triggered.connect(lambda _=False, i=index: self.set_participant_monitor(i))
             group.addAction(act)
 
+        results = self.menuBar().addMenu("&Results")
+        self.browse_action = results.addAction("Browse studies (read-only)…")
+        self.browse_action.setShortcut(QtGui.QKeySequence("Ctrl+Shift+B"))
+        self.browse_action.triggered.connect(self.open_browser)
+        self.report_action = results.addAction("Write report (tables, figures)…")
+        self.report_action.triggered.connect(lambda: self.write_report())
+        self.report_done.connect(self._report_done)
+        self.browser_window = None
+
         self.scope_timer = QtCore.QTimer(self)
         self.scope_timer.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
         self.scope_timer.timeout.connect(self.refresh_scope)
@@ -135,6 +145,48 @@ class ResearcherWindow(QtWidgets.QMainWindow):
             self.participant.show_on_screen(self._participant_screen_index)
         else:
             self.participant.hide()
+
+    # ---- results ------------------------------------------------------------------------
+    def open_browser(self):
+        """The study browser on this data folder (it only reads the database)."""
+        from .browser_window import BrowserWindow
+        from .study_browser import StudyBrowserError, StudyCatalog
+
+        try:
+            catalog = StudyCatalog(self.session.data_dir)
+        except StudyBrowserError as e:
+            self.statusBar().showMessage(str(e), 10000)
+            return None
+        self.browser_window = BrowserWindow(catalog)
+        self.browser_window.show()
+        return self.browser_window
+
+    def write_report(self, out_dir=None):
+        """Build the report in a background thread (never blocking the study's timers)."""
+        import threading
+        from pathlib import Path
+
+        if out_dir is None:
+            out_dir = QtWidgets.QFileDialog.getExistingDirectory(self, "Write the report into")
+            if not out_dir:
+                return None
+
+        def work():
+            from .report import build_report
+
+            try:
+                rep = build_report(self.session.data_dir, Path(out_dir))
+                self.report_done.emit(f"report written: {rep.html_path}", True)
+            except Exception as e:  # a clear message, never a crash of the study window
+                self.report_done.emit(f"report failed: {e}", False)
+
+        t = threading.Thread(target=work, name="report", daemon=True)
+        t.start()
+        self.statusBar().showMessage("writing the report…")
+        return t
+
+    def _report_done(self, message: str, ok: bool) -> None:
+        self.statusBar().showMessage(message, 15000)
 
     # ---- recording ----------------------------------------------------------------------
     def confirm_bad_electrodes(self, bad) -> bool:

@@ -1,7 +1,7 @@
 """The researcher and participant windows, offscreen with pytest-qt, on real LSL streams."""
 import numpy as np
 import pytest
-from PySide6 import QtGui
+from PySide6 import QtCore, QtGui
 
 from app.live import LiveSession
 from app.main_window import ResearcherWindow
@@ -149,3 +149,34 @@ def test_scope_lanes_hold_each_channel_clipped_to_50_uv_with_gaps_left_open(qtbo
     assert np.isnan(y9[1000:1100]).all() and np.isfinite(y9[:999]).all()
     ticks = scope.plot.getPlotItem().getAxis("left")._tickLevels[0]
     assert "! P3" in [label for _, label in ticks]
+
+
+@pytest.mark.timeout(1500)
+def test_the_results_menu_opens_the_browser_and_writes_the_report_without_blocking(qtbot, tmp_path, serials,
+                                                                                  autopilot_study):
+    import shutil
+
+    data = tmp_path / "data"
+    shutil.copytree(autopilot_study.data, data)
+    live = LiveSession(serials, data, markers=False).start()
+    win = ResearcherWindow(live)
+    qtbot.addWidget(win)
+    win.show()
+    try:
+        browser = win.open_browser()
+        qtbot.addWidget(browser)
+        assert len(browser.browser.session_ids()) == 2  # P01's day 0 and day 1
+        ticks = []
+        timer = QtCore.QTimer()
+        timer.timeout.connect(lambda: ticks.append(1))
+        timer.start(20)
+        with qtbot.waitSignal(win.report_done, timeout=60000) as sig:
+            win.write_report(tmp_path / "report")
+        timer.stop()
+        message, ok = sig.args
+        assert ok, message
+        assert (tmp_path / "report" / "report.html").exists() and "report written" in win.statusBar().currentMessage()
+        assert len(ticks) >= 3  # the GUI thread went on while the report was written
+    finally:
+        win.close()
+        live.close()
