@@ -52,7 +52,6 @@ import math
 import sqlite3
 import statistics
 import sys
-import urllib.parse
 from collections import Counter
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -62,7 +61,8 @@ from decoder.live_scores import live_accuracy
 from protocols.markers import CLASSES
 
 from .paths import DB_NAME, default_data_dir
-from .storage.db import SCHEMA_VERSION, DatabaseError, SchemaTooNewError
+from .storage.db import SCHEMA_VERSION, DatabaseError
+from .storage.readonly import connect_readonly, schema_version
 
 #: PNG sizes in pixels (width, height); every figure is drawn at DPI with figsize = size / DPI
 #: (``decoded`` with all three of best, median and worst; with n < 3 distinct runs it is
@@ -222,46 +222,8 @@ def db_path_of(data_dir: str | Path) -> Path:
     return p if p.is_file() else p / DB_NAME
 
 
-def connect_readonly(db_path: Path) -> sqlite3.Connection:
-    """A read-only connection that never writes the database file (nor migrates it).
-
-    SQLite's read-only connections to a WAL database create ``-wal``/``-shm`` files when none
-    are there; a WAL database without a ``-wal`` file (no app has it open) is opened
-    ``immutable=1`` so nothing is created. With a ``-wal`` file (an app has it open) it is read
-    through that WAL, so a session in progress shows its latest committed rows."""
-    if not db_path.is_file():
-        raise DatabaseError(f"no study database at {db_path}: is {db_path.parent} the study's data folder (--data-dir)?")
-    with open(db_path, "rb") as f:
-        header = f.read(100)
-    if not header.startswith(b"SQLite format 3\x00"):
-        raise DatabaseError(f"{db_path} is not a mi-teleop database (not an SQLite file)")
-    is_wal = len(header) >= 20 and header[18] == 2
-    wal = db_path.with_name(db_path.name + "-wal")
-    uri = f"file:{urllib.parse.quote(str(db_path.resolve()))}?mode=ro"
-    if is_wal and not wal.exists():
-        uri += "&immutable=1"
-    try:
-        conn = sqlite3.connect(uri, uri=True, isolation_level=None, timeout=10)
-        conn.row_factory = sqlite3.Row
-        conn.execute("PRAGMA query_only=ON")
-    except sqlite3.Error as e:
-        raise DatabaseError(f"cannot open {db_path} read-only: {e}") from e
-    return conn
-
-
 def _schema_version(conn: sqlite3.Connection, db_path: Path) -> int:
-    tables = {r[0] for r in conn.execute("select name from sqlite_master where type = 'table'")}
-    if "meta" not in tables:
-        raise DatabaseError(f"{db_path} is not a mi-teleop database (it has no schema version)")
-    row = conn.execute("select value from meta where key = 'schema_version'").fetchone()
-    try:
-        version = int(row[0]) if row else 0
-    except (TypeError, ValueError):
-        raise DatabaseError(f"{db_path} has an unreadable schema version {row[0]!r}") from None
-    if version > SCHEMA_VERSION:
-        raise SchemaTooNewError(
-            f"{db_path} has schema version {version}, written by a newer mi-teleop; this app reads schema "
-            f"versions up to {SCHEMA_VERSION}. Update the app to make the report; the file was not changed.")
+    version = schema_version(conn, db_path, "make the report")
     if version < SCHEMA_VERSION:
         raise DatabaseError(
             f"{db_path} has schema version {version}, from an older mi-teleop (without the robot-run decisions "

@@ -16,12 +16,12 @@ from __future__ import annotations
 import contextlib
 import json
 import sqlite3
-import urllib.parse
 from collections import Counter, defaultdict
 from pathlib import Path
 
 from .paths import DB_NAME
-from .storage.db import SCHEMA_VERSION
+from .storage.db import DatabaseError
+from .storage.readonly import connect_readonly, schema_version
 
 #: event kinds that are data, not notes (markers and gaps are in the recordings' annotations)
 DATA_EVENT_KINDS = ("marker", "gap")
@@ -53,58 +53,19 @@ class StudyCatalog:
                 f"no study database at {self.db_path}: is {self.data_dir} the study's data folder (--data-dir)?")
         with self._connect() as conn:
             self._tables = {r[0] for r in conn.execute("select name from sqlite_master where type = 'table'")}
-            if "meta" not in self._tables:
-                raise StudyBrowserError(f"{self.db_path} is not a mi-teleop study database (it has no schema version)")
-            row = conn.execute("select value from meta where key = 'schema_version'").fetchone()
             try:
-                self.schema_version = int(row[0]) if row else 0
-            except (TypeError, ValueError):
-                raise StudyBrowserError(f"{self.db_path} has an unreadable schema version {row[0]!r}") from None
-            if self.schema_version > SCHEMA_VERSION:
-                raise StudyBrowserError(
-                    f"{self.db_path} has schema version {self.schema_version}, written by a newer mi-teleop; this "
-                    f"app reads schema versions up to {SCHEMA_VERSION}. Update the app to browse it; the file was "
-                    "not changed.")
+                self.schema_version = schema_version(conn, self.db_path, "browse it")
+            except DatabaseError as e:  # no schema version, or written by a newer app
+                raise StudyBrowserError(str(e).replace("mi-teleop database", "mi-teleop study database")) from None
             self._columns = {t: {r[1] for r in conn.execute(f"pragma table_info({t})")} for t in self._tables}
 
-    # ---- connection ----------------------------------------------------------------------
-    def _uri(self, immutable: bool | None = None) -> str:
-        path = urllib.parse.quote(str(self.db_path.resolve()))
-        if immutable is None:
-            wal = self.db_path.with_name(self.db_path.name + "-wal")
-            with open(self.db_path, "rb") as f:
-                header = f.read(20)
-            # nothing in the WAL (no app has the database open, or one has just opened it): the file is the
-            # whole database, read it as it is (mode=ro alone would create -wal/-shm, or write the -shm)
-            immutable = len(header) == 20 and header[18] == 2 and (not wal.exists() or wal.stat().st_size == 0)
-        return f"file:{path}?mode=ro" + ("&immutable=1" if immutable else "")
-
-    def _open(self, uri: str) -> sqlite3.Connection:
-        conn = sqlite3.connect(uri, uri=True, isolation_level=None, timeout=5)
-        try:
-            conn.row_factory = sqlite3.Row
-            conn.execute("PRAGMA query_only=ON")
-            conn.execute("select count(*) from sqlite_master").fetchone()
-        except BaseException:
-            conn.close()
-            raise
-        return conn
-
+    # ---- connection (app.storage.readonly: never writes the file) ------------------------
     @contextlib.contextmanager
     def _connect(self):
         try:
-            uri = self._uri()
-            try:
-                conn = self._open(uri)
-            except sqlite3.OperationalError:
-                if "immutable=1" in uri:
-                    raise
-                # a -wal left without its -shm beside a folder we may not write to: read the file as it is
-                conn = self._open(self._uri(immutable=True))
-        except (sqlite3.OperationalError, OSError) as e:
-            raise StudyBrowserError(f"cannot open {self.db_path} read-only: {e}") from e
-        except sqlite3.Error as e:
-            raise StudyBrowserError(f"{self.db_path} is not a mi-teleop study database (or is damaged): {e}") from e
+            conn = connect_readonly(self.db_path)
+        except DatabaseError as e:
+            raise StudyBrowserError(str(e)) from None
         try:
             yield conn
         except sqlite3.DatabaseError as e:
