@@ -42,14 +42,16 @@ def autopilot_study(tmp_path_factory):
 
     repo = Path(__file__).resolve().parents[1]
     data = tmp_path_factory.mktemp("autopilot") / "data"
-    reuse = os.environ.get("MI_TELEOP_REUSE_STUDY")  # development only: a copy of an earlier autopilot study
+    # development only: MI_TELEOP_REUSE_STUDY=.../autopilot0/data copies an earlier autopilot study
+    # (and the day0/day1.stdout files beside it) instead of running the two days again
+    reuse = os.environ.get("MI_TELEOP_REUSE_STUDY")
     if reuse:
         import shutil
 
         shutil.copytree(reuse, data)
-        done = subprocess.CompletedProcess([], 0, stdout=(Path(reuse) / "stdout.txt").read_text()
-                                           if (Path(reuse) / "stdout.txt").exists() else "", stderr="")
-        return _Study(data, done, done)
+        days = [subprocess.CompletedProcess([], 0, stdout=(Path(reuse).parent / f"day{d}.stdout").read_text(),
+                                            stderr="") for d in (0, 1)]
+        return _Study(data, *days)
     tag = uuid.uuid4().hex[:8]
     headsets = f"UN-A{tag}.01,UN-A{tag}.02"
     env = dict(os.environ, QT_QPA_PLATFORM="offscreen")
@@ -61,5 +63,6 @@ def autopilot_study(tmp_path_factory):
             cwd=repo, env=env, capture_output=True, text=True, timeout=900)
         assert res.returncode == 0, f"day {day}: " + res.stdout + res.stderr
         assert "study: done" in res.stdout, res.stdout
+        (data.parent / f"day{day}.stdout").write_text(res.stdout)  # beside the data (MI_TELEOP_REUSE_STUDY)
         runs.append(res)
     return _Study(data, *runs)

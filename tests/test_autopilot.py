@@ -25,18 +25,19 @@ def test_autopilot_runs_the_demo_days_and_everything_it_stored_agrees(autopilot_
     plan = build_day(protocol, 42)
     con = sqlite3.connect(data / "mi-teleop.sqlite")
     con.row_factory = sqlite3.Row
-    (session,) = con.execute("select * from sessions").fetchall()
+    (session,) = con.execute("select * from sessions where day_index = 0").fetchall()
     assert (session["participant"], session["day_index"], session["seed"], session["state"]) == ("P01", 0, 42, "done")
     assert session["protocol_sha256"] == protocol.sha256
-    runs = con.execute("select * from runs order by id").fetchall()
+    runs = con.execute("select * from runs where session_id = ? order by id", [session["id"]]).fetchall()
     assert [(r["phase_index"], r["block"], r["run"]) for r in runs] == [
         (p.phase_index, p.block, p.run) for p in plan.runs]
     assert all(r["status"] == "complete" and r["attempt"] == 0 for r in runs)
-    phases = {r["kind"]: (r["status"], r["reason"]) for r in con.execute("select * from phases")}
+    phases = {r["kind"]: (r["status"], r["reason"])
+              for r in con.execute("select * from phases where session_id = ?", [session["id"]])}
     assert phases["signal_check"] == ("done", "") and phases["calibration"] == ("done", "")
     assert phases["training"][0] == "done"
     # the training phase pre-trained a model on the day's calibration runs and validated it
-    (model,) = con.execute("select * from models").fetchall()
+    (model,) = con.execute("select * from models where session_id = ?", [session["id"]]).fetchall()
     assert (model["kind"], model["session_id"], json.loads(model["participants"])) == ("pretrained", session["id"], ["P01"])
     val = json.loads(model["metrics"])["validation"]
     # demo runs hold 1 cue of each of R, L, K (6 windows after the first): at most 4 x 6 balanced
@@ -67,7 +68,8 @@ def test_autopilot_runs_the_demo_days_and_everything_it_stored_agrees(autopilot_
         assert np.abs(np.diff(lsl) - protocol.cue_seconds).max() < 0.005
         starts = [m["sample_index"] for m in markers if m["value"] == "run/start"]
         ends = [m["sample_index"] for m in markers if m["value"] == "run/end"]
-        assert starts == [onsets[0]] and ends
+        # run/start carries the scheduled start, the first cue the moment it was drawn (within its jitter)
+        assert len(starts) == 1 and abs(starts[0] - onsets[0]) <= 1 and ends
         assert abs(ends[0] - starts[0] - round(planned.schedule.duration * 250)) <= 1  # within one sample
         # the get-ready screen is in the recording before the first cue
         assert starts[0] >= (protocol.get_ready_seconds - 0.5) * unicorn.SFREQ

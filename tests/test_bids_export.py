@@ -132,7 +132,7 @@ def test_export_reads_back_like_the_app(exported):
         cue_rows = [e for e in events if e["trial_type"] in names]
         assert [(int(e["sample"]), names[e["trial_type"]]) for e in cue_rows] == want
         assert all(int(e["value"]) == bids_export.EVENT_ID[e["trial_type"]] for e in cue_rows)
-        assert all(float(e["duration"]) == pytest.approx(7.0) for e in cue_rows)
+        assert all(float(e["duration"]) == pytest.approx(7.0, abs=1 / 250) for e in cue_rows)  # marker jitter
         run_rows = [e["trial_type"] for e in events if e["trial_type"] in ("run_start", "run_end")]
         assert run_rows == ["run_start", "run_end"]
     print(f"max |MNE-BIDS read - read_recording| = {worst:.3g} uV (one BDF step = {BDF_STEP_UV:.4f} uV)")

@@ -243,10 +243,12 @@ def test_a_command_that_is_not_refreshed_times_out_to_stand(fake):
 
 def test_high_state_gives_battery_mode_motion_and_the_link(fake):
     fake.soc, fake.velocity, fake.yaw_speed = 64, (0.28, 0.0, 0.0), 0.125
+    fake.reply = False  # silent until the first check (on a busy machine it would answer at once)
     robot = make_robot(fake)
     try:
         st = robot.state()
         assert not st.link_ok and math.isnan(st.battery)  # nothing received yet
+        fake.reply = True
         hold(robot, RobotCommand.FORWARD, 0.2)
         st = robot.state()
         assert st.link_ok and st.battery == 64 and st.mode == "walk"
