@@ -21,8 +21,20 @@ a 16 ms precise timer on the GUI thread (how long the event loop was busy).
 
     QT_QPA_PLATFORM=offscreen python benchmarks/online_latency.py [--robot-runs 2] [--json out.json]
 
-Measured on this shared 2-core VM (load ~1.5 from other jobs), 2 robot runs = 84 decisions:
-see the closing note of issue 5 (figures printed by this command).
+Measured on this 2-core VM (2 robot runs = 84 decisions; three runs at 15:00-15:40 on
+2026-12-13, the machine otherwise idle in the last two):
+
+    last sample -> command on the socket   median 4.8-6.0 ms, p99 14.9-22.9 ms
+    last sample -> packet at the fake Go1  median 5.1-6.1 ms, p99 19.0-26.2 ms
+      of which the decoder process round trip  median 3.7 ms, p99 14.7 ms (1.3 ms of inference;
+      2.7 ms round trip on an idle machine)
+    GUI frame (scope refresh / paint)      p99 3.8 ms practice run, 4.0-4.9 ms robot runs
+    event loop busy (16 ms timer late)     p99 12-14 ms in both
+
+The p99 budget of 15 ms is met only on the quietest run: on 2 vCPUs the GUI thread, the camera
+renderer, two LSL readers, the recorder, the simulated participant's process and the decoder
+process take turns, and a window's decision waits for a core. Before the model moved to its own
+process (inference in the worker thread) the same benchmark gave median 7.9 ms, p99 41.8 ms.
 """
 from __future__ import annotations
 
@@ -214,10 +226,12 @@ def main(argv=None) -> int:
                     break
         prev = r.command
     compute = [r.decision.compute_s * 1e3 for r in results if r.decision.cls is not None]
+    wake = [(r.decision.t_inference - r.decision.t_ready) * 1e3 for r in results if r.decision.cls is not None]
+    infer = [r.decision.inference_s * 1e3 for r in results if r.decision.cls is not None]
     out = {
         "decisions": len(results), "no_decision": sum(r.decision.cls is None for r in results),
         "ready_to_sent": summary(sent), "ready_to_received": summary(received),
-        "inference": summary(compute),
+        "inference": summary(compute), "ready_to_model": summary(wake), "model_round_trip": summary(infer),
         "gui_frame_baseline": summary(frames["baseline"]), "gui_frame_robot": summary(frames["robot"]),
         "event_loop_late_baseline": summary(late["baseline"]), "event_loop_late_robot": summary(late["robot"]),
     }
@@ -225,6 +239,8 @@ def main(argv=None) -> int:
     for key, label in (("ready_to_sent", "last sample -> command on the socket"),
                        ("ready_to_received", "last sample -> packet at the fake Go1"),
                        ("inference", "window checks + ATCNet inference"),
+                       ("ready_to_model", "  of which: wake, copy, checks"),
+                       ("model_round_trip", "  of which: decoder process round trip"),
                        ("gui_frame_baseline", "GUI frame (scope/paint), practice run"),
                        ("gui_frame_robot", "GUI frame (scope/paint), robot runs"),
                        ("event_loop_late_baseline", "event loop busy, practice run"),

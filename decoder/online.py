@@ -85,6 +85,11 @@ class Decision:
     reason: str = ""
     t_ready: float = math.nan
     t_decided: float = math.nan
+    t_inference: float = math.nan  #: when the checks were done and the model was asked
+
+    @property
+    def inference_s(self) -> float:
+        return self.t_decided - self.t_inference
 
     @property
     def compute_s(self) -> float:
@@ -142,9 +147,10 @@ class OnlineDecoder:
             problem = f"window of {len(window)} samples, not {self.window}"
         if problem is not None:
             return Decision(end, None, None, problem, t_ready, time.monotonic())
+        t_inference = time.monotonic()
         p = self.probabilities(window)
         return Decision(end, self.classes[int(np.argmax(p))], tuple(float(v) for v in p), "", t_ready,
-                        time.monotonic())
+                        time.monotonic(), t_inference)
 
 
 @dataclass
