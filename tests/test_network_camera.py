@@ -253,3 +253,39 @@ def test_video_file_plays_at_its_frame_rate(tmp_path, cameras):
         assert f.size == (640, 480) and cam.fps == pytest.approx(30.0)
         assert read_pattern(f.image) == f.index % 45  # plays from frame 0
         cam.stop()
+
+
+def test_the_rtp_stream_is_shown_on_the_participant_screen_under_the_cue(qtbot, tmp_path, port, cameras, serials):
+    """The study window's participant screen shows the decoded RTP frames (the newest one) with
+    the crosshair and the cue arrow drawn over them."""
+    from PySide6 import QtGui
+
+    from app.live import LiveSession
+    from app.study_window import StudyWindow
+
+    cam = rtp_camera(tmp_path, port, cameras)
+    cam.start()
+    sender = PatternSender(f"rtp://127.0.0.1:{port}")
+    cameras.append(sender)
+    sender.start()
+    live = LiveSession(serials, tmp_path / "data", markers=False).start()
+    win = StudyWindow(live, video=cam)
+    qtbot.addWidget(win)
+    try:
+        screen = win.participant
+        screen.resize(640, 480)  # the frame's size: shown 1:1
+        screen.show()
+        screen.set_cue("R")  # the arrow for right-hand imagery
+        qtbot.waitUntil(lambda: win._frame_index >= 10, timeout=10000)
+        img = screen.grab().toImage().convertToFormat(QtGui.QImage.Format.Format_RGB888)
+        arr = np.frombuffer(img.constBits(), np.uint8).reshape(img.height(), img.bytesPerLine())[:, :640 * 3]
+        arr = arr.reshape(img.height(), 640, 3)
+        shown = read_pattern(arr)
+        assert shown is not None and abs(shown - sender.last_index) <= 3  # the newest frame, not a backlog
+        centre = arr[236:244, 316:324].reshape(-1, 3)
+        assert (centre.min(axis=1) > 200).any()  # the white crosshair is drawn over the picture
+        yellow = arr[236:244, 330:380].reshape(-1, 3)
+        assert ((yellow[:, 0] > 200) & (yellow[:, 1] > 170) & (yellow[:, 2] < 80)).any()  # the arrow, pointing right
+    finally:
+        win.close()
+        live.close()
