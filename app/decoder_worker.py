@@ -30,7 +30,6 @@ skipped windows are counted, never decoded late.
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -230,12 +229,3 @@ class DecoderWorker:
         self.safety_stands += 1
         if self.on_safety:
             self.on_safety(reason)
-
-
-def latency_summary(latencies_s) -> dict:
-    """Median, p99 and max of latencies in milliseconds."""
-    a = np.asarray([x for x in latencies_s if math.isfinite(x)], dtype=float) * 1e3
-    if not len(a):
-        return {"n": 0}
-    return {"n": int(len(a)), "median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)),
-            "max_ms": float(a.max())}

@@ -47,7 +47,6 @@ import csv
 import hashlib
 import html
 import io
-import json
 import math
 import sqlite3
 import statistics
@@ -62,7 +61,7 @@ from protocols.markers import CLASSES
 
 from .paths import DB_NAME, default_data_dir
 from .storage.db import SCHEMA_VERSION, DatabaseError
-from .storage.readonly import connect_readonly, schema_version
+from .storage.readonly import connect_readonly, json_field as _json, schema_version
 
 #: PNG sizes in pixels (width, height); every figure is drawn at DPI with figsize = size / DPI
 #: (``decoded`` with all three of best, median and worst; with n < 3 distinct runs it is
@@ -230,15 +229,6 @@ def _schema_version(conn: sqlite3.Connection, db_path: Path) -> int:
             f"of schema {SCHEMA_VERSION}); the report never changes a database: open it once with this app "
             "(mi-teleop gui or study) to update it, on a copy if you prefer, then make the report.")
     return version
-
-
-def _json(text, default):
-    if not text:
-        return default
-    try:
-        return json.loads(text)
-    except (TypeError, ValueError):
-        return default
 
 
 def _rows(conn, sql: str, args=()) -> list[dict]:

@@ -14,14 +14,13 @@ Everything comes back as plain dicts and lists (no Qt here); the browser window 
 from __future__ import annotations
 
 import contextlib
-import json
 import sqlite3
 from collections import Counter, defaultdict
 from pathlib import Path
 
 from .paths import DB_NAME
 from .storage.db import DatabaseError
-from .storage.readonly import connect_readonly, schema_version
+from .storage.readonly import connect_readonly, json_field as _json, schema_version
 
 #: event kinds that are data, not notes (markers and gaps are in the recordings' annotations)
 DATA_EVENT_KINDS = ("marker", "gap")
@@ -29,15 +28,6 @@ DATA_EVENT_KINDS = ("marker", "gap")
 
 class StudyBrowserError(RuntimeError):
     """The study database cannot be browsed (missing, not a mi-teleop database, or too new)."""
-
-
-def _json(text, default):
-    if not text:
-        return default
-    try:
-        return json.loads(text)
-    except (TypeError, ValueError):
-        return default
 
 
 class StudyCatalog:

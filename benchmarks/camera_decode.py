@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
-import socket
 import tempfile
 import time
 from pathlib import Path
@@ -51,26 +50,9 @@ from pathlib import Path
 import _common
 import numpy as np
 
-from drivers.video.network import PatternSender, StreamCamera, read_pattern, write_sdp
+from drivers.video.network import PatternSender, StreamCamera, free_rtp_port, read_pattern, write_sdp
 
 ROOT = _common.REPO  # importing _common put the checkout on sys.path
-
-
-def free_rtp_port() -> int:
-    """An even UDP port whose successor (RTCP) is free too."""
-    for _ in range(50):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a:
-            a.bind(("0.0.0.0", 0))
-            port = a.getsockname()[1]
-            if port % 2 or port > 65000:
-                continue
-            try:
-                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b:
-                    b.bind(("0.0.0.0", port + 1))
-            except OSError:
-                continue
-            return port
-    raise RuntimeError("no free UDP port pair")
 
 
 def send(port, size, fps, texture, bit_rate, times, totals, ready, done) -> None:

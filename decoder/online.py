@@ -121,14 +121,6 @@ class OnlineDecoder:
             if hasattr(self.forward, "invalidate"):
                 self.forward.invalidate()
 
-    def warm_up(self) -> None:
-        """One inference on zeros (the first call allocates and plans)."""
-        if self.backend is not None:
-            self.backend.probabilities(np.zeros((self.window, len(self.channel_names)), np.float32))
-            return
-        with torch.inference_mode():
-            self.forward(torch.zeros(1, len(self.channel_names), self.window))
-
     def probabilities(self, window: np.ndarray) -> np.ndarray:
         """Class probabilities of one (samples, channels) window (no checks)."""
         if self.backend is not None:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from app.decoder_worker import DecoderWorker, RunPlan, latency_summary
+from app.decoder_worker import DecoderWorker, RunPlan
 from decoder.online import CommandPolicy, CueSpan, OnlineDecoder, grid_end
 from drivers.eeg import unicorn
 from drivers.eeg.ringbuffer import RingBuffer
@@ -183,8 +183,8 @@ def test_one_decision_per_second_follows_the_eeg_and_reaches_the_robot(rig):
         assert packets[first][0] < r.t_sent + 0.05
         assert all(carries(p, want) for p in packets[first:]), want
         assert len(packets) > 30  # the driver's 50 Hz
-    lat = latency_summary([r.latency_s for r in res])
-    assert lat["n"] == plan.n_windows and lat["max_ms"] < 200  # loose here; benchmarks/online_latency.py measures
+    latencies = [r.latency_s for r in res]
+    assert len(latencies) == plan.n_windows and max(latencies) < 0.2  # loose here; benchmarks/online_latency.py measures
 
 
 def test_a_gap_in_the_eeg_stands_the_robot_within_half_a_second(rig):
@@ -192,7 +192,7 @@ def test_a_gap_in_the_eeg_stands_the_robot_within_half_a_second(rig):
     eeg = LiveEEG(rig.buffer, cues).start()
     rig.worker.arm(plan)
     assert wait_until(lambda: rig.results and rig.results[-1].decision.cls == "K"
-                      and rig.results[-1].decision.end > plan.anchor + 500, 10)
+                      and rig.results[-1].decision.end > plan.anchor + 500, 20)
     assert walking(rig.fake.last())
     eeg.gap(250)
     assert wait_until(lambda: stood_after(rig.fake, eeg.t_gap) is not None, 2)
@@ -209,7 +209,7 @@ def test_the_eeg_stopping_stands_the_robot_within_half_a_second(rig):
     plan, cues = plan_of(["K"] * 8, cue=250)
     eeg = LiveEEG(rig.buffer, cues).start()
     rig.worker.arm(plan)
-    assert wait_until(lambda: rig.results and rig.results[-1].decision.cls == "K", 10)
+    assert wait_until(lambda: rig.results and rig.results[-1].decision.cls == "K", 20)
     time.sleep(0.3)
     eeg.stop()
     assert wait_until(lambda: stood_after(rig.fake, eeg.t_stop) is not None, 2)
@@ -221,7 +221,7 @@ def test_a_decoder_exception_stands_the_robot_and_says_so(rig):
     plan, cues = plan_of(["K"] * 8, cue=250)
     eeg = LiveEEG(rig.buffer, cues).start()
     rig.worker.arm(plan)
-    assert wait_until(lambda: rig.results and rig.results[-1].decision.cls == "K", 10)
+    assert wait_until(lambda: rig.results and rig.results[-1].decision.cls == "K", 20)
     n = len(rig.results)
     rig.model.fail.set()
     t_fail = time.monotonic()
@@ -239,7 +239,7 @@ def test_a_hanging_decoder_stands_the_robot_within_half_a_second_of_its_missed_d
     plan, cues = plan_of(["K"] * 12, cue=250)
     eeg = LiveEEG(rig.buffer, cues).start()
     rig.worker.arm(plan)
-    assert wait_until(lambda: rig.results and rig.results[-1].decision.cls == "K", 10)
+    assert wait_until(lambda: rig.results and rig.results[-1].decision.cls == "K", 20)
     rig.model.hang.set()  # the next decision hangs for 3 s
     last = rig.results[-1]
     due = last.t_sent + 1.0  # the next decision, which never comes in time

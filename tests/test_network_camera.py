@@ -4,7 +4,6 @@ A PatternSender encodes frames with libx264 (zerolatency, ultrafast, GOP 15, 640
 30 fps) whose picture carries the frame number, and sends them as RTP to a free UDP port; a
 StreamCamera opened from a generated SDP file receives them.
 """
-import socket
 import time
 
 import numpy as np
@@ -13,6 +12,7 @@ import pytest
 from drivers.robot.sim import SimulatedRobot
 from drivers.video.network import (
     PatternSender,
+    free_rtp_port,
     StreamCamera,
     draw_pattern,
     go1_sdp,
@@ -26,23 +26,6 @@ from drivers.video.simcam import SimulatedCamera
 from drivers.video.source import VideoSource
 
 pytestmark = pytest.mark.timeout(60)
-
-
-def free_rtp_port() -> int:
-    """An even UDP port whose successor (RTCP) is free too."""
-    for _ in range(50):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a:
-            a.bind(("0.0.0.0", 0))
-            port = a.getsockname()[1]
-            if port % 2 or port > 65000:
-                continue
-            try:
-                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b:
-                    b.bind(("0.0.0.0", port + 1))
-            except OSError:
-                continue
-            return port
-    raise RuntimeError("no free UDP port pair")
 
 
 def wait_for(cond, timeout: float, step: float = 0.02) -> bool:

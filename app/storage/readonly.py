@@ -12,6 +12,7 @@ write), the file is read as it is.
 """
 from __future__ import annotations
 
+import json
 import sqlite3
 import urllib.parse
 from pathlib import Path
@@ -56,6 +57,17 @@ def connect_readonly(db_path: str | Path) -> sqlite3.Connection:
             return _open(_uri(db_path, True))
     except sqlite3.Error as e:
         raise DatabaseError(f"cannot open {db_path} read-only: {e}") from e
+
+
+def json_field(text, default):
+    """A JSON column's value, or ``default`` when it is empty or unreadable (a report or a
+    browser shows what it can of an old or damaged row instead of failing)."""
+    if not text:
+        return default
+    try:
+        return json.loads(text)
+    except (TypeError, ValueError):
+        return default
 
 
 def schema_version(conn: sqlite3.Connection, db_path: str | Path, what: str = "read it") -> int:

@@ -59,6 +59,7 @@ import collections
 import fractions
 import hashlib
 import os
+import socket
 import sys
 import tempfile
 import threading
@@ -700,6 +701,23 @@ def write_pattern_video(path: str | os.PathLike, frames: int = 60, size: tuple[i
         for p in s.encode():
             out.mux(p)
     return path
+
+
+def free_rtp_port() -> int:
+    """An even UDP port whose successor (RTCP) is free too: where a test or benchmark sends RTP."""
+    for _ in range(50):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a:
+            a.bind(("0.0.0.0", 0))
+            port = a.getsockname()[1]
+            if port % 2 or port > 65000:
+                continue
+            try:
+                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b:
+                    b.bind(("0.0.0.0", port + 1))
+            except OSError:
+                continue
+            return port
+    raise RuntimeError("no free UDP port pair")
 
 
 class PatternSender:
