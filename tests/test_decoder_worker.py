@@ -123,7 +123,8 @@ def rig():
 
 
 def plan_of(classes, start=1750, cue=500):
-    """Cues of ``cue`` samples each from sample ``start`` (the test's runs are short)."""
+    """Cues of ``cue`` samples each from sample ``start`` (the test's runs are short; a fault is
+    injected well before the run's last window, whose command is never sent)."""
     cues = [CueSpan(start + i * cue, start + (i + 1) * cue, c) for i, c in enumerate(classes)]
     return RunPlan(anchor=start, n_windows=len(classes) * cue // 250, cues=cues), cues
 
@@ -188,7 +189,7 @@ def test_one_decision_per_second_follows_the_eeg_and_reaches_the_robot(rig):
 
 
 def test_a_gap_in_the_eeg_stands_the_robot_within_half_a_second(rig):
-    plan, cues = plan_of(["K"] * 8, cue=250)
+    plan, cues = plan_of(["K"] * 16, cue=250)
     eeg = LiveEEG(rig.buffer, cues).start()
     rig.worker.arm(plan)
     assert wait_until(lambda: rig.results and rig.results[-1].decision.cls == "K"
@@ -206,7 +207,7 @@ def test_a_gap_in_the_eeg_stands_the_robot_within_half_a_second(rig):
 
 
 def test_the_eeg_stopping_stands_the_robot_within_half_a_second(rig):
-    plan, cues = plan_of(["K"] * 8, cue=250)
+    plan, cues = plan_of(["K"] * 16, cue=250)
     eeg = LiveEEG(rig.buffer, cues).start()
     rig.worker.arm(plan)
     assert wait_until(lambda: rig.results and rig.results[-1].decision.cls == "K", 20)
@@ -218,10 +219,11 @@ def test_the_eeg_stopping_stands_the_robot_within_half_a_second(rig):
 
 
 def test_a_decoder_exception_stands_the_robot_and_says_so(rig):
-    plan, cues = plan_of(["K"] * 8, cue=250)
+    plan, cues = plan_of(["K"] * 16, cue=250)
     eeg = LiveEEG(rig.buffer, cues).start()
     rig.worker.arm(plan)
     assert wait_until(lambda: rig.results and rig.results[-1].decision.cls == "K", 20)
+    assert walking(rig.fake.last())
     n = len(rig.results)
     rig.model.fail.set()
     t_fail = time.monotonic()
