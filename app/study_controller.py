@@ -12,6 +12,7 @@ refresh (a photodiode is the only way to measure that last step).
 """
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from dataclasses import dataclass
@@ -40,6 +41,24 @@ RUN_PHASES = ("practice", "calibration", "validation", "robot")
 #: first decoded window (7 s ending 1 s into the run) and a replay sees what the decoder saw
 ROBOT_GET_READY_S = 6.5
 CUED_COMMAND_PHASES = ("practice", "calibration", "validation")
+#: a cued command holds for its cue and this much longer (the next cue renews it at once)
+CUE_HOLD_S = 0.5
+
+
+def guarded(slot):
+    """A Qt slot of the controller (timers, queued signals): an exception in it stands the robot
+    first, stops a running run (kept, redone) and is reported; it never reaches Qt's event loop."""
+
+    @functools.wraps(slot)
+    def wrapper(self, *args):
+        try:
+            return slot(self, *args)
+        except Exception as e:
+            self._fault(f"{slot.__name__.strip('_').replace('_', ' ')} failed: {type(e).__name__}: {e}")
+            self.changed.emit()
+            return None
+
+    return wrapper
 
 
 class UnavailableTrainer:
@@ -101,6 +120,8 @@ class StudyController(QtCore.QObject):
         self.state_deadline: float | None = None  # end of the current get-ready / rest (LSL time)
         self.cue_jitter: list[float] = []  # marker time - scheduled onset, seconds
         self.last_error = ""
+        self._recording_runs: dict[int, tuple] = {}  # recording id -> the run key it holds
+        self._unsaved: list[tuple[str, object, tuple]] = []  # study changes the database refused, in order
         self._cue_timer = QtCore.QTimer(self)
         self._cue_timer.setSingleShot(True)
         self._cue_timer.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
@@ -109,6 +130,7 @@ class StudyController(QtCore.QObject):
         self._phase_timer.setSingleShot(True)
         self._phase_timer.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
         self._phase_timer.timeout.connect(self._on_phase_timer)
+        self._tick_n = 0
         self._tick = QtCore.QTimer(self)  # countdowns, health checks, robot heartbeat: 10 Hz
         self._tick.timeout.connect(self._on_tick)
         self._tick.start(100)
@@ -127,15 +149,80 @@ class StudyController(QtCore.QObject):
         except TransitionError as e:
             self.message.emit(str(e))
             return None
+        except Exception as e:  # a fault in a transition: the robot stands before anything else
+            self._fault(f"{getattr(fn, '__name__', 'action')} failed: {type(e).__name__}: {e}")
+            return None
         finally:
             self.changed.emit()
+
+    # ---- faults -------------------------------------------------------------------------
+    def stand_now(self, why: str = "safety", disarm: bool = True, source: str = "safety") -> None:
+        """Stand the robot; never raises (each step is tried on its own). ``disarm=False`` lets the
+        decoder still decode (and store) a finished robot run's last window, sending nothing."""
+        worker = self.robot_control.worker
+        for step in (worker.disarm if disarm else worker.finish,
+                     lambda: self.sink.command(RobotCommand.STAND, source)):
+            try:
+                step()
+            except Exception:  # pragma: no cover - the next step still runs
+                log.exception("standing the robot (%s)", why)
+
+    def _fault(self, text: str) -> None:
+        """Something went wrong on the GUI thread: stand first, then stop the run (kept, redone)
+        and pause, then tell the researcher."""
+        self.stand_now(text)
+        log.error("%s", text)
+        self.last_error = text
+        if self.study.state in (GET_READY, RUNNING):
+            try:
+                self.study.abort_run(text)
+            except Exception:
+                log.exception("aborting the run after a fault")
+        self.study.pause_requested = self.study.state in (RUNNING, REST)
+        self.message.emit(f"{text}; the robot stands")
+
+    def _persist(self, what: str, fn, *args) -> None:
+        """Write a study change to the database, or keep it for :meth:`_flush_unsaved` when the
+        database refuses it (locked, read-only, full disk): the robot stands, the study pauses
+        after this run, and no run begins until every change is stored."""
+        if self._unsaved:  # keep the order: nothing is written ahead of an earlier unsaved change
+            self._unsaved.append((what, fn, args))
+            return
+        try:
+            fn(*args)
+        except Exception as e:
+            self._unsaved.append((what, fn, args))
+            self.stand_now("database")
+            self.study.pause_requested = True
+            log.exception("storing %s failed", what)
+            self.message.emit(f"the database refused {what} ({type(e).__name__}: {e}): the robot stands, "
+                              "the study pauses after this run; the change is kept and saved when the database "
+                              "is writable again")
+
+    def _flush_unsaved(self) -> None:
+        while self._unsaved:
+            what, fn, args = self._unsaved[0]
+            try:
+                fn(*args)
+            except Exception:
+                return
+            self._unsaved.pop(0)
+            if not self._unsaved:
+                self.message.emit("the database is writable again: every change is stored")
+                self.changed.emit()
+
+    @property
+    def unsaved(self) -> int:
+        """Study changes not yet in the database."""
+        return len(self._unsaved)
 
     def start(self):
         return self._act(self.study.start)
 
     def signal_ok(self):
         report = self.live.quality()
-        self.live.db.add_quality_check(report, session_id=self.store.session_id, accepted=True)
+        self._persist("the signal check", lambda: self.live.db.add_quality_check(
+            report, session_id=self.store.session_id, accepted=True))
         return self._act(self.study.signal_ok)
 
     def begin(self):
@@ -143,6 +230,12 @@ class StudyController(QtCore.QObject):
             return self.start()
         if self.robot_control.estopped:
             self.message.emit("the emergency stop is latched: re-arm the robot before the next run")
+            self.changed.emit()
+            return None
+        self._flush_unsaved()
+        if self._unsaved:
+            self.message.emit(f"no run starts while {len(self._unsaved)} study change(s) wait for the database "
+                              f"(first: {self._unsaved[0][0]}); free the database and try again")
             self.changed.emit()
             return None
         pr = self.study.current
@@ -157,7 +250,7 @@ class StudyController(QtCore.QObject):
     def emergency_stop(self) -> None:
         """Stop the robot at once (latched until :meth:`rearm`); a running run is aborted."""
         self.robot_control.emergency_stop()
-        self.store.add_note("emergency stop", kind="estop")
+        self._persist("the emergency stop note", self.store.add_note, "emergency stop", "estop")
         self.message.emit("EMERGENCY STOP: the robot is stopped; re-arm it to go on")
         if self.study.state in (GET_READY, RUNNING):
             self._act(self.study.abort_run, "emergency stop")
@@ -167,7 +260,7 @@ class StudyController(QtCore.QObject):
         if not self.robot_control.estopped:
             return
         self.robot_control.rearm()
-        self.store.add_note("robot re-armed", kind="estop")
+        self._persist("the re-arm note", self.store.add_note, "robot re-armed", "estop")
         self.message.emit("robot re-armed: it stands and waits")
         self.changed.emit()
 
@@ -194,21 +287,31 @@ class StudyController(QtCore.QObject):
 
     def add_note(self, text: str) -> None:
         if text.strip():
-            self.store.add_note(text.strip())
-            self.message.emit("note saved")
+            n = len(self._unsaved)
+            self._persist("a note", self.store.add_note, text.strip())
+            if len(self._unsaved) == n:
+                self.message.emit("note saved")
 
     # ---- study listener -----------------------------------------------------------------
     def on_run(self, study: Study, rec: RunRecord) -> None:
-        self.store.on_run(study, rec)
+        if rec.status != "running":
+            self.stand_now("run over", disarm=False)  # a run's end stands the robot before its row is written
+        self._persist(f"run {rec.key} ({rec.status})", self.store.on_run, study, rec)
 
     def on_phase(self, study: Study, rec: PhaseRecord) -> None:
-        self.store.on_phase(study, rec)
+        self._persist(f"phase {rec.index} ({rec.status})", self.store.on_phase, study, rec)
         if rec.status == "skipped":
-            self.store.add_note(f"phase {rec.index} ({self.protocol.phases[rec.index].kind}) skipped: {rec.reason}",
-                                kind="phase_skipped")
+            self._persist("a note", self.store.add_note,
+                          f"phase {rec.index} ({self.protocol.phases[rec.index].kind}) skipped: {rec.reason}",
+                          "phase_skipped")
+
+    def on_phase_reopened(self, study: Study, index: int) -> None:
+        self._persist(f"phase {index} reopened", self.store.on_phase_reopened, study, index)
 
     def on_state(self, study: Study, old: str, new: str) -> None:
-        self.store.on_state(study, old, new)
+        if new != RUNNING:  # every state but a run stands, before anything is written
+            self.stand_now("state", disarm=False, source="idle")
+        self._persist(f"the state {new}", self.store.on_state, study, old, new)
         self._phase_timer.stop()
         self.state_deadline = None
         if old == RUNNING and new != RUNNING:
@@ -216,8 +319,6 @@ class StudyController(QtCore.QObject):
         if old == GET_READY and new != RUNNING:
             self._discard_get_ready()
         ph = self.protocol.phases[study.phase_index] if study.phase_index is not None else None
-        if new != RUNNING:
-            self.sink.command(RobotCommand.STAND, "idle")
         if new == SIGNAL_CHECK:
             self.screen.set_message("Please sit still", "the electrodes are being checked")
         elif new == READY:
@@ -270,10 +371,13 @@ class StudyController(QtCore.QObject):
 
     def _discard_get_ready(self) -> None:
         if self.recorder is not None:
-            self.live.db.update_recording(self.recorder.recording_id, message="stopped before its run started")
+            rid = self.recorder.recording_id
+            self._persist("a recording's note", lambda: self.live.db.update_recording(
+                rid, message="stopped before its run started"))
             self.live.finish_recording()
             self.recorder = None
 
+    @guarded
     def _on_phase_timer(self) -> None:
         state = self.study.state
         if state == GET_READY:
@@ -293,8 +397,9 @@ class StudyController(QtCore.QObject):
         events.append((t0 + schedule.duration, "end", None))
         self.run = RunClock(pr, rec, t0, events)
         if self.recorder is not None:
-            self.store.attach(rec.key, rec.attempt, recording_id=self.recorder.recording_id,
-                              quality=self.current_quality)
+            self._recording_runs[self.recorder.recording_id] = rec.key
+            fields = {"recording_id": self.recorder.recording_id, "quality": self.current_quality}
+            self._persist(f"run {rec.key}'s recording", lambda: self.store.attach(rec.key, rec.attempt, **fields))
         self.markers.push(mk.RUN_START, t0)
         if pr.phase_kind == "robot":  # the decoder drives the robot from the run's first window on
             self._stall_reported = False
@@ -309,6 +414,7 @@ class StudyController(QtCore.QObject):
         wait = t - LEAD_S - pylsl.local_clock()
         self._cue_timer.start(max(0, int(wait * 1000)))
 
+    @guarded
     def _on_cue_timer(self) -> None:
         run = self.run
         if run is None or self.study.state != RUNNING:
@@ -326,7 +432,7 @@ class StudyController(QtCore.QObject):
             self.screen.repaint()
             self.markers.push(mk.cue_marker(payload.cls), now)
             self.cue_jitter.append(now - t_event)
-            self._send_command(run.planned, payload.cls)
+            self._send_command(run.planned, payload)
             self._schedule_next()
             self.changed.emit()
         else:
@@ -334,9 +440,10 @@ class StudyController(QtCore.QObject):
             self.screen.set_cue(None)
             self._act(self.study.run_finished)
 
-    def _send_command(self, pr: PlannedRun, cls: str) -> None:
+    def _send_command(self, pr: PlannedRun, cue) -> None:
         if pr.phase_kind in CUED_COMMAND_PHASES and not self.robot_control.estopped:
-            self.sink.command(RobotCommand(self.protocol.mapping[cls]), "cue")
+            # held for the cue and CUE_HOLD_S more: a frozen app never lets the robot walk on
+            self.sink.command(RobotCommand(self.protocol.mapping[cue.cls]), "cue", hold=cue.duration + CUE_HOLD_S)
         # robot runs: the decoder worker sends the decoded command itself
 
     def _run_unfinished(self) -> bool:
@@ -353,13 +460,32 @@ class StudyController(QtCore.QObject):
             self.live.finish_recording()
             self.recorder = None
 
+    @guarded
     def _on_recording_done(self, result) -> None:
         self.pending_recordings -= 1
         if result.error:
-            self.message.emit(f"recording {result.path.name}: {result.error}")
+            self._recording_failed(result)
         self.changed.emit()
 
+    def _recording_failed(self, result) -> None:
+        """A run whose recording failed (a full disk, a write error) is never complete: the robot
+        stands, a running run stops, a finished one is marked incomplete and redone."""
+        text = f"recording {result.path.name} failed: {result.error}"
+        self.stand_now(text)
+        mine = self.recorder is not None and self.recorder.recording_id == result.recording_id
+        if mine and self.study.state in (GET_READY, RUNNING):
+            self.recorder = None
+            self._act(self.study.abort_run, text)
+        else:
+            key = self._recording_runs.get(result.recording_id)
+            if key is not None:
+                self._act(self.study.redo_run, key, text)
+        self.last_error = text
+        self.message.emit(f"{text}; the robot stands and the run will be redone "
+                          f"({result.n_samples / unicorn.SFREQ:.1f} s are safely in the file)")
+
     # ---- training -----------------------------------------------------------------------
+    @guarded
     def _training_done(self, ok: bool, message: str) -> None:
         if self.study.state != TRAINING:  # skipped or ended meanwhile
             return
@@ -372,9 +498,13 @@ class StudyController(QtCore.QObject):
         self._act(self.study.training_finished, ok, message)
 
     # ---- health, countdowns -------------------------------------------------------------
+    @guarded
     def _on_tick(self) -> None:
         if hasattr(self.sink, "heartbeat"):
             self.sink.heartbeat()  # the robot keeps its command only while the GUI is alive
+        if self._unsaved and self._tick_n % 10 == 0:  # retry refused writes once a second
+            self._flush_unsaved()
+        self._tick_n += 1
         state = self.study.state
         if self.state_deadline is not None and state in (GET_READY, REST):
             left = self.state_deadline - pylsl.local_clock()
@@ -393,12 +523,14 @@ class StudyController(QtCore.QObject):
             self._stall_reported = True  # the command streamer has already stood the robot
             self.message.emit("the decoder has made no decision for 2 s: the robot stands")
 
+    @guarded
     def _on_screen_closed(self) -> None:
         if self.study.state in (GET_READY, RUNNING):
             self.message.emit("the participant screen was closed: the run is kept, marked, and will be redone")
             self._act(self.study.abort_run, "participant screen closed")
 
     # ---- autopilot ----------------------------------------------------------------------
+    @guarded
     def _autopilot_step(self) -> None:
         state = self.study.state
         if state == SIGNAL_CHECK:

@@ -291,6 +291,25 @@ class Study:
             self.listener.on_run(self, rec)
         return rec
 
+    def redo_run(self, key: RunKey, note: str) -> RunRecord | None:
+        """A completed run whose data turned out unusable (its recording failed): it is kept,
+        marked incomplete with ``note``, and redone (its phase reopens if it had closed). Returns
+        None for a run that is not complete."""
+        rec = self.records.get(key)
+        if rec is None or rec.status != COMPLETE:
+            return None
+        rec = RunRecord(key, rec.attempt, INCOMPLETE, rec.seed, note)
+        self.records[key] = rec
+        if self.listener:
+            self.listener.on_run(self, rec)
+        phase = self.phases.get(key[0])
+        if phase is not None and phase.status == "done":
+            del self.phases[key[0]]
+            reopened = getattr(self.listener, "on_phase_reopened", None)
+            if reopened:
+                reopened(self, key[0])
+        return rec
+
     def skip_phase(self, reason: str) -> None:
         self._require("skip a phase", SIGNAL_CHECK, READY, PAUSED, TRAINING, REST)
         if not reason.strip():

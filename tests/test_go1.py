@@ -281,15 +281,34 @@ def test_a_high_state_with_a_bad_crc_is_ignored(fake):
         fake.corrupt, fake.soc = False, 90
         assert wait_for(lambda: robot.state().link_ok, 0.5)
         assert robot.state().battery == 90
-        # a short datagram is ignored too
-        junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            bad_before = robot.bad_packets
-            junk.sendto(b"\xfe\xef\xee\x00" * 8, robot.local)
-            assert wait_for(lambda: robot.bad_packets > bad_before, 0.5)
-        finally:
-            junk.close()
+        # a short datagram from the robot's address is ignored too
+        bad_before = robot.bad_packets
+        fake.sock.sendto(b"\xfe\xef\xee\x00" * 8, robot.local)
+        assert wait_for(lambda: robot.bad_packets > bad_before, 5.0)
     finally:
+        robot.close()
+
+
+def test_a_high_state_from_any_other_sender_is_ignored(fake):
+    """A stray packet on the LAN (another robot, a replayed capture) never sets the battery or
+    the link: only the configured robot address may report the robot's state."""
+    fake.reply = False
+    robot = make_robot(fake)
+    stray = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stray.bind(("127.0.0.1", 0))
+    try:
+        fake.soc = 3
+        for _ in range(20):
+            stray.sendto(fake.high_state(go1.MODE_WALK), robot.local)  # a valid HighState, CRC and all
+        assert wait_for(lambda: robot.foreign_packets >= 20, 5.0)
+        st = robot.state()
+        assert not st.link_ok and math.isnan(st.battery) and robot.high_state() is None
+        assert robot.states_received == 0
+        fake.soc, fake.reply = 77, True  # the robot itself answers: accepted
+        assert wait_for(lambda: robot.state().link_ok, 5.0)
+        assert robot.state().battery == 77
+    finally:
+        stray.close()
         robot.close()
 
 

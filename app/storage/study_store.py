@@ -108,6 +108,10 @@ class StudyStore:
                                          "status": rec.status, "reason": rec.reason, "at": now_iso()},
                                         pk=("session_id", "phase_index"))
 
+    def on_phase_reopened(self, study: Study, index: int) -> None:
+        with self.db._lock:
+            self.db.db.execute("delete from phases where session_id = ? and phase_index = ?", [self.session_id, index])
+
     # ---- extras -------------------------------------------------------------------------
     def attach(self, key, attempt, **fields) -> None:
         """Add the recording id, the quality summary... to a run attempt's row."""

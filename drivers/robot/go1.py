@@ -509,6 +509,7 @@ class Go1Robot(Robot):
         self.states_received = 0
         self.crc_errors = 0
         self.bad_packets = 0
+        self.foreign_packets = 0  # HighState-sized or not, from any address but the robot's
         self.ignored_commands = 0
 
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -662,11 +663,15 @@ class Go1Robot(Robot):
     def _receive(self) -> None:
         while True:
             try:
-                data, _addr = self._sock.recvfrom(4096)
+                data, addr = self._sock.recvfrom(4096)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:  # e.g. ICMP port unreachable reported on the socket
                 return
+            if tuple(addr[:2]) != self.remote:  # only the configured robot may report its state
+                with self._lock:
+                    self.foreign_packets += 1
+                continue
             try:
                 hs = parse_high_state(data, check_crc=self.check_state_crc)
             except ValueError as exc:
