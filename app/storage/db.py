@@ -4,11 +4,21 @@ Tables: ``participants`` (pseudonymous codes only), ``sessions`` (participant, d
 headset serials, app version), ``recordings`` (path relative to the data folder, sha256,
 samples, channels, gaps), ``quality_checks`` (one row per electrode per check), ``events``
 (markers, gaps, stream losses, researcher actions). ``meta.schema_version`` says which
-migrations have run; opening a database runs the missing ones in order, and a database written
-by a newer app is refused with a message instead of being changed.
+migrations have run; opening a database runs the missing ones in order, each step and its
+``schema_version`` bump in one real transaction (``BEGIN IMMEDIATE`` ... ``COMMIT``, ``ROLLBACK``
+on any error; SQLite DDL is transactional), so a failed step leaves the database at the version
+before it, data intact, and the next start tries again. A database written by a newer app is
+refused with a message instead of being changed.
+
+Concurrency: one :class:`Database` (one connection, behind a lock) is shared by the GUI thread and
+the other app threads, with a busy timeout of :data:`DEFAULT_TIMEOUT_S`. A thread that must never
+wait long for the database (the recorder's writer thread) opens its own
+:meth:`Database.another_connection` with a short busy timeout and retries later
+(:func:`describe_error` words the failure).
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import re
@@ -31,6 +41,21 @@ class DatabaseError(RuntimeError):
 
 class SchemaTooNewError(DatabaseError):
     pass
+
+
+#: busy timeout of the shared connection: how long a write waits for another writer's lock
+DEFAULT_TIMEOUT_S = 10.0
+
+
+def describe_error(path: Path, exc: BaseException) -> str:
+    """A researcher-readable reason why a write to the database at ``path`` failed."""
+    text = str(exc) or type(exc).__name__
+    low = text.lower()
+    if "locked" in low or "busy" in low:
+        return f"the database {path} is locked by another program or connection ({text})"
+    if "full" in low:
+        return f"the disk holding the database {path} is full ({text})"
+    return f"cannot write the database {path} ({type(exc).__name__}: {text})"
 
 
 def now_iso() -> str:
@@ -162,12 +187,17 @@ def _locked(method):
 
 
 class Database:
-    def __init__(self, path: str | Path, migrations: list | None = None):
+    def __init__(self, path: str | Path, migrations: list | None = None, timeout: float = DEFAULT_TIMEOUT_S):
         self.path = Path(path)
+        self.timeout = float(timeout)
         self._lock = threading.RLock()
         migrations = MIGRATIONS if migrations is None else migrations
+        self._migrations = migrations
         try:
-            conn = sqlite3.connect(str(self.path), timeout=10, check_same_thread=False, isolation_level=None)
+            # isolation_level=None: the driver opens no implicit transactions; sqlite-utils and
+            # transaction() below open the real ones (BEGIN ... COMMIT)
+            conn = sqlite3.connect(str(self.path), timeout=self.timeout, check_same_thread=False,
+                                   isolation_level=None)
             conn.execute("PRAGMA journal_mode=WAL")
             conn.execute("PRAGMA foreign_keys=ON")
             conn.execute("PRAGMA synchronous=NORMAL")
@@ -180,11 +210,56 @@ class Database:
                 f"{self.path} has schema version {version}, written by a newer mi-teleop; this is "
                 f"{__version__} (schema {len(migrations)}). Update the app; the file was not changed."
             )
-        for i in range(version, len(migrations)):
-            with self.db.conn:
-                migrations[i](self.db)
-                self.db["meta"].upsert({"key": "schema_version", "value": str(i + 1)}, pk="key")
+        while version < len(migrations):
+            version = self._migrate(migrations, version)
+
+    def _migrate(self, migrations: list, version: int) -> int:
+        """Run the step after ``version`` and bump ``schema_version`` in one transaction; return
+        the version now on disk (another process may have migrated meanwhile)."""
+        try:
+            with self.transaction():
+                on_disk = self.schema_version()  # re-read under the write lock
+                if on_disk != version:
+                    return on_disk
+                migrations[version](self.db)
+                if not self.db.conn.in_transaction:
+                    raise DatabaseError(f"migration step {version + 1} ended the transaction itself")
+                self.db["meta"].upsert({"key": "schema_version", "value": str(version + 1)}, pk="key")
                 self.db["meta"].upsert({"key": "app_version", "value": __version__}, pk="key")
+        except Exception as e:
+            self.db.conn.close()
+            raise DatabaseError(
+                f"{self.path}: the migration to schema version {version + 1} failed "
+                f"({type(e).__name__}: {e}); it was rolled back, the database is unchanged at schema "
+                f"version {version}") from e
+        return version + 1
+
+    @contextlib.contextmanager
+    def transaction(self):
+        """One real write transaction (``BEGIN IMMEDIATE`` ... ``COMMIT``; ``ROLLBACK`` on any
+        error) holding the connection's lock: everything inside is written, or nothing.
+        sqlite-utils calls inside join it (they use savepoints inside an open transaction).
+        Raises ``sqlite3.OperationalError`` (database is locked) when another connection holds
+        the write lock for longer than this connection's busy timeout."""
+        with self._lock:
+            conn = self.db.conn
+            if conn.in_transaction:
+                raise DatabaseError("a transaction is already open on this connection")
+            conn.execute("BEGIN IMMEDIATE")
+            try:
+                yield self
+                if not conn.in_transaction:
+                    raise DatabaseError("the transaction was ended inside transaction()")
+                conn.execute("COMMIT")
+            except BaseException:
+                if conn.in_transaction:
+                    conn.execute("ROLLBACK")
+                raise
+
+    def another_connection(self, timeout: float) -> "Database":
+        """A second connection to this database with its own lock and busy ``timeout``, for a
+        thread that must not wait for (or behind) the shared connection."""
+        return Database(self.path, migrations=self._migrations, timeout=timeout)
 
     @_locked
     def schema_version(self) -> int:

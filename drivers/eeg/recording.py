@@ -44,11 +44,20 @@ Markers use the space left in FIFO order; a marker that does not fit waits for t
 record, and ``close()`` writes extra records (all samples digital 0, annotated ``BAD_pad``
 over the whole record) until every queued marker is on disk: no marker is ever lost.
 
+Write failures (a full disk, an I/O error): a failed write or fsync cuts the record it was
+writing (its bytes may or may not have reached the disk), so the file ends on the last record
+that was fsynced; the writer stops (later appends raise :class:`RecordingError`) and ``close()``
+still writes the header's record count, so the file opens in MNE as it is. The message names
+the cause (``the disk holding <path> is full: ...``) and what is safely on disk. If even the
+count cannot be written (or the fsync at close fails), the header keeps ``-1`` and
+:func:`recover` repairs it later; readers take the complete records meanwhile.
+
 Values are quantised to the 24-bit grid (error <= half a step, 0.045 uV at +-750 mV); values
 beyond the physical range are clipped and counted (:attr:`RecordingWriter.n_clipped`).
 """
 from __future__ import annotations
 
+import errno
 import hashlib
 import logging
 import os
@@ -180,6 +189,21 @@ def _decode24(raw: np.ndarray) -> np.ndarray:
     raw = raw.astype(np.int32)
     x = raw[..., 0] | (raw[..., 1] << 8) | (raw[..., 2] << 16)
     return (x ^ 0x800000) - 0x800000
+
+
+def disk_full(exc: BaseException) -> bool:
+    """True for an OSError that means the disk (or the user's quota) is full, on POSIX and on
+    Windows (ERROR_HANDLE_DISK_FULL 39, ERROR_DISK_FULL 112)."""
+    codes = {errno.ENOSPC, getattr(errno, "EDQUOT", errno.ENOSPC)}
+    return isinstance(exc, OSError) and (exc.errno in codes or getattr(exc, "winerror", None) in (39, 112))
+
+
+def describe_write_error(path: Path, exc: OSError) -> str:
+    """``the disk holding <path> is full: <reason>`` or ``cannot write recording <path>: <reason>``."""
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    if disk_full(exc):
+        return f"the disk holding {path} is full: {reason}"
+    return f"cannot write recording {path}: {reason}"
 
 
 def _write_all(fd: int, data: bytes, offset: int) -> None:
@@ -412,10 +436,17 @@ class RecordingWriter:
             _write_all(self._fd, self._header, 0)
             os.fsync(self._fd)
         except OSError as exc:
-            os.close(self._fd)
-            raise RecordingError(
-                f"cannot write the header of recording {self.path}: {exc.strerror}; nothing is recorded"
-            ) from exc
+            try:
+                os.close(self._fd)
+                self.path.unlink()  # it holds nothing: leave no file behind
+            except OSError:  # pragma: no cover - best effort
+                pass
+            if disk_full(exc):
+                msg = (f"the disk holding {self.path} is full: cannot write the header of the recording "
+                       f"({exc.strerror or exc}); nothing is recorded")
+            else:
+                msg = f"cannot write the header of recording {self.path}: {exc.strerror or exc}; nothing is recorded"
+            raise RecordingError(msg) from exc
 
     # -- header ---------------------------------------------------------------
     def _build_header(self) -> bytes:
@@ -476,6 +507,11 @@ class RecordingWriter:
     def closed(self) -> bool:
         return self._summary is not None
 
+    @property
+    def summary(self) -> RecordingSummary | None:
+        """What ``close()`` returned (or would have, when it raised); None while open."""
+        return self._summary
+
     # -- public API -------------------------------------------------------------
     def append(self, data: np.ndarray) -> None:
         """Append ``(n, n_channels)`` samples in uV; NaN marks missing samples."""
@@ -534,20 +570,28 @@ class RecordingWriter:
                         self._write_record(self._buf, self._nbuf, force=True)
                     while self._pending:
                         self._write_record(self._buf, 0, force=True)
-                    _write_all(self._fd, f"{self._records:<8d}".encode(), _N_RECORDS_OFFSET)
-                    os.fsync(self._fd)
                 except RecordingError as exc:
                     raise_exc = exc
-                except OSError as exc:
-                    raise_exc = self._fail(exc)
-            if self._error is not None:
-                # best effort: the file keeps its complete records; recover() can redo this
+            if raise_exc is None and self._error is None:
                 try:
                     _write_all(self._fd, f"{self._records:<8d}".encode(), _N_RECORDS_OFFSET)
                     os.fsync(self._fd)
-                except OSError:
-                    pass
-            os.close(self._fd)
+                except OSError as exc:
+                    raise_exc = self._fail(exc, when="header")
+            elif self._error is not None:
+                # after a failed record: the file keeps its complete records; give it their count
+                try:
+                    _write_all(self._fd, f"{self._records:<8d}".encode(), _N_RECORDS_OFFSET)
+                    os.fsync(self._fd)
+                except OSError as exc:
+                    self._error += (f"; the record count in the header could not be written either "
+                                    f"({exc.strerror or exc}): the next start repairs it")
+                    log.error("%s: header count not written: %s", self.path, exc)
+            try:
+                os.close(self._fd)
+            except OSError as exc:  # e.g. ENOSPC reported at close by a network filesystem
+                if self._error is None:
+                    raise_exc = self._fail(exc, when="close")
             self._summary = RecordingSummary(
                 path=self.path,
                 n_samples=self.n_samples_on_disk,
@@ -576,18 +620,33 @@ class RecordingWriter:
         if self._error is not None:
             raise RecordingError(self._error)
 
-    def _fail(self, exc: OSError) -> RecordingError:
+    def _fail(self, exc: OSError, when: str = "record") -> RecordingError:
+        """Stop writing after a failed write/fsync: cut the record it was writing (the file ends
+        on the last fsynced record) and keep the message. ``when``: ``"record"`` (a data record),
+        ``"header"`` (the record count written at close: every record is on disk, the header may
+        still say -1) or ``"close"`` (closing the file reported an error)."""
         good = self._header_bytes + self._records * self._record_bytes
         try:
-            os.ftruncate(self._fd, good)  # drop a partly written record
+            os.ftruncate(self._fd, good)  # drop a partly written (or un-fsynced) record
         except OSError:
             pass
         secs = self.n_samples_on_disk / self.sfreq
-        self._error = (
-            f"cannot write recording {self.path}: {exc.strerror or exc}. "
-            f"{secs:.1f} s ({self.n_samples_on_disk} samples, {self._records} records) are safely on "
-            f"disk and readable; later samples are lost"
-        )
+        on_disk = f"{secs:.1f} s ({self.n_samples_on_disk} samples, {self._records} records)"
+        if when == "header":
+            self._error = (
+                f"{describe_write_error(self.path, exc)}: the record count in the header could not be "
+                f"written; all {on_disk} are safely on disk and readable, and the next start repairs the header"
+            )
+        elif when == "close":
+            self._error = (
+                f"{describe_write_error(self.path, exc)}: closing the file failed; {on_disk} were written "
+                f"and fsynced and are readable, and the next start checks the file"
+            )
+        else:
+            self._error = (
+                f"{describe_write_error(self.path, exc)}. {on_disk} are safely on disk and readable; "
+                f"later samples are lost"
+            )
         log.error(self._error)
         return RecordingError(self._error)
 
