@@ -289,7 +289,7 @@ def test_disk_full_keeps_complete_records(tmp_path, monkeypatch):
     with pytest.raises(RecordingError) as info:
         w.append(signal_block(300, 500))
     msg = str(info.value)
-    assert str(path) in msg and "No space left on device" in msg
+    assert msg.startswith(f"the disk holding {path} is full: No space left on device")
     assert "2.0 s" in msg and "500 samples" in msg
     assert path.stat().st_size == header + 4 * rb  # the partial record was cut off
     with pytest.raises(RecordingError):  # later appends fail the same way
@@ -310,8 +310,9 @@ def test_disk_full_at_open(tmp_path, monkeypatch):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     monkeypatch.setattr(os, "pwrite", pwrite)
-    with pytest.raises(RecordingError, match="header.*No space left"):
+    with pytest.raises(RecordingError, match="disk holding .* is full: .*header.*No space left.*nothing is recorded"):
         make_writer(tmp_path / "f.bdf")
+    assert not (tmp_path / "f.bdf").exists()  # nothing recorded: no file left behind
 
 
 # ---------------------------------------------------------------------------- recovery
