@@ -15,6 +15,9 @@ from .storage.recorder import Recorder, RecorderResult, recording_path, recover_
 
 log = logging.getLogger(__name__)
 
+#: busy timeout (s) of the live session's database connection, which the GUI thread uses
+GUI_DB_TIMEOUT_S = 1.0
+
 
 class LiveSession:
     def __init__(self, serials=unicorn.DEFAULT_SIM_SERIALS, data_dir=None, markers: bool = True,
@@ -22,7 +25,10 @@ class LiveSession:
         self.serials = tuple(serials)
         self.data_dir = resolve_data_dir(data_dir)
         self.out_dir = Path(out_dir) if out_dir else None
-        self.db = Database(self.data_dir / DB_NAME)
+        # the GUI thread writes through this connection: a locked database (another program) makes a
+        # write fail after GUI_DB_TIMEOUT_S (the study keeps the change and retries) instead of
+        # freezing the window for the default 10 s
+        self.db = Database(self.data_dir / DB_NAME, timeout=GUI_DB_TIMEOUT_S)
         self.recovered = recover_incomplete(self.db, self.data_dir)
         for row in self.recovered:
             log.warning("recording %s: %s", row["path"], row["message"])

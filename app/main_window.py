@@ -29,6 +29,7 @@ class ResearcherWindow(QtWidgets.QMainWindow):
     def __init__(self, session: LiveSession, scope_fps: float = 30.0, participant_screen: int | None = None):
         super().__init__()
         self.session = session
+        self._manual_recorder = None  # the recording the Record button started (not a study run's)
         self.setWindowTitle("mi-teleop — researcher")
         self.resize(1280, 800)
 
@@ -127,8 +128,10 @@ class ResearcherWindow(QtWidgets.QMainWindow):
         self.headmap.set_quality(self.last_quality)
         rec = self.session.recorder
         if rec is not None:
-            if rec.error:
+            if rec.error and rec is self._manual_recorder:
                 self._recording_failed(rec.error)
+            elif rec.error:  # a study run's recording: the study controller stops and redoes the run
+                self.rec_label.setText(f"recording {rec.path.name} failed: {rec.error}")
             else:
                 self.rec_label.setText(f"recording {rec.path.name}\n{rec.seconds_on_disk:.1f} s on disk")
 
@@ -218,6 +221,7 @@ class ResearcherWindow(QtWidgets.QMainWindow):
         except Exception as e:
             QtWidgets.QMessageBox.critical(self, "Recording", f"could not start the recording:\n{e}")
             return False
+        self._manual_recorder = rec
         self.record_button.setEnabled(False)
         self.stop_button.setEnabled(True)
         self.code_edit.setEnabled(False)

@@ -473,8 +473,10 @@ class StudyController(QtCore.QObject):
         text = f"recording {result.path.name} failed: {result.error}"
         self.stand_now(text)
         mine = self.recorder is not None and self.recorder.recording_id == result.recording_id
-        if mine and self.study.state in (GET_READY, RUNNING):
+        if mine:
             self.recorder = None
+            self.live.finish_recording()  # its thread has ended: this only releases it
+        if mine and self.study.state in (GET_READY, RUNNING):
             self._act(self.study.abort_run, text)
         else:
             key = self._recording_runs.get(result.recording_id)

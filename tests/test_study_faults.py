@@ -19,7 +19,6 @@ from app.live import LiveSession
 from app.storage.study_store import StudyStore, open_session
 from app.study_controller import CUE_HOLD_S, StudyController
 from app.study_window import StudyWindow
-from drivers.eeg.simulator import SimSettings, SimulatedHeadsets
 from drivers.markers import MarkerOutlet
 from drivers.robot.go1 import MODE_WALK, Go1Robot
 from drivers.robot.streamer import CommandStreamer
@@ -27,6 +26,7 @@ from protocols.schedule import build_day
 from protocols.schema import parse_protocol
 from protocols.study import Study
 from tests.fake_go1 import FakeGo1
+from tests.test_online_control import start_sim_process
 
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.timeout(180)
@@ -52,8 +52,8 @@ def rig(qtbot: QtBot, tmp_path, serials, request):
     out_dir = getattr(request, "param", None)
     out_dir = out_dir(tmp_path) if out_dir else None
     fake = FakeGo1()
-    sim = SimulatedHeadsets(SimSettings(serials=serials, seed=3), follow_markers=False).start()
     markers = MarkerOutlet()
+    sim = start_sim_process(serials, markers.source_id)  # its own process, like a real headset pair
     live = LiveSession(serials, tmp_path / "data", markers=True, marker_source_id=markers.source_id,
                        out_dir=out_dir).start()
     protocol = parse_protocol(protocol_text(), "faults.yaml")
@@ -70,7 +70,7 @@ def rig(qtbot: QtBot, tmp_path, serials, request):
     win.attach(c)
     win.show()
     win.participant.show()
-    qtbot.waitUntil(lambda: all(s.state == "connected" for s in live.acq.status()) and live.acq.end > 600,
+    qtbot.waitUntil(lambda: all(s.state == "connected" for s in live.acq.status()) and live.acq.end > 2000,
                     timeout=30000)
     qtbot.waitUntil(lambda: live.acq.marker_reader.connected, timeout=10000)
     messages: list[str] = []
@@ -85,7 +85,9 @@ def rig(qtbot: QtBot, tmp_path, serials, request):
     robot.close()
     live.close()
     markers.close()
-    sim.stop()
+    if sim.poll() is None:
+        sim.kill()
+    sim.wait(5)
     fake.close()
 
 
@@ -128,7 +130,8 @@ def test_a_write_locked_database_at_a_runs_end_stands_the_robot_and_loses_no_row
     qtbot.waitUntil(lambda: time.monotonic() > t_end - 1.0, timeout=60000)
     locker.execute("begin immediate")  # the write lock, held across the run's end
     qtbot.waitUntil(lambda: c.study.state != "running", timeout=60000)
-    qtbot.waitUntil(lambda: c.unsaved > 0 or time.monotonic() > t_end + 3, timeout=30000)
+    qtbot.waitUntil(lambda: c.unsaved > 0 or time.monotonic() > t_end + 15, timeout=30000)
+    qtbot.waitUntil(lambda: time.monotonic() > t_end + 2.5, timeout=10000)
     last_walk, later = stood_after(fake, t_end, 1.5)
     print(f"run end -> last walking packet: {last_walk:.3f} s")
     assert later and not any(walking(p) for p in later)
