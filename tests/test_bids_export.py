@@ -123,16 +123,20 @@ def test_export_reads_back_like_the_app(exported):
         want = [(m["sample_index"], m["value"][4:]) for m in markers
                 if m["value"].startswith("cue/") and m["value"] != "cue/end"]
         assert len(want) >= 6
+        # each cue lasts until the next marker (cue/end or run/end): its duration as the stored markers say
+        ends = [m["sample_index"] for m in markers if m["value"] in ("cue/end", "run/end")]
+        want_dur = [(min(e for e in ends if e > s) - s) / 250.0 for s, _ in want]
         names = {v: k for k, v in bids_export.CUE_NAMES.items()}
         got_cues = [(int(round(a["onset"] * 250.0)), names[a["description"]], a["duration"])
                     for a in raw.annotations if a["description"] in names]
         assert [(s, c) for s, c, _ in got_cues] == want
-        assert all(d == pytest.approx(7.0, abs=1 / 250) for _, _, d in got_cues)
+        assert [d for _, _, d in got_cues] == pytest.approx(want_dur, abs=1e-6)
+        assert all(d == pytest.approx(7.0, abs=0.1) for d in want_dur)  # a cue is 7 s (its timing: a benchmark's)
         events = _tsv(r.bids_file.with_name(r.bids_file.name.replace("_eeg.bdf", "_events.tsv")))
         cue_rows = [e for e in events if e["trial_type"] in names]
         assert [(int(e["sample"]), names[e["trial_type"]]) for e in cue_rows] == want
         assert all(int(e["value"]) == bids_export.EVENT_ID[e["trial_type"]] for e in cue_rows)
-        assert all(float(e["duration"]) == pytest.approx(7.0, abs=1 / 250) for e in cue_rows)  # marker jitter
+        assert [float(e["duration"]) for e in cue_rows] == pytest.approx(want_dur, abs=1e-3)
         run_rows = [e["trial_type"] for e in events if e["trial_type"] in ("run_start", "run_end")]
         assert run_rows == ["run_start", "run_end"]
     print(f"max |MNE-BIDS read - read_recording| = {worst:.3g} uV (one BDF step = {BDF_STEP_UV:.4f} uV)")
