@@ -136,7 +136,7 @@ def test_background_training_keeps_the_gui_responsive_and_shows_the_result(qtbot
     # the 20 ms timer goes on ticking: training never holds the GUI thread (a training step on it
     # would be a gap of seconds); a loaded 2-core machine may still delay a tick by a few 100 ms
     assert max(gaps) < 1.5, f"the GUI froze for {max(gaps):.2f} s during training"
-    assert float(np.median(gaps)) < 0.1
+    assert sorted(gaps)[len(gaps) // 2] < 0.1
     assert db.models("G01")[0]["session_id"] == sid
 
 
