@@ -206,10 +206,32 @@ def describe_write_error(path: Path, exc: OSError) -> str:
     return f"cannot write recording {path}: {reason}"
 
 
+#: Windows opens files in text mode unless told otherwise (POSIX has no such flag)
+_O_BINARY = getattr(os, "O_BINARY", 0)
+_seek_lock = threading.Lock()
+
+
+def _pwrite(fd: int, data, offset: int) -> int:
+    """``os.pwrite`` where the OS has it (POSIX); elsewhere (Windows) a seek and a write under a lock."""
+    if hasattr(os, "pwrite"):
+        return os.pwrite(fd, data, offset)
+    with _seek_lock:  # pragma: no cover - Windows
+        os.lseek(fd, offset, os.SEEK_SET)
+        return os.write(fd, data)
+
+
+def _pread(fd: int, n: int, offset: int) -> bytes:
+    if hasattr(os, "pread"):
+        return os.pread(fd, n, offset)
+    with _seek_lock:  # pragma: no cover - Windows
+        os.lseek(fd, offset, os.SEEK_SET)
+        return os.read(fd, n)
+
+
 def _write_all(fd: int, data: bytes, offset: int) -> None:
     view = memoryview(data)
     while view:
-        n = os.pwrite(fd, view, offset)
+        n = _pwrite(fd, view, offset)
         if n <= 0:  # pragma: no cover - pwrite raises on errors
             raise OSError(f"pwrite wrote {n} bytes")
         view = view[n:]
@@ -258,7 +280,7 @@ def _parse_header(fd: int, path: Path) -> _Header:
     def bad(problem: str) -> RecordingError:
         return RecordingError(f"{path} is not a readable BDF recording: {problem}")
 
-    head = os.pread(fd, 256, 0)
+    head = _pread(fd, 256, 0)
     if len(head) < 256:
         raise bad(f"the file has {len(head)} bytes, less than a BDF header's 256")
     if head[:8] != _VERSION:
@@ -275,7 +297,7 @@ def _parse_header(fd: int, path: Path) -> _Header:
         raise bad(f"corrupted header: {ns} signals but a header of {header_bytes} bytes")
     if not record_duration > 0:
         raise bad(f"corrupted header: record duration {record_duration}")
-    sig = os.pread(fd, 256 * ns, 256)
+    sig = _pread(fd, 256 * ns, 256)
     if len(sig) < 256 * ns:
         raise bad("the signal header is cut short")
     try:
@@ -427,7 +449,7 @@ class RecordingWriter:
         self._lock = threading.RLock()
 
         try:
-            self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | _O_BINARY, 0o644)
         except FileExistsError:
             raise RecordingError(f"recording {self.path} already exists; refusing to overwrite it") from None
         except OSError as exc:
@@ -737,7 +759,7 @@ class RecordingWriter:
 def _open(path: Path, flags: int) -> int:
     """Open a recording; a missing file stays FileNotFoundError, other failures name the file."""
     try:
-        return os.open(path, flags)
+        return os.open(path, flags | _O_BINARY)
     except FileNotFoundError:
         raise
     except OSError as exc:
