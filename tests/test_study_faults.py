@@ -133,7 +133,7 @@ def test_a_write_locked_database_at_a_runs_end_stands_the_robot_and_loses_no_row
     qtbot.waitUntil(lambda: c.unsaved > 0 or time.monotonic() > t_end + 15, timeout=30000)
     qtbot.waitUntil(lambda: time.monotonic() > t_end + 2.5, timeout=10000)
     last_walk, later = stood_after(fake, t_end, 1.5)
-    print(f"run end -> last walking packet: {last_walk:.3f} s")
+    print(f"FAULT database write-locked at a run's end: last walking packet {last_walk:.3f} s after the run's end")
     assert later and not any(walking(p) for p in later)
     assert c.unsaved > 0 and any("database refused" in m for m in rig.messages)
     assert c.begin() is None and c.study.state in ("rest", "paused")
@@ -156,7 +156,10 @@ def test_an_exception_in_a_transition_stands_the_robot_first_and_keeps_the_run(q
     start_practice_run(qtbot, c)
     wait_walking(qtbot, fake)
 
+    raised = []
+
     def broken(*a, **k):
+        raised.append(time.monotonic())
         raise RuntimeError("injected fault in a cue")
 
     monkeypatch.setattr(c.screen, "set_cue", broken)  # the next cue onset raises in the cue timer
@@ -165,7 +168,8 @@ def test_an_exception_in_a_transition_stands_the_robot_first_and_keeps_the_run(q
     assert c.study.state == "paused"
     assert any("injected fault in a cue" in m and "the robot stands" in m for m in rig.messages)
     qtbot.wait(1000)
-    last_walk, later = stood_after(fake, t_fault, 0.3)
+    last_walk, later = stood_after(fake, raised[0], 0.3)
+    print(f"FAULT exception in a cue: last walking packet {last_walk:.3f} s after the raise")
     assert later and not any(walking(p) for p in later)
     monkeypatch.undo()
     qtbot.waitUntil(lambda: run_rows(rig.db_path, rig.sid)[-1]["status"] == "incomplete", timeout=10000)
@@ -186,7 +190,8 @@ def test_a_cued_command_holds_only_its_cue_and_half_a_second(qtbot, rig):
     expiry = time.monotonic() + (onset - pylsl.local_clock()) + CUE_S + CUE_HOLD_S
     qtbot.waitUntil(lambda: streamer.expired >= 1, timeout=15000)
     qtbot.wait(700)
-    last_walk, later = stood_after(fake, expiry, 0.3)
+    last_walk, later = stood_after(fake, expiry - CUE_HOLD_S, 0.3 + CUE_HOLD_S)
+    print(f"FAULT cue timer stops: last walking packet {last_walk:.3f} s after the cue's end")
     assert later and not any(walking(p) for p in later)
     assert c.study.state == "running"  # nothing else stopped it
 
@@ -225,7 +230,8 @@ def test_a_full_disk_during_a_run_stands_the_robot_and_the_run_is_redone(unmount
     msg = next(m for m in rig.messages if "failed" in m)
     assert "full" in msg.lower() and "the robot stands" in msg, msg
     qtbot.wait(1000)
-    _, later = stood_after(fake, t_fault, 0.3)
+    last_walk, later = stood_after(fake, t_fault, 0.3)
+    print(f"FAULT full disk: last walking packet {last_walk:.3f} s after the GUI learnt of it")
     assert later and not any(walking(p) for p in later)
     rows = run_rows(rig.db_path, rig.sid)
     assert rows[-1]["status"] == "incomplete" and "full" in rows[-1]["note"].lower()
