@@ -12,6 +12,7 @@ import argparse
 import json
 import sys
 
+from .argtypes import MAX_SEED, int_range
 from .schedule import build_day, plan_to_dict, summary_text
 from .schema import ProtocolError, bundled_protocols, load_protocol, resolve_protocol
 
@@ -21,22 +22,12 @@ EXIT_OK = 0
 EXIT_INVALID = 2
 
 
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {v}")
-    return v
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", metavar="FILE",
                         help="a protocol YAML file, or a bundled protocol: " + ", ".join(bundled_protocols()))
     parser.add_argument("--json", action="store_true",
                         help="print the whole day plan (phases, runs, cues, rests) as JSON")
-    parser.add_argument("--seed", type=_seed, default=0, metavar="N",
+    parser.add_argument("--seed", type=int_range(0, MAX_SEED), default=0, metavar="N",
                         help="the day seed the cue orders are drawn from (default 0)")
 
 

@@ -9,7 +9,15 @@ Every problem is reported as a :class:`ProtocolError` that names the file, the 1
 the offending YAML node and the dotted field path (``phases[2].datasets``,
 ``classes.R.command``)::
 
-    demo.yaml:14: phases[2].runs_per_dataset: must be an integer >= 1, got -3
+    demo.yaml:14: phases[2].runs_per_dataset: must be an integer from 1 to 50, got -3
+
+Every count and duration has a range (:data:`LIMITS`, plus the whole-day totals
+:data:`MAX_PHASES`, :data:`MAX_DAY_RUNS`, :data:`MAX_DAY_RUN_SECONDS`,
+:data:`MAX_DAY_SECONDS`; ``protocols/README.md`` says why each), checked here before any
+schedule is built, so an absurd file is refused in milliseconds. The YAML itself is checked
+before it is composed: at most :data:`MAX_PROTOCOL_BYTES`, :data:`MAX_DEPTH` levels of
+nesting and :data:`MAX_NODES` values with every alias expanded (a "billion laughs" file), so
+no file can exhaust the recursion limit, the memory or the CPU.
 
 Only stdlib, PyYAML and numpy: no Qt, no LSL.
 """
@@ -51,6 +59,33 @@ DEFAULT_REST_BETWEEN_DATASETS_S = 180.0
 DEFAULT_REST_BETWEEN_SESSIONS_S = 600.0
 
 BUNDLED_DIR = Path(__file__).resolve().parent
+
+#: the range (lowest, highest; both allowed) of every count and duration of a protocol, by key;
+#: protocols/README.md gives the reason for each. The paper: 7 s cues, 3 sequences per class
+#: (126 s runs), 6 runs per dataset, 10 datasets on day 0, 2 robot sessions of 6 runs.
+LIMITS: dict[str, tuple[float, float]] = {
+    "cue_seconds": (0.5, 30.0),
+    "sequences_per_class": (1, 20),
+    "get_ready_seconds": (0.0, 600.0),
+    "run_seconds": (3.0, 3600.0),          # >= the run's cues (6 x 0.5 s at the least)
+    "runs": (1, 50),                       # practice
+    "datasets": (1, 50),
+    "runs_per_dataset": (1, 50),
+    "sessions": (1, 50),
+    "runs_per_session": (1, 50),
+    "rest_between_runs_s": (0.0, 3600.0),
+    "rest_between_datasets_s": (0.0, 3600.0),
+    "rest_between_sessions_s": (0.0, 3600.0),
+    "epochs": (0, 10_000),                 # 0 = the paper's (500 / 15)
+}
+MAX_PHASES = 50                    #: phases in a day (the paper's day 0 has 6)
+MAX_DAY_RUNS = 500                 #: runs in a day (the paper's day 0 has 80)
+MAX_DAY_RUN_SECONDS = 12 * 3600.0  #: seconds of runs (cues) in a day (the paper's day 0: 2.8 h)
+MAX_DAY_SECONDS = 24 * 3600.0      #: get-ready screens + runs + rests in a day (paper day 0: 4.1 h)
+MAX_NAME_CHARS = 200               #: a protocol's name and a class's imagery text
+MAX_PROTOCOL_BYTES = 64 * 1024     #: the file (the bundled ones are under 3 KB)
+MAX_DEPTH = 20                     #: nesting of YAML mappings/lists (a protocol needs 4)
+MAX_NODES = 10_000                 #: YAML values, every alias expanded (paper-day0 has ~120)
 
 
 class ProtocolError(ValueError):
@@ -179,13 +214,16 @@ def load_protocol(path: str | Path) -> Protocol:
     """Read and validate a protocol file. Raises ProtocolError (also for an unreadable file)."""
     path = Path(path)
     try:
-        data = path.read_bytes()
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_PROTOCOL_BYTES + 1)  # never more: a huge file is refused unread
     except FileNotFoundError:
         raise ProtocolError("no such file", str(path)) from None
     except IsADirectoryError:
         raise ProtocolError("is a directory, not a protocol file", str(path)) from None
     except OSError as e:
         raise ProtocolError(f"cannot read: {e.strerror or e}", str(path)) from None
+    if len(data) > MAX_PROTOCOL_BYTES:
+        raise ProtocolError(_too_big(), str(path))
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as e:
@@ -196,7 +234,16 @@ def load_protocol(path: str | Path) -> Protocol:
 
 def parse_protocol(text: str, source: str = "<string>") -> Protocol:
     """Validate YAML text as a protocol. Raises ProtocolError."""
+    if not isinstance(text, str):
+        raise ProtocolError(f"expected the protocol's text, got a {type(text).__name__}", source)
+    if len(text) > MAX_PROTOCOL_BYTES or len(text.encode("utf-8", "surrogatepass")) > MAX_PROTOCOL_BYTES:
+        raise ProtocolError(_too_big(), source)
     return _Parser(text, source).parse()
+
+
+def _too_big() -> str:
+    return (f"too large for a protocol file (more than {MAX_PROTOCOL_BYTES // 1024} KiB; the bundled "
+            "ones are under 3 KB)")
 
 
 def bundled_protocols() -> dict[str, Path]:
@@ -229,16 +276,16 @@ def load_named(name_or_path: str | Path) -> Protocol:
 # ---- the validator --------------------------------------------------------------------------
 _REQUIRED = object()
 
-#: top-level keys: key -> (checker, default)
+#: top-level keys: key -> (checker, default); "int" and "seconds" values must lie in LIMITS[key]
 _TOP_KEYS = {
     "schema": ("schema", _REQUIRED),
     "name": ("name", _REQUIRED),
     "description": ("text", ""),
     "day_kind": ("day_kind", _REQUIRED),
-    "cue_seconds": ("positive", DEFAULT_CUE_SECONDS),
-    "sequences_per_class": ("count", DEFAULT_SEQUENCES_PER_CLASS),
-    "get_ready_seconds": ("nonneg", DEFAULT_GET_READY_SECONDS),
-    "run_seconds": ("positive", None),
+    "cue_seconds": ("seconds", DEFAULT_CUE_SECONDS),
+    "sequences_per_class": ("int", DEFAULT_SEQUENCES_PER_CLASS),
+    "get_ready_seconds": ("seconds", DEFAULT_GET_READY_SECONDS),
+    "run_seconds": ("seconds", None),
     "classes": ("classes", _REQUIRED),
     "phases": ("phases", _REQUIRED),
 }
@@ -250,18 +297,18 @@ _CLASS_KEYS = {
 _PHASE_COMMON = {"kind": ("kind", _REQUIRED), "instructions": ("text", "")}
 _PHASE_KEYS = {
     "signal_check": {},
-    "practice": {"runs": ("count", _REQUIRED),
-                 "rest_between_runs_s": ("nonneg", DEFAULT_REST_BETWEEN_RUNS_S)},
-    "calibration": {"datasets": ("count", _REQUIRED), "runs_per_dataset": ("count", _REQUIRED),
-                    "rest_between_runs_s": ("nonneg", DEFAULT_REST_BETWEEN_RUNS_S),
-                    "rest_between_datasets_s": ("nonneg", DEFAULT_REST_BETWEEN_DATASETS_S)},
-    "validation": {"datasets": ("count", _REQUIRED), "runs_per_dataset": ("count", _REQUIRED),
-                   "rest_between_runs_s": ("nonneg", DEFAULT_REST_BETWEEN_RUNS_S),
-                   "rest_between_datasets_s": ("nonneg", DEFAULT_REST_BETWEEN_DATASETS_S)},
-    "training": {"mode": ("mode", _REQUIRED), "epochs": ("count", 0)},
-    "robot": {"sessions": ("count", _REQUIRED), "runs_per_session": ("count", _REQUIRED),
-              "rest_between_runs_s": ("nonneg", DEFAULT_REST_BETWEEN_RUNS_S),
-              "rest_between_sessions_s": ("nonneg", DEFAULT_REST_BETWEEN_SESSIONS_S)},
+    "practice": {"runs": ("int", _REQUIRED),
+                 "rest_between_runs_s": ("seconds", DEFAULT_REST_BETWEEN_RUNS_S)},
+    "calibration": {"datasets": ("int", _REQUIRED), "runs_per_dataset": ("int", _REQUIRED),
+                    "rest_between_runs_s": ("seconds", DEFAULT_REST_BETWEEN_RUNS_S),
+                    "rest_between_datasets_s": ("seconds", DEFAULT_REST_BETWEEN_DATASETS_S)},
+    "validation": {"datasets": ("int", _REQUIRED), "runs_per_dataset": ("int", _REQUIRED),
+                   "rest_between_runs_s": ("seconds", DEFAULT_REST_BETWEEN_RUNS_S),
+                   "rest_between_datasets_s": ("seconds", DEFAULT_REST_BETWEEN_DATASETS_S)},
+    "training": {"mode": ("mode", _REQUIRED), "epochs": ("int", 0)},
+    "robot": {"sessions": ("int", _REQUIRED), "runs_per_session": ("int", _REQUIRED),
+              "rest_between_runs_s": ("seconds", DEFAULT_REST_BETWEEN_RUNS_S),
+              "rest_between_sessions_s": ("seconds", DEFAULT_REST_BETWEEN_SESSIONS_S)},
 }
 _ENUMS = {"day_kind": ("day kind", DAY_KINDS), "command": ("command", COMMANDS),
           "symbol": ("symbol", SYMBOLS), "kind": ("phase kind", PHASE_KINDS),
@@ -289,7 +336,7 @@ class _Unreadable:
 
 def _describe(node, value=None) -> str:
     if isinstance(value, _Unreadable):
-        return f"{value.text!r} tagged {value.tag} (not readable safely)"
+        return f"{_short(value.text)!r} tagged {_short(value.tag)} (not readable safely)"
     if isinstance(node, yaml.MappingNode):
         return "a mapping"
     if isinstance(node, yaml.SequenceNode):
@@ -299,10 +346,14 @@ def _describe(node, value=None) -> str:
     if isinstance(value, bool):
         return f"{'true' if value else 'false'} (a boolean)"
     if isinstance(value, str):
-        return f"{value!r} (a string)"
+        return f"{_short(value)!r} (a string)"
     if isinstance(value, (int, float)):
-        return f"{value:g}" if isinstance(value, float) else str(value)
-    return f"{value!r} (a {type(value).__name__})"
+        return f"{value:g}" if isinstance(value, float) else _short(str(value))
+    return f"{_short(repr(value))} (a {type(value).__name__})"
+
+
+def _short(text: str, limit: int = 60) -> str:
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
 
 
 class _Parser:
@@ -362,30 +413,31 @@ class _Parser:
     def unknown_key(self, knode, path: str, key: str, known) -> None:
         self.err(knode, path, f"unknown key{_suggest(key, known)}; the keys here are {', '.join(known)}")
 
-    def check(self, kind: str, node, field: str):
-        """Checks one value; returns it converted, or None after reporting an error."""
+    def check(self, kind: str, node, field: str, key: str = ""):
+        """Checks one value (``key``: its key, for the LIMITS of "int" and "seconds"); returns it
+        converted, or None after reporting an error."""
         v = self.scalar(node)
         isnum = isinstance(v, (int, float)) and not isinstance(v, bool)
-        if kind == "count":
-            if isinstance(v, int) and not isinstance(v, bool) and v >= 1:
+        if kind == "int":
+            lo, hi = LIMITS[key]
+            if isinstance(v, int) and not isinstance(v, bool) and lo <= v <= hi:
                 return v
-            return self.err(node, field, f"must be an integer >= 1, got {_describe(node, v)}")
-        if kind == "positive":
-            if isnum and math.isfinite(v) and v > 0:
+            return self.err(node, field, f"must be an integer from {lo} to {hi}, got {_describe(node, v)}")
+        if kind == "seconds":
+            lo, hi = LIMITS[key]
+            if isnum and (isinstance(v, int) or math.isfinite(v)) and lo <= v <= hi:  # int: no overflow
                 return float(v)
-            return self.err(node, field, f"must be a number > 0 (seconds), got {_describe(node, v)}")
-        if kind == "nonneg":
-            if isnum and math.isfinite(v) and v >= 0:
-                return float(v)
-            return self.err(node, field, f"must be a number >= 0 (seconds), got {_describe(node, v)}")
+            return self.err(node, field, f"must be a number of seconds from {lo:g} to {hi:g}, got "
+                                         f"{_describe(node, v)}")
         if kind == "text":
             if isinstance(v, str):
                 return v
             return self.err(node, field, f"must be text, got {_describe(node, v)}")
         if kind == "name":
-            if isinstance(v, str) and v.strip() and "\n" not in v.strip():
+            if isinstance(v, str) and v.strip() and "\n" not in v.strip() and len(v.strip()) <= MAX_NAME_CHARS:
                 return v.strip()
-            return self.err(node, field, f"must be a non-empty one-line text, got {_describe(node, v)}")
+            return self.err(node, field, f"must be a non-empty one-line text of at most {MAX_NAME_CHARS} "
+                                         f"characters, got {_describe(node, v)}")
         if kind in _ENUMS:
             label, options = _ENUMS[kind]
             if isinstance(v, str) and v in options:
@@ -401,7 +453,7 @@ class _Parser:
         for key, (kind, default) in spec.items():
             path = f"{field}.{key}" if field else key
             if key in entries:
-                out[key] = self.check(kind, entries[key][1], path)
+                out[key] = self.check(kind, entries[key][1], path, key)
             elif default is _REQUIRED:
                 self.err(node, path, "missing required key")
                 out[key] = None
@@ -410,8 +462,40 @@ class _Parser:
         return out
 
     # -- the document
+    def check_shape(self) -> None:
+        """Walks the YAML events (PyYAML's parser is not recursive, its composer is) and stops
+        at the first sign of a file no protocol needs: more than MAX_DEPTH levels of nesting,
+        or more than MAX_NODES values once every alias is expanded (a "billion laughs" file)."""
+        depth = nodes = 0
+        sizes: dict[str, int] = {}         # anchor -> values in its node, aliases expanded
+        open_: list[tuple[str | None, int]] = []
+        for event in yaml.parse(self.text, Loader=yaml.SafeLoader):
+            if isinstance(event, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
+                depth += 1
+                if depth > MAX_DEPTH:
+                    raise ProtocolError(f"nested more than {MAX_DEPTH} levels deep (a protocol needs 4)",
+                                        self.source, event.start_mark.line + 1)
+                open_.append((event.anchor, nodes))
+                nodes += 1
+            elif isinstance(event, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+                depth -= 1
+                anchor, start = open_.pop()
+                if anchor is not None:
+                    sizes[anchor] = nodes - start
+            elif isinstance(event, yaml.ScalarEvent):
+                nodes += 1
+                if event.anchor is not None:
+                    sizes[event.anchor] = 1
+            elif isinstance(event, yaml.AliasEvent):
+                nodes += sizes.get(event.anchor, 1)  # an undefined alias: compose names it
+            if nodes > MAX_NODES:
+                raise ProtocolError(f"more than {MAX_NODES} values{' once its aliases are expanded' if sizes else ''}"
+                                    " (a protocol has about a hundred)", self.source,
+                                    event.start_mark.line + 1)
+
     def parse(self) -> Protocol:
         try:
+            self.check_shape()
             root = yaml.compose(self.text, Loader=yaml.SafeLoader)
         except yaml.MarkedYAMLError as e:
             mark = e.problem_mark or e.context_mark
@@ -463,6 +547,8 @@ class _Parser:
                          f"{cue_time:g} s > {run_seconds:g} s)")
         self.check_symbols(classes, entries["classes"][1])
         self.check_phase_order(phases, phase_nodes, top["day_kind"], entries["phases"][1])
+        self.check_day_totals(phases, entries["phases"][1], cue_time if run_seconds is None else run_seconds,
+                              top["get_ready_seconds"])
         self.raise_if_errors()
 
         return Protocol(
@@ -507,6 +593,9 @@ class _Parser:
         if not isinstance(node, yaml.SequenceNode) or not node.value:
             self.err(node, "phases", f"must be a non-empty list of phases, got "
                                      f"{'an empty list' if isinstance(node, yaml.SequenceNode) else _describe(node, self.scalar(node))}")
+            return [], []
+        if len(node.value) > MAX_PHASES:
+            self.err(node, "phases", f"{len(node.value)} phases; at most {MAX_PHASES} (the paper's day 0 has 6)")
             return [], []
         phases, nodes = [], []
         for i, pnode in enumerate(node.value):
@@ -565,6 +654,28 @@ class _Parser:
                 else:
                     self.unknown_key(knode, kpath, key, spec)
         return out
+
+    def check_day_totals(self, phases: list[Phase], list_node, run_s: float, get_ready_s: float) -> None:
+        """The day's runs, seconds of runs and seconds in all, computed from the counts (the
+        schedule is built only from a valid protocol)."""
+        n_runs = sum(p.n_runs for p in phases)
+        if n_runs > MAX_DAY_RUNS:
+            self.err(list_node, "phases", f"{n_runs} runs in the day; at most {MAX_DAY_RUNS} (the paper's "
+                                          "day 0 has 80)")
+            return
+        run_total = n_runs * run_s
+        if run_total > MAX_DAY_RUN_SECONDS:
+            self.err(list_node, "phases", f"{run_total / 3600:.1f} h of runs in the day ({n_runs} runs x "
+                                          f"{run_s:g} s); at most {MAX_DAY_RUN_SECONDS / 3600:g} h (the paper's "
+                                          "day 0 has 2.8 h)")
+            return
+        rests = sum(p.blocks * (p.runs_per_block - 1) * p.rest_between_runs_s
+                    + max(p.blocks - 1, 0) * p.rest_between_blocks_s for p in phases if p.has_runs)
+        total = run_total + n_runs * get_ready_s + rests
+        if total > MAX_DAY_SECONDS:
+            self.err(list_node, "phases", f"{total / 3600:.1f} h in the day (runs, get-ready screens and "
+                                          f"rests); at most {MAX_DAY_SECONDS / 3600:g} h (the paper's day 0 "
+                                          "takes about 4.1 h)")
 
     def check_symbols(self, classes: dict[str, ClassSpec], node) -> None:
         seen: dict[str, str] = {}

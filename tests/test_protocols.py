@@ -283,7 +283,7 @@ def test_missing_required_keys():
 def test_wrong_types():
     line = LINE["sequences_per_class"]
     assert_error(with_line(line, "sequences_per_class: true"), line, "sequences_per_class",
-                 "integer >= 1", "boolean")  # a bool is not an int
+                 "integer from 1 to 20", "boolean")  # a bool is not an int
     assert_error(with_line(line, "sequences_per_class: 2.5"), line, "sequences_per_class", "integer")
     assert_error(with_line(line, "sequences_per_class: three"), line, "sequences_per_class", "'three'")
     assert_error(with_line(LINE["cue_seconds"], "cue_seconds: '7'"), LINE["cue_seconds"], "cue_seconds",
@@ -302,18 +302,18 @@ def test_negative_and_zero_durations_and_counts():
     line = LINE["- {kind: calibration, datasets: 2, runs_per_dataset: 1}"]
     e = assert_error(with_line(line, "  - {kind: calibration, datasets: 2, runs_per_dataset: -3}"), line,
                      "phases[1].runs_per_dataset")
-    assert str(e) == f"demo.yaml:{line}: phases[1].runs_per_dataset: must be an integer >= 1, got -3"
+    assert str(e) == f"demo.yaml:{line}: phases[1].runs_per_dataset: must be an integer from 1 to 50, got -3"
     assert_error(with_line(line, "  - {kind: calibration, datasets: 0, runs_per_dataset: 1}"), line,
-                 "phases[1].datasets", ">= 1, got 0")
-    assert_error(with_line(LINE["cue_seconds"], "cue_seconds: 0"), LINE["cue_seconds"], "cue_seconds", "> 0")
-    assert_error(with_line(LINE["cue_seconds"], "cue_seconds: -7"), LINE["cue_seconds"], "cue_seconds", "> 0")
+                 "phases[1].datasets", "from 1 to 50, got 0")
+    assert_error(with_line(LINE["cue_seconds"], "cue_seconds: 0"), LINE["cue_seconds"], "cue_seconds", "from 0.5 to 30", "got 0")
+    assert_error(with_line(LINE["cue_seconds"], "cue_seconds: -7"), LINE["cue_seconds"], "cue_seconds", "from 0.5 to 30", "got -7")
     assert_error(with_line(LINE["cue_seconds"], "cue_seconds: .inf"), LINE["cue_seconds"], "cue_seconds")
     assert_error(with_line(LINE["get_ready_seconds"], "get_ready_seconds: -1"), LINE["get_ready_seconds"],
-                 "get_ready_seconds", ">= 0")
+                 "get_ready_seconds", "from 0 to 600", "got -1")
     parse_protocol(with_line(LINE["get_ready_seconds"], "get_ready_seconds: 0"))  # zero is fine here
     line = LINE["- {kind: robot, sessions: 1, runs_per_session: 2}"]
     assert_error(with_line(line, "  - {kind: robot, sessions: 1, runs_per_session: 2, rest_between_runs_s: -30}"),
-                 line, "phases[3].rest_between_runs_s", "number >= 0", "got -30")
+                 line, "phases[3].rest_between_runs_s", "seconds from 0 to 3600", "got -30")
 
 
 def test_classes():
@@ -467,3 +467,132 @@ def test_unsafe_or_custom_tags_are_errors_not_crashes():
                  "not readable safely")
     assert_error(with_line(LINE["cue_seconds"], "cue_seconds: !!float abc"), LINE["cue_seconds"],
                  "cue_seconds", "number")
+
+
+# ---- bounds: every count and duration has a range, checked before anything is built ---------
+PRACTICE = VALID.replace("  - {kind: signal_check}\n", "  - {kind: signal_check}\n  - {kind: practice, runs: 1}\n")
+#: key -> (text with KEY_VALUE where the value goes, the field path it is reported under)
+WHERE = {
+    "cue_seconds": (VALID.replace("cue_seconds: 7", "cue_seconds: V"), "cue_seconds"),
+    "sequences_per_class": (VALID.replace("sequences_per_class: 1", "sequences_per_class: V"), "sequences_per_class"),
+    "get_ready_seconds": (VALID.replace("get_ready_seconds: 2", "get_ready_seconds: V"), "get_ready_seconds"),
+    "run_seconds": (VALID.replace("cue_seconds: 7", "cue_seconds: 0.5")  # 6 cues of 0.5 s: a 3 s run fits
+                    .replace("get_ready_seconds: 2", "get_ready_seconds: 2\nrun_seconds: V"), "run_seconds"),
+    "runs": (PRACTICE.replace("runs: 1}", "runs: V}"), "phases[1].runs"),
+    "datasets": (VALID.replace("datasets: 2", "datasets: V"), "phases[1].datasets"),
+    "runs_per_dataset": (VALID.replace("runs_per_dataset: 1", "runs_per_dataset: V"), "phases[1].runs_per_dataset"),
+    "sessions": (VALID.replace("sessions: 1", "sessions: V"), "phases[3].sessions"),
+    "runs_per_session": (VALID.replace("runs_per_session: 2", "runs_per_session: V"), "phases[3].runs_per_session"),
+    "rest_between_runs_s": (VALID.replace("runs_per_session: 2", "runs_per_session: 2, rest_between_runs_s: V"),
+                            "phases[3].rest_between_runs_s"),
+    "rest_between_datasets_s": (VALID.replace("runs_per_dataset: 1", "runs_per_dataset: 1, rest_between_datasets_s: V"),
+                                "phases[1].rest_between_datasets_s"),
+    "rest_between_sessions_s": (VALID.replace("runs_per_session: 2", "runs_per_session: 2, rest_between_sessions_s: V"),
+                                "phases[3].rest_between_sessions_s"),
+    "epochs": (VALID.replace("mode: pretrain", "mode: pretrain, epochs: V"), "phases[2].epochs"),
+}
+
+
+def test_every_bound_is_checked_at_both_ends_and_documented():
+    from protocols.schema import LIMITS
+
+    assert set(WHERE) == set(LIMITS)
+    readme = (REPO / "protocols" / "README.md").read_text().split("## Bounds")[1].split("\n## ")[0]
+    for key, (lo, hi) in LIMITS.items():
+        text, field = WHERE[key]
+        for ok in (lo, hi):
+            parse_protocol(text.replace(": V", f": {ok:g}" if isinstance(ok, float) else f": {ok}"))
+        integer = isinstance(lo, int)
+        step = 1 if integer else 0.001 * max(hi, 1)
+        for bad in (lo - step, hi + step):
+            shown = f"{bad}" if integer else f"{bad:g}"
+            e = error_of(text.replace(": V", f": {shown}"))
+            assert e.field == field, str(e)
+            assert f"from {lo:g} to {hi:g}" in e.problem and f"got {shown}" in e.problem, str(e)
+        # the README's table of bounds names the key and its range
+        row = next((r for r in readme.splitlines() if r.startswith(f"| `{key}` |")), None)
+        assert row is not None and f"{lo:g}" in row and f"{hi:g}" in row, (key, row)
+
+
+def test_a_million_practice_runs_is_refused_at_once():
+    import time
+
+    t0 = time.monotonic()
+    e = error_of(PRACTICE.replace("runs: 1}", "runs: 1000000}"))
+    assert time.monotonic() - t0 < 5.0  # before: > 60 s and 900 MB building the schedule
+    assert (e.field, e.problem) == ("phases[1].runs", "must be an integer from 1 to 50, got 1000000")
+
+
+@pytest.mark.parametrize("value,shown", [("1.0e-300", "1e-300"), (".nan", "nan"), (".inf", "inf"),
+                                         ("-.inf", "-inf"), ("1.0e+400", "inf")])
+def test_tiny_and_non_finite_durations_are_refused(value, shown):
+    line = LINE["cue_seconds"]
+    assert_error(with_line(line, f"cue_seconds: {value}"), line, "cue_seconds", "from 0.5 to 30", f"got {shown}")
+    if value == "1.0e-300":
+        return  # a rest of 1e-300 s is a rest of 0 s
+    line = LINE["- {kind: robot, sessions: 1, runs_per_session: 2}"]
+    assert_error(with_line(line, f"  - {{kind: robot, sessions: 1, runs_per_session: 2, rest_between_sessions_s: {value}}}"),
+                 line, "phases[3].rest_between_sessions_s", f"got {shown}")
+
+
+def test_a_huge_integer_is_refused_not_a_crash():
+    e = error_of(VALID.replace("cue_seconds: 7", "cue_seconds: " + "9" * 4000))  # int -> float overflows
+    assert e.field == "cue_seconds" and "4000 characters" in e.problem and len(str(e)) < 300
+    e = error_of(VALID.replace("datasets: 2", "datasets: " + "9" * 5000))  # more digits than int() takes
+    assert e.field == "phases[1].datasets" and len(str(e)) < 300
+
+
+def test_whole_day_totals_are_bounded():
+    e = error_of(VALID.replace("datasets: 2, runs_per_dataset: 1", "datasets: 50, runs_per_dataset: 50"))
+    assert e.field == "phases" and "2502 runs in the day; at most 500" in e.problem
+    # every count within its range, but 30 s x 120 cues = 1 h runs, 14 of them
+    text = (VALID.replace("cue_seconds: 7", "cue_seconds: 30").replace("sequences_per_class: 1", "sequences_per_class: 20")
+            .replace("datasets: 2, runs_per_dataset: 1", "datasets: 3, runs_per_dataset: 4"))
+    e = error_of(text)
+    assert e.field == "phases" and "14.0 h of runs in the day (14 runs x 3600 s); at most 12 h" in e.problem
+    text = (VALID.replace("datasets: 2, runs_per_dataset: 1", "datasets: 50, runs_per_dataset: 1, "
+                          "rest_between_datasets_s: 3600"))
+    e = error_of(text)
+    assert e.field == "phases" and "h in the day (runs, get-ready screens and rests); at most 24 h" in e.problem
+    many = VALID.replace("  - {kind: signal_check}\n", "  - {kind: signal_check}\n" * 50)
+    e = error_of(many)
+    assert e.field == "phases" and "53 phases; at most 50" in e.problem
+
+
+def test_names_are_one_line_and_not_endless():
+    line = LINE["name"]
+    assert_error(with_line(line, "name: " + "n" * 201), line, "name", "at most 200 characters", "201 characters")
+    parse_protocol(with_line(line, "name: " + "n" * 200))
+
+
+@pytest.mark.parametrize("extra", [
+    "deep: " + "[" * 20000 + "]" * 20000,                                   # flow lists
+    "deep: " + "{a: " * 5000 + "1" + "}" * 5000,                           # flow mappings
+    "\n".join(" " * i + f"k{i}:" for i in range(200)) + " 1",              # block mappings
+])
+def test_deeply_nested_yaml_is_a_protocol_error_not_a_recursion_error(extra):
+    e = error_of(VALID + extra + "\n")
+    assert "nested more than 20 levels deep" in e.problem and e.line > len(VALID.splitlines())
+
+
+def test_alias_bomb_is_refused_before_it_expands():
+    bomb = ['lol: &a0 ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
+    bomb += [f"l{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 9) + "]" for i in range(1, 10)]  # 9**10 values
+    e = error_of("\n".join(bomb) + "\n" + VALID)
+    assert "more than 10000 values once its aliases are expanded" in e.problem and e.line <= 10
+    # an alias that repeats a phase is fine
+    ok = VALID.replace("  - {kind: calibration", "  - &cal {kind: calibration").replace(
+        "  - {kind: training", "  - *cal\n  - {kind: training")
+    assert parse_protocol(ok).runs_of("calibration") == 4
+
+
+def test_a_huge_file_is_refused_unread(tmp_path, capsys):
+    big = tmp_path / "big.yaml"
+    big.write_text(VALID + "description: '" + "x" * 5_000_000 + "'\n")
+    with pytest.raises(ProtocolError) as info:
+        load_protocol(big)
+    assert str(info.value) == f"{big}: too large for a protocol file (more than 64 KiB; the bundled ones are under 3 KB)"
+    with pytest.raises(ProtocolError, match="too large"):
+        parse_protocol(big.read_text())
+    rc, out, err = run_check([str(big)], capsys)
+    assert rc == 2 and "too large" in err and "Traceback" not in err
