@@ -11,11 +11,19 @@ import time
 from pathlib import Path
 
 from drivers.eeg import unicorn
+from protocols.argtypes import MAX_DAY, MAX_SEED, finite_float, int_range
 
 from . import __version__
 from .paths import add_data_dir_argument
 
 EXIT_USAGE = 2
+#: the longest ``record --seconds`` (a day) and ``--connect-timeout`` (an hour)
+MAX_RECORD_SECONDS = 24 * 3600.0
+MAX_CONNECT_TIMEOUT_S = 3600.0
+#: the simulated participant's options shared by demo and study (the sim-eeg ranges)
+SKILL = finite_float(0.0, 1.0)
+SEED = int_range(0, MAX_SEED)
+DAY = int_range(0, MAX_DAY)
 
 
 def _headsets(text: str) -> tuple[str, str]:
@@ -54,10 +62,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_headsets(p)
     p.add_argument("--protocol", default=None, metavar="FILE|NAME", help="protocol to demonstrate (default demo)")
     p.add_argument("--autopilot", action="store_true", help="click through the day automatically")
-    p.add_argument("--seed", type=int, default=None, help="schedule and simulated participant seed")
-    p.add_argument("--skill", type=float, default=0.8, help="simulated ERD effect size 0-1 (default 0.8)")
+    p.add_argument("--seed", type=SEED, default=None, help="schedule and simulated participant seed")
+    p.add_argument("--skill", type=SKILL, default=0.8, help="simulated ERD effect size 0-1 (default 0.8)")
     p.add_argument("--bad-electrode", default=None, metavar="NAME", help="simulate one bad electrode")
-    p.add_argument("--dropouts", type=float, default=0.5, metavar="PER_MIN",
+    p.add_argument("--dropouts", type=finite_float(0.0, simulator.MAX_DROPOUTS_PER_MIN), default=0.5, metavar="PER_MIN",
                    help="simulated Bluetooth dropouts per minute and headset (default 0.5)")
     study_app.add_robot_arguments(p)
     _add_gui_options(p)
@@ -84,13 +92,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--protocol", required=True, metavar="FILE|NAME",
                    help="a protocol YAML file, or a bundled one: paper-day0, paper-dayN, demo")
     p.add_argument("--participant", required=True, metavar="CODE", help="pseudonymous participant code")
-    p.add_argument("--day", type=int, required=True, metavar="N", help="study day index (0 = first day)")
+    p.add_argument("--day", type=DAY, required=True, metavar="N", help="study day index (0 = first day)")
     _add_headsets(p)
     p.add_argument("--sim", action="store_true", help="start the simulated participant (its EEG follows the cues)")
-    p.add_argument("--skill", type=float, default=0.8, help="with --sim: the simulated ERD effect size 0-1")
+    p.add_argument("--skill", type=SKILL, default=0.8, help="with --sim: the simulated ERD effect size 0-1")
     p.add_argument("--autopilot", action="store_true",
                    help="take the researcher's confirmations automatically and quit at the end of the day")
-    p.add_argument("--seed", type=int, default=None, help="schedule seed for a new session (default: random, stored)")
+    p.add_argument("--seed", type=SEED, default=None, help="schedule seed for a new session (default: random, stored)")
     p.add_argument("--new-session", action="store_true", help="start a new session even if one is open")
     p.add_argument("--partner", action="append", default=[], metavar="CODE",
                    help="day 0: the participant paired with this one; pre-training uses both participants' "
@@ -119,23 +127,26 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("record", help="record the two headsets to a crash-safe file",
                        description="Records the merged 16-channel raw signal (BDF+, 24 bit, volts in "
                        "MNE) with markers and dropout annotations; on disk at most 0.5 s behind.")
-    p.add_argument("--seconds", type=float, required=True, help="how long to record")
+    p.add_argument("--seconds", type=finite_float(0.0, MAX_RECORD_SECONDS, lo_open=True), required=True,
+                   help="how long to record (at most 86400)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="folder for the recording file (default: DATA_DIR/recordings/CODE)")
     _add_headsets(p, default=None)
     p.add_argument("--participant", default=None, metavar="CODE", help="pseudonymous participant code")
-    p.add_argument("--day", type=int, default=0, help="study day index (default 0)")
+    p.add_argument("--day", type=DAY, default=0, help="study day index (default 0)")
     p.add_argument("--yes", action="store_true", help="record even when electrodes fail the signal check")
-    p.add_argument("--connect-timeout", type=float, default=15.0, metavar="S",
+    p.add_argument("--connect-timeout", type=finite_float(0.0, MAX_CONNECT_TIMEOUT_S, lo_open=True), default=15.0,
+                   metavar="S",
                    help="seconds to wait for both headsets (default 15)")
     add_data_dir_argument(p)
     return parser
 
 
 def _add_gui_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--participant-screen", type=int, default=None, metavar="N",
+    p.add_argument("--participant-screen", type=int_range(0, 63), default=None, metavar="N",
                    help="show the participant screen full screen on monitor N (0 = first)")
-    p.add_argument("--quit-after", type=float, default=None, metavar="S", help=argparse.SUPPRESS)
+    p.add_argument("--quit-after", type=finite_float(0.0, 86400.0, lo_open=True), default=None, metavar="S",
+                   help=argparse.SUPPRESS)
     p.add_argument("--screenshot", type=Path, default=None, metavar="PNG", help=argparse.SUPPRESS)
 
 
@@ -202,6 +213,13 @@ def cmd_record(args) -> int:
         except ValueError as e:
             print(f"record: {e}", file=sys.stderr)
             return EXIT_USAGE
+    if int(round(args.seconds * unicorn.SFREQ)) < 1:
+        print(f"record: --seconds {args.seconds:g} is shorter than one sample ({1000 / unicorn.SFREQ:g} ms at "
+              f"{unicorn.SFREQ:g} Hz)", file=sys.stderr)
+        return EXIT_USAGE
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        print(f"record: --out {args.out} is a file, not a folder", file=sys.stderr)
+        return EXIT_USAGE
     try:
         live = LiveSession(args.headsets, args.data_dir, out_dir=args.out).start()
     except DatabaseError as e:

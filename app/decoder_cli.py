@@ -7,7 +7,17 @@ import sys
 import threading
 from pathlib import Path
 
+from protocols.argtypes import MAX_DAY, MAX_SEED, finite_float, int_range
+from protocols.schema import LIMITS
+
 from .paths import DB_NAME, add_data_dir_argument, resolve_data_dir
+
+DAY = int_range(0, MAX_DAY)
+ROW_ID = int_range(1)  #: a database id (runs, models)
+EPOCHS = int_range(*LIMITS["epochs"], note="0 = the paper's")
+#: simulate: the protocol bounds of a calibration/validation phase
+DATASETS = int_range(*LIMITS["datasets"])
+RUNS = int_range(*LIMITS["runs_per_dataset"])
 
 
 def add_parsers(sub) -> None:
@@ -15,8 +25,8 @@ def add_parsers(sub) -> None:
                        description="Replays stored robot runs (their recordings, on the grid they were decoded on) "
                        "through a registered model faster than real time and prints the robot-control accuracy it "
                        "would have had, beside the live one. Nothing is written.")
-    p.add_argument("--run", type=int, action="append", required=True, metavar="RUN_ID", help="a robot run's id (repeatable)")
-    p.add_argument("--model", type=int, required=True, metavar="ID", help="a registered model")
+    p.add_argument("--run", type=ROW_ID, action="append", required=True, metavar="RUN_ID", help="a robot run's id (repeatable)")
+    p.add_argument("--model", type=ROW_ID, required=True, metavar="ID", help="a registered model")
     p.add_argument("--json", action="store_true", help="every decision as JSON")
     add_data_dir_argument(p)
     p = sub.add_parser("train", help="pre-train the group model on day-0 calibration data (the paper's pairs)",
@@ -26,25 +36,25 @@ def add_parsers(sub) -> None:
     _common(p)
     p.add_argument("--partner", action="append", default=[], metavar="CODE",
                    help="the paired participant (repeatable)")
-    p.add_argument("--day", type=int, default=0, help="study day of the participant's data (default 0)")
-    p.add_argument("--epochs", type=int, default=0, help="epochs (default: the paper's 500)")
+    p.add_argument("--day", type=DAY, default=0, help="study day of the participant's data (default 0)")
+    p.add_argument("--epochs", type=EPOCHS, default=0, help="epochs (default: the paper's 500)")
 
     p = sub.add_parser("finetune", help="fine-tune the pre-trained model on one day's 3 calibration datasets",
                        description="Fine-tunes (CV block and final layer, 15 epochs, Adam 1e-3, weight decay "
                        "5e-4, batch 32) the newest pre-trained model that includes the participant, on the day's "
                        "calibration runs; validates on the day's validation dataset; registers the model.")
     _common(p)
-    p.add_argument("--day", type=int, required=True, help="study day index")
-    p.add_argument("--base-model", type=int, default=None, metavar="ID", help="start from this registered model")
-    p.add_argument("--epochs", type=int, default=0, help="epochs (default: the paper's 15)")
+    p.add_argument("--day", type=DAY, required=True, help="study day index")
+    p.add_argument("--base-model", type=ROW_ID, default=None, metavar="ID", help="start from this registered model")
+    p.add_argument("--epochs", type=EPOCHS, default=0, help="epochs (default: the paper's 15)")
 
     p = sub.add_parser("evaluate", help="a registered model's accuracy on a participant's runs of one day",
                        description="Balanced windows of the day's runs of the given phase; prints the paper's "
                        "accuracy (mean per-class recall), per-class recall, kappa, ITR and the confusion matrix.")
     add_data_dir_argument(p)
-    p.add_argument("--model", type=int, required=True, metavar="ID")
+    p.add_argument("--model", type=ROW_ID, required=True, metavar="ID")
     p.add_argument("--participant", required=True, metavar="CODE")
-    p.add_argument("--day", type=int, required=True)
+    p.add_argument("--day", type=DAY, required=True)
     p.add_argument("--phase", default="validation", choices=("calibration", "validation"))
     p.add_argument("--json", action="store_true", help="print the evaluation as JSON")
 
@@ -61,7 +71,7 @@ def add_parsers(sub) -> None:
     add_data_dir_argument(p)
     p.add_argument("files", nargs="*", type=Path, help="EDF+/BDF files")
     p.add_argument("--participant", required=True, metavar="CODE", help="pseudonymous code for the imported subject")
-    p.add_argument("--day", type=int, default=0, help="study day to file the runs under (default 0)")
+    p.add_argument("--day", type=DAY, default=0, help="study day to file the runs under (default 0)")
     p.add_argument("--events", default=None, metavar="T0=N,T1=L,T2=R",
                    help="annotation text -> class (R, L, K, N) for every file")
     p.add_argument("--eegmmidb", type=Path, default=None, metavar="DIR",
@@ -79,12 +89,12 @@ def add_simulate_parser(sub) -> None:
                        "without a 2-hour session.")
     add_data_dir_argument(p)
     p.add_argument("--participant", required=True, metavar="CODE")
-    p.add_argument("--day", type=int, default=0)
-    p.add_argument("--skill", type=float, default=0.8, help="ERD effect size 0-1 (0: no class information)")
-    p.add_argument("--datasets", type=int, default=None, help="calibration datasets (default: 10 on day 0, else 3)")
-    p.add_argument("--runs-per-dataset", type=int, default=6)
-    p.add_argument("--validation-runs", type=int, default=6)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--day", type=DAY, default=0)
+    p.add_argument("--skill", type=finite_float(0.0, 1.0), default=0.8, help="ERD effect size 0-1 (0: no class information)")
+    p.add_argument("--datasets", type=DATASETS, default=None, help="calibration datasets (default: 10 on day 0, else 3)")
+    p.add_argument("--runs-per-dataset", type=RUNS, default=6)
+    p.add_argument("--validation-runs", type=int_range(0, LIMITS["runs_per_dataset"][1]), default=6)
+    p.add_argument("--seed", type=int_range(0, MAX_SEED), default=0)
 
 
 def cmd_simulate(args) -> int:
@@ -111,10 +121,28 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def check_torch_device(name: str | None) -> None:
+    """ValueError naming ``--device NAME`` unless torch can train on it here (None: the default)."""
+    if name is None:
+        return
+    import torch
+
+    try:
+        dev = torch.device(name)
+    except (RuntimeError, TypeError, ValueError):
+        raise ValueError(f"--device {name!r} is not a torch device (cpu, cuda, cuda:0, mps, ...)") from None
+    if dev.type == "cuda" and (not torch.cuda.is_available()
+                               or (dev.index is not None and dev.index >= torch.cuda.device_count())):
+        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        raise ValueError(f"--device {name!r}: this machine has {n} CUDA device(s)")
+    if dev.type == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
+        raise ValueError(f"--device {name!r}: MPS is not available here")
+
+
 def _common(p) -> None:
     add_data_dir_argument(p)
     p.add_argument("--participant", required=True, metavar="CODE")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int_range(0, MAX_SEED), default=0)
     p.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
 
 
@@ -185,11 +213,17 @@ def cmd_train(args) -> int:
     from .storage.db import validate_code
     from .training_job import TrainingJob, TrainingJobError, TrainRequest
 
-    data_dir, db = _open(args)
     try:
         code = validate_code(args.participant)
+        partners = [validate_code(p) for p in getattr(args, "partner", [])]
+        check_torch_device(args.device)
+    except ValueError as e:
+        print(f"{args.command}: {e}", file=sys.stderr)
+        return 2
+    data_dir, db = _open(args)
+    try:
         req = TrainRequest(mode="pretrain" if args.command == "train" else "finetune", participant=code,
-                           day_index=args.day, partners=[validate_code(p) for p in getattr(args, "partner", [])],
+                           day_index=args.day, partners=partners,
                            base_model_id=getattr(args, "base_model", None), epochs=args.epochs, seed=args.seed,
                            device=args.device)
         cancel = threading.Event()

@@ -1,11 +1,26 @@
 """``mi-teleop study``: a study day in the real application (optionally on the simulated
-participant, optionally with the researcher's confirmations taken automatically)."""
+participant, optionally with the researcher's confirmations taken automatically).
+
+Every argument is checked first (:func:`check_robot_and_camera` parses the robot and camera
+choices without opening anything): a bad value is refused with exit status 2 before the
+simulated participant, the database session row, the robot link or the camera exist."""
 from __future__ import annotations
 
+import ipaddress
+import os
+import re
 import signal
+import socket
 import sys
+from dataclasses import dataclass
+from pathlib import Path
 
+from drivers.robot.base import RobotLimits
+from protocols.argtypes import finite_float, shown
 from protocols.commands import RecordingSink
+
+#: the Go1's high-level UDP endpoint on its wired network
+DEFAULT_ROBOT_ADDRESS = "192.168.123.161:8082"
 
 
 def cmd_study(args) -> int:
@@ -24,9 +39,14 @@ def cmd_study(args) -> int:
     from .study_controller import StudyController
     from .study_window import StudyWindow
 
+    from .decoder_cli import check_torch_device
+
     try:
         protocol = load_named(args.protocol)
         code = validate_code(args.participant)
+        partners = [validate_code(p) for p in (getattr(args, "partner", None) or [])]
+        spec = check_robot_and_camera(args)
+        check_torch_device(getattr(args, "device", None))
     except (ProtocolError, ValueError, OSError) as e:
         print(f"study: {e}", file=sys.stderr)
         return 2
@@ -63,7 +83,7 @@ def cmd_study(args) -> int:
         print(f"study: {code} day {args.day}, protocol {protocol.name} (seed {seed}), session {session_id}"
               + (" resumed" if resumed else ""), flush=True)
         try:
-            robot, camera, sink = open_robot_and_camera(args)
+            robot, camera, sink = open_robot_and_camera(spec)
         except (OSError, ValueError) as e:
             print(f"study: {e}", file=sys.stderr)
             return 2
@@ -73,7 +93,6 @@ def cmd_study(args) -> int:
         win = StudyWindow(live, participant_screen=args.participant_screen, video=camera, robot=robot)
         from .study_trainer import BackgroundTrainer
 
-        partners = [validate_code(p) for p in (getattr(args, "partner", None) or [])]
         trainer = BackgroundTrainer(partners=partners, device=getattr(args, "device", None))
         controller = StudyController(live, study, store, code, args.day, win.participant, markers, sink,
                                      trainer=trainer, autopilot=args.autopilot, robot=robot)
@@ -113,14 +132,101 @@ def cmd_study(args) -> int:
         stop_sim()
 
 
-def open_robot_and_camera(args):
-    """The robot (``--robot sim|go1|none``), its camera (``--camera sim|go1|URL|SDP-FILE|none``) and
-    the command streamer in front of the robot. Raises OSError/ValueError with a clear message."""
-    from drivers.robot.base import RobotLimits
+@dataclass(frozen=True)
+class RobotSpec:
+    """The robot and camera a study will open, parsed and checked (nothing opened yet)."""
+
+    kind: str                   # sim | go1 | none
+    limits: RobotLimits
+    address: tuple[str, int]    # the Go1's (resolved IPv4 host, port); used for go1 only
+    camera: str                 # sim | go1[:PORT] | URL | file | webcam | none
+
+
+def check_robot_and_camera(args) -> RobotSpec:
+    """Parse ``--robot``, ``--forward-speed``/``--yaw-rate``, ``--robot-address`` and
+    ``--camera`` without opening anything. Raises ValueError/OSError naming the value."""
+    kind = getattr(args, "robot", None) or ("sim" if getattr(args, "sim", False) else "go1")
+    if kind not in ("sim", "go1", "none"):
+        raise ValueError(f"--robot {kind!r}: use sim, go1 or none")
+    limits = RobotLimits(forward=getattr(args, "forward_speed", 0.3), yaw_rate=getattr(args, "yaw_rate", 0.6))
+    host, port = parse_robot_address(getattr(args, "robot_address", None) or DEFAULT_ROBOT_ADDRESS)
+    if kind == "go1":
+        try:
+            host = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0]
+        except (socket.gaierror, UnicodeError) as e:
+            raise ValueError(f"--robot-address {host}:{port}: cannot resolve {host!r} ({e})") from None
+    camera = getattr(args, "camera", None) or ("sim" if kind == "sim" else "go1" if kind == "go1" else "none")
+    _check_camera(camera, kind)
+    return RobotSpec(kind, limits, (host, port), camera)
+
+
+def _check_camera(spec: str, robot_kind: str) -> None:
+    """What :func:`drivers.video.network.open_camera` would refuse, found without opening it."""
+    s = str(spec).strip()
+    low = s.lower()
+    if not s:
+        raise ValueError("--camera '': use sim, go1, an .sdp file, a webcam, a URL or none")
+    if low == "sim" and robot_kind != "sim":
+        raise ValueError(f"--camera sim shows the simulated robot's view: it needs --robot sim, not {robot_kind}")
+    if low.startswith("go1:"):
+        port = low.split(":", 1)[1]
+        if not (port.isdigit() and 1 <= int(port) <= 65535):
+            raise ValueError(f"--camera {s!r}: the port after 'go1:' must be an integer from 1 to 65535")
+    elif low.endswith(".sdp") and "://" not in s and not Path(s).expanduser().is_file():
+        raise FileNotFoundError(f"--camera {s!r}: SDP file {Path(s).expanduser()} does not exist")
+    elif (low not in ("none", "sim", "go1") and not s.startswith("/dev/video") and not s.isdigit()
+          and "://" not in s and not s.startswith("file:") and not Path(s).expanduser().is_file()):
+        if os.sep in s or "/" in s or "." in s:
+            raise FileNotFoundError(f"--camera {s!r}: no such file {Path(s).expanduser()}")
+        raise ValueError(f"--camera {s!r}: not sim, go1, an .sdp file, a webcam (/dev/videoN or an index), "
+                         "a URL (scheme://...), a video file or none")
+
+
+_HOSTNAME = re.compile(r"^(?=.{1,253}$)[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
+                       r"(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$")
+
+
+def parse_robot_address(text: str) -> tuple[str, int]:
+    """``HOST:PORT`` (or a bare HOST: port 8082) -> (host, port); ValueError naming the value.
+    HOST is an IPv4 address or a host name; PORT an integer from 1 to 65535."""
+    t = str(text).strip()
+    host, sep, port_text = t.rpartition(":")
+    if not sep:
+        host, port_text = t, DEFAULT_ROBOT_ADDRESS.rsplit(":", 1)[1]
+    what = f"--robot-address {shown(text)}"
+    if not (port_text.isdigit() and 1 <= int(port_text) <= 65535):
+        raise ValueError(f"{what}: the port must be an integer from 1 to 65535 (HOST:PORT, e.g. {DEFAULT_ROBOT_ADDRESS})")
+    try:
+        ip = ipaddress.IPv4Address(host)
+    except ValueError:
+        if not _HOSTNAME.match(host) or host.replace(".", "").isdigit():
+            raise ValueError(f"{what}: {shown(host)} is not an IPv4 address or a host name "
+                             f"(HOST:PORT, e.g. {DEFAULT_ROBOT_ADDRESS})") from None
+    else:
+        if ip.is_unspecified or ip.is_multicast or ip == ipaddress.IPv4Address("255.255.255.255"):
+            raise ValueError(f"{what}: {host} is not a robot's address")
+    return host, int(port_text)
+
+
+def _robot_address_arg(text: str) -> str:
+    import argparse
+
+    try:
+        host, port = parse_robot_address(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e).removeprefix("--robot-address ")) from None
+    return f"{host}:{port}"
+
+
+def open_robot_and_camera(spec):
+    """The robot, its camera and the command streamer in front of the robot, from a
+    :class:`RobotSpec` (or the parsed arguments, checked first by :func:`check_robot_and_camera`).
+    Raises OSError/ValueError with a clear message."""
     from drivers.robot.streamer import CommandStreamer
 
-    kind = getattr(args, "robot", None) or ("sim" if args.sim else "go1")
-    limits = RobotLimits(forward=getattr(args, "forward_speed", 0.3), yaw_rate=getattr(args, "yaw_rate", 0.6))
+    if not isinstance(spec, RobotSpec):
+        spec = check_robot_and_camera(spec)
+    kind, limits = spec.kind, spec.limits
     if kind == "sim":
         from drivers.robot.sim import SimulatedRobot
 
@@ -128,19 +234,15 @@ def open_robot_and_camera(args):
     elif kind == "go1":
         from drivers.robot.go1 import Go1Robot
 
-        address = getattr(args, "robot_address", None) or "192.168.123.161:8082"
-        robot = Go1Robot(address, limits=limits)
-    elif kind == "none":
-        robot = None
+        robot = Go1Robot(*spec.address, limits=limits)
     else:
-        raise ValueError(f"--robot {kind!r}: use sim, go1 or none")
-    spec = getattr(args, "camera", None) or ("sim" if kind == "sim" else "go1" if kind == "go1" else "none")
+        robot = None
     camera = None
-    if spec != "none":
+    if spec.camera != "none":
         from drivers.video.network import open_camera
 
         try:
-            camera = open_camera(spec, robot=robot)
+            camera = open_camera(spec.camera, robot=robot)
         except Exception:
             if robot is not None:
                 robot.close()
@@ -155,17 +257,19 @@ def add_robot_arguments(p) -> None:
     p.add_argument("--robot", choices=("sim", "go1", "none"), default=None,
                    help="the robot: the simulated one (default with --sim and for demo), a Unitree Go1 over UDP "
                    "(default otherwise), or none (commands are only logged)")
-    p.add_argument("--robot-address", default=None, metavar="HOST:PORT",
-                   help="the Go1's high-level UDP endpoint (default 192.168.123.161:8082, wired; Wi-Fi: "
+    p.add_argument("--robot-address", type=_robot_address_arg, default=None, metavar="HOST:PORT",
+                   help=f"the Go1's high-level UDP endpoint (default {DEFAULT_ROBOT_ADDRESS}, wired; Wi-Fi: "
                    "192.168.12.1:8082)")
     p.add_argument("--camera", default=None, metavar="sim|go1|URL|SDP-FILE|none",
                    help="the video on the participant screen: the simulated robot's view, the Go1's front "
                    "camera (H.264 over RTP on UDP 9201), any FFmpeg URL or file, an SDP file, a webcam "
                    "(/dev/video0) or none (default: sim for the simulated robot, go1 for the Go1)")
-    p.add_argument("--forward-speed", type=float, default=0.3, metavar="M_S",
-                   help="walking speed for 'forward' (default 0.3 m/s; at most 0.5)")
-    p.add_argument("--yaw-rate", type=float, default=0.6, metavar="RAD_S",
-                   help="turning rate for 'yaw left/right' (default 0.6 rad/s; at most 1.0)")
+    p.add_argument("--forward-speed", type=finite_float(0.0, RobotLimits.MAX_FORWARD, note="m/s, the hard limit"),
+                   default=0.3, metavar="M_S",
+                   help=f"walking speed for 'forward' (default 0.3 m/s; at most {RobotLimits.MAX_FORWARD:g})")
+    p.add_argument("--yaw-rate", type=finite_float(0.0, RobotLimits.MAX_YAW_RATE, note="rad/s, the hard limit"),
+                   default=0.6, metavar="RAD_S",
+                   help=f"turning rate for 'yaw left/right' (default 0.6 rad/s; at most {RobotLimits.MAX_YAW_RATE:g})")
 
 
 def _screenshot_and_close(win, path) -> None:

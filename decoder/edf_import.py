@@ -18,7 +18,9 @@ What it does, in order:
 5. Translates the file's events through ``event_map`` (event text -> class ``R``/``L``/``K``/``N``)
    into the app's markers: ``cue/<class>`` at the onset and ``cue/end`` at onset + duration
    (a zero-duration event ends at the next event or at the end of the file). Events not in the
-   map are dropped and counted in :attr:`ImportedRun.notes`.
+   map are dropped and counted in :attr:`ImportedRun.notes`, as are mapped texts the file lacks.
+   A map that gives no cue at all is an :class:`EdfImportError` naming the map and the events
+   the file has (nothing to train on, so nothing is imported).
 
 No filtering besides the resampler's anti-alias filter: the app's causal high-pass
 (:func:`decoder.filters.highpass`) is applied by whoever uses the data, exactly as live.
@@ -54,7 +56,8 @@ __all__ = [
 
 
 class EdfImportError(ValueError):
-    """The file cannot be imported: unreadable, truncated, or missing montage channels."""
+    """The file cannot be imported: unreadable, truncated, missing montage channels, or no cue
+    in it through the event map."""
 
 
 @dataclass
@@ -255,8 +258,14 @@ def read_labelled_edf(
         annotations.append((onset, dur, cue_of[text]))
         annotations.append((end, 0.0, CUE_END))
     annotations.sort(key=lambda a: (a[0], a[2] != CUE_END))  # an end before a cue at the same time
+    if not annotations:
+        raise EdfImportError(_no_cues(path, event_map, events))
     for text, n in sorted(unmapped.items()):
         notes.append(f"{text} of {name} not mapped: {n} event(s) ignored")
+    present = {t for _o, _d, t in events}
+    for key in cue_of:
+        if key not in present:
+            notes.append(f"{key} (mapped to {cue_of[key][len(CUE_PREFIX):]}) does not occur in {name}")
     return ImportedRun(
         data=x,
         annotations=annotations,
@@ -267,6 +276,22 @@ def read_labelled_edf(
         channel_names=list(channel_names),
         notes=notes,
     )
+
+
+def _no_cues(path: Path, event_map: Mapping[str, str], events: list[tuple[float, float, str]]) -> str:
+    mapping = ",".join(f"{k}={str(v).strip().removeprefix(CUE_PREFIX)}" for k, v in event_map.items())
+    counts: dict[str, int] = {}
+    for _o, _d, text in events:
+        counts[text] = counts.get(text, 0) + 1
+    if not counts:
+        has = "the file has no events (annotations) at all"
+    else:
+        shown = sorted(counts.items())[:30]
+        has = "the file's events are " + ", ".join(f"{t!r} ({n}x)" for t, n in shown) + \
+            (f" and {len(counts) - 30} more" if len(counts) > 30 else "")
+        if any(t in event_map for t in counts):
+            has += " (the mapped ones all lie outside the recording)"
+    return f"{path}: the event mapping {mapping} gives no cue in this file; {has}"
 
 
 # ----------------------------------------------------------------------------- eegmmidb

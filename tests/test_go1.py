@@ -149,8 +149,10 @@ def test_each_command_gives_its_mode_velocity_and_yaw_speed(fake):
         robot.close()
 
 
-def test_speeds_are_clamped_to_the_limits(fake):
-    robot = make_robot(fake, limits=RobotLimits(forward=2.0, yaw_rate=3.0))
+def test_speeds_are_the_limits_and_never_above_the_hard_ones(fake):
+    with pytest.raises(ValueError, match="hard limit"):
+        RobotLimits(forward=2.0)  # refused, not silently capped
+    robot = make_robot(fake, limits=RobotLimits(forward=0.5, yaw_rate=1.0))
     try:
         hold(robot, RobotCommand.FORWARD, 0.12)
         assert fake.last()[3] == RobotLimits.MAX_FORWARD == 0.5
@@ -159,7 +161,7 @@ def test_speeds_are_clamped_to_the_limits(fake):
     finally:
         robot.close()
     lim = RobotLimits()
-    object.__setattr__(lim, "forward", 9.0)  # a limits object that escaped its own clamp
+    object.__setattr__(lim, "forward", 9.0)  # a limits object that escaped its own check
     robot = make_robot(fake, limits=lim)
     try:
         hold(robot, RobotCommand.FORWARD, 0.12)

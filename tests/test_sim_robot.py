@@ -211,12 +211,17 @@ def test_start_pose_must_be_free():
         robot.reset(robot.arena.obstacles[0].center + (0.0,))
 
 
-def test_limits_clamp_and_validate():
+def test_limits_refuse_speeds_above_the_hard_limits_and_validate():
     assert RobotLimits() == RobotLimits(0.3, 0.6)
-    lim = RobotLimits(forward=2.0, yaw_rate=5.0)
-    assert lim.forward == 0.5 and lim.yaw_rate == 1.0
+    lim = RobotLimits(forward=0.5, yaw_rate=1.0)  # the hard limits themselves are allowed
+    assert lim.forward == RobotLimits.MAX_FORWARD == 0.5 and lim.yaw_rate == RobotLimits.MAX_YAW_RATE == 1.0
     assert RobotLimits(forward=0.0).forward == 0.0
-    for bad in ({"forward": -0.1}, {"yaw_rate": -1}, {"forward": float("nan")}, {"yaw_rate": "fast"}):
+    with pytest.raises(ValueError, match=r"forward 2 m/s is above the hard limit of 0.5 m/s"):
+        RobotLimits(forward=2.0)
+    with pytest.raises(ValueError, match=r"yaw_rate 1.01 rad/s is above the hard limit of 1 rad/s"):
+        RobotLimits(yaw_rate=1.01)
+    for bad in ({"forward": -0.1}, {"yaw_rate": -1}, {"forward": float("nan")}, {"yaw_rate": "fast"},
+                {"forward": float("inf")}):
         with pytest.raises(ValueError):
             RobotLimits(**bad)
     assert lim.velocity(L) == (0.0, 1.0) and lim.velocity(R) == (0.0, -1.0) and lim.velocity(S) == (0, 0)

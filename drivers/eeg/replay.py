@@ -27,6 +27,8 @@ from typing import Sequence
 
 import numpy as np
 
+from protocols.argtypes import finite_float
+
 from . import outlets, unicorn
 from .recording import RecordingError, read_recording
 
@@ -35,6 +37,8 @@ _N_AUX = unicorn.N_STREAM_CHANNELS - unicorn.N_EEG_PER_DEVICE
 BDF_AUX = np.array([0, 1, 0, 0, 0, 0, 100, 0, 1], dtype=np.float32)
 #: the longest counter jump accepted in a CSV (a larger one means a corrupted file)
 MAX_CSV_COUNTER_JUMP = int(60 * unicorn.SFREQ)
+#: the fastest ``--speed`` (100 x real time: 25 000 samples a second per headset)
+MAX_SPEED = 100.0
 
 
 class ReplayError(ValueError):
@@ -235,8 +239,8 @@ class Replay:
         speed: float = 1.0,
         loop: bool = False,
     ):
-        if not speed > 0:
-            raise ReplayError(f"speed must be positive; got {speed}")
+        if not 0 < speed < float("inf"):
+            raise ReplayError(f"speed must be a finite number > 0; got {speed}")
         self.files = [Path(f) for f in files]
         self.source = load_source(self.files, loop)
         serials = tuple(serials or unicorn.DEFAULT_SIM_SERIALS)
@@ -294,7 +298,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--headsets", metavar="S1,S2",
                         help="serials (LSL source_id) to publish, device 1 first "
                              f"(default {','.join(unicorn.DEFAULT_SIM_SERIALS)})")
-    parser.add_argument("--speed", type=float, default=1.0, help="replay speed (2 = twice real time)")
+    parser.add_argument("--speed", type=finite_float(0.0, MAX_SPEED, lo_open=True), default=1.0,
+                        help=f"replay speed (2 = twice real time; at most {MAX_SPEED:g})")
     parser.add_argument("--loop", action="store_true", help="restart at the end of the file")
 
 

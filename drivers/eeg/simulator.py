@@ -107,6 +107,7 @@ import numpy as np
 from scipy import signal as sps
 
 from protocols import markers
+from protocols.argtypes import MAX_DAY, MAX_SEED, finite_float, int_range
 
 from . import unicorn
 
@@ -741,6 +742,9 @@ class SimulatedHeadsets:
 
 
 # ---------------------------------------------------------------------- command line
+#: the most ``--dropouts`` bursts per minute (one a second; a real headset drops a few an hour)
+MAX_DROPOUTS_PER_MIN = 60.0
+
 def _headsets_arg(text: str) -> tuple[str, str]:
     try:
         return unicorn.parse_headsets(text)
@@ -757,54 +761,28 @@ def _electrode_arg(text: str) -> str:
     )
 
 
-def _fraction_arg(upper_open: bool):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-        if not (0.0 <= value < 1.0 if upper_open else 0.0 <= value <= 1.0):
-            raise argparse.ArgumentTypeError(f"{text} must lie in [0, 1{')' if upper_open else ']'}")
-        return value
-
-    return parse
-
-
-def _non_negative(kind):
-    def parse(text: str):
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a {kind.__name__}") from None
-        if value < 0:
-            raise argparse.ArgumentTypeError(f"{text} must not be negative")
-        return value
-
-    return parse
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the ``sim-eeg`` options to ``parser`` (a parser or a subparser)."""
     d = SimSettings()
     parser.add_argument("--headsets", type=_headsets_arg, default=unicorn.DEFAULT_SIM_SERIALS,
                         metavar="S1,S2", help="serials (LSL source_id) of device 1 and device 2 "
                         f"(default {','.join(unicorn.DEFAULT_SIM_SERIALS)})")
-    parser.add_argument("--seed", type=_non_negative(int), default=d.seed, help="participant seed (default %(default)s)")
-    parser.add_argument("--skill", type=_fraction_arg(False), default=d.skill,
+    parser.add_argument("--seed", type=int_range(0, MAX_SEED), default=d.seed, help="participant seed (default %(default)s)")
+    parser.add_argument("--skill", type=finite_float(0.0, 1.0), default=d.skill,
                         help="ERD effect size in [0, 1]; 0 = no class information (default %(default)s)")
-    parser.add_argument("--day", type=_non_negative(int), default=d.day, help="recording day, 0 = first (default %(default)s)")
-    parser.add_argument("--fatigue", type=_fraction_arg(True), default=d.fatigue_per_run,
+    parser.add_argument("--day", type=int_range(0, MAX_DAY), default=d.day, help="recording day, 0 = first (default %(default)s)")
+    parser.add_argument("--fatigue", type=finite_float(0.0, 1.0, hi_open=True), default=d.fatigue_per_run,
                         help="fraction of the skill lost per 126 s of continuous cueing (default %(default)s)")
     parser.add_argument("--bad-electrode", type=_electrode_arg, default=None, metavar="NAME",
                         help="make one electrode bad: " + ", ".join(unicorn.CHANNEL_NAMES))
     parser.add_argument("--bad-kind", choices=BAD_KINDS, default=d.bad_kind, help="how the bad electrode fails (default %(default)s)")
-    parser.add_argument("--dropouts", type=_non_negative(float), default=d.dropout_rate_per_min, metavar="PER_MIN",
+    parser.add_argument("--dropouts", type=finite_float(0.0, MAX_DROPOUTS_PER_MIN), default=d.dropout_rate_per_min, metavar="PER_MIN",
                         help="Bluetooth dropout bursts per minute and headset (default %(default)s)")
     parser.add_argument("--line-freq", type=float, choices=(50.0, 60.0), default=d.line_freq,
                         help="mains frequency in Hz (default %(default)g)")
     parser.add_argument("--marker-source-id", default=None, metavar="ID",
                         help="follow only the marker stream with this LSL source_id (the app passes its own)")
-    parser.add_argument("--duration", type=_non_negative(float), default=None, metavar="SECONDS",
+    parser.add_argument("--duration", type=finite_float(0.0, lo_open=True), default=None, metavar="SECONDS",
                         help="stop after this many seconds (default: run until Ctrl-C)")
     return parser
 

@@ -56,9 +56,11 @@ class RobotLimits:
     """The robot's speeds: ``forward`` (m/s) while walking forward, ``yaw_rate`` (rad/s) while
     turning in place.
 
-    Requested values above the hard limits (:attr:`MAX_FORWARD` 0.5 m/s, :attr:`MAX_YAW_RATE`
-    1.0 rad/s, safe indoor speeds for a Go1 next to people) are clamped to them; negative or
-    non-finite values raise ``ValueError``. Zero is allowed (e.g. a turn-only study)."""
+    Values above the hard limits (:attr:`MAX_FORWARD` 0.5 m/s, :attr:`MAX_YAW_RATE` 1.0 rad/s,
+    safe indoor speeds for a Go1 next to people) raise ``ValueError`` naming the limit, as do
+    negative or non-finite values: a speed nobody asked for is never used silently (the
+    ``--forward-speed``/``--yaw-rate`` options refuse them before anything starts). Zero is
+    allowed (e.g. a turn-only study)."""
 
     forward: float = 0.3
     yaw_rate: float = 0.6
@@ -75,7 +77,11 @@ class RobotLimits:
                 raise ValueError(f"RobotLimits.{name} must be a number, not {value!r}") from None
             if not math.isfinite(value) or value < 0:
                 raise ValueError(f"RobotLimits.{name} must be a finite number >= 0, not {value!r}")
-            object.__setattr__(self, name, min(value, hard))
+            if value > hard:
+                unit = "m/s" if name == "forward" else "rad/s"
+                raise ValueError(f"RobotLimits.{name} {value:g} {unit} is above the hard limit of "
+                                 f"{hard:g} {unit}")
+            object.__setattr__(self, name, value)
 
     def velocity(self, command: RobotCommand) -> tuple[float, float]:
         """Target ``(v, yaw_rate)`` of a command: forward -> ``(forward, 0)``, yaw_left ->

@@ -92,8 +92,8 @@ Mode mapping
   :meth:`Go1Robot.rearm`. Rearming from damping first sends mode 6 (position stand up) for
   ``standup_time`` (2 s, as the SDK example) and then the stand; commands given meanwhile
   are kept and take effect after the stand-up.
-* Speeds are the :class:`RobotLimits` (clamped there to 0.5 m/s, 1.0 rad/s) and clamped again
-  here before packing.
+* Speeds are the :class:`RobotLimits` (which refuse more than 0.5 m/s, 1.0 rad/s) and are
+  clamped to those hard limits again here before packing.
 
 Sending
 -------
