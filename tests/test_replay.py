@@ -245,7 +245,12 @@ def test_cli_errors_exit_2(tmp_path, capsys):
     make_bdf(tmp_path / "ok.bdf", n=125)
     assert run(_args(str(tmp_path / "ok.bdf"), "--headsets", "ONLYONE")) == 2
     assert "--headsets needs two serials" in capsys.readouterr().err
-    assert run(_args(str(tmp_path / "ok.bdf"), "--speed", "0")) == 2
+    for speed in ("0", "nan", "inf", "-1"):  # refused while parsing, before anything is opened
+        with pytest.raises(SystemExit) as exc:
+            _args(str(tmp_path / "ok.bdf"), "--speed", speed)
+        assert exc.value.code == 2 and "argument --speed: must be a finite number > 0" in capsys.readouterr().err
+    with pytest.raises(ReplayError, match="speed must be a finite number > 0"):
+        Replay([tmp_path / "ok.bdf"], speed=float("inf"))
 
 
 def test_cli_replays_a_file_to_the_end(tmp_path, serials, capsys):
