@@ -217,9 +217,11 @@ def cmd_record(args) -> int:
         print(f"record: --seconds {args.seconds:g} is shorter than one sample ({1000 / unicorn.SFREQ:g} ms at "
               f"{unicorn.SFREQ:g} Hz)", file=sys.stderr)
         return EXIT_USAGE
-    if args.out is not None and args.out.exists() and not args.out.is_dir():
-        print(f"record: --out {args.out} is a file, not a folder", file=sys.stderr)
-        return EXIT_USAGE
+    if args.out is not None:
+        existing = next((p for p in (args.out, *args.out.parents) if p.exists()), None)
+        if existing is not None and not existing.is_dir():
+            print(f"record: --out {args.out}: {existing} is a file, not a folder", file=sys.stderr)
+            return EXIT_USAGE
     try:
         live = LiveSession(args.headsets, args.data_dir, out_dir=args.out).start()
     except DatabaseError as e:

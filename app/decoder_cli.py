@@ -240,10 +240,15 @@ def cmd_train(args) -> int:
             print(_matrix(res.evaluation))
         return 0 if not res.cancelled else 1
     except (TrainingJobError, ValueError, KeyError) as e:
-        print(f"{args.command}: {e}", file=sys.stderr)
+        print(f"{args.command}: {_message(e)}", file=sys.stderr)
         return 2
     finally:
         db.close()
+
+
+def _message(e: Exception) -> str:
+    """The text of an error; a KeyError's without the quotes str() adds."""
+    return str(e.args[0]) if isinstance(e, KeyError) and e.args else str(e)
 
 
 def _matrix(ev) -> str:
@@ -257,11 +262,18 @@ def cmd_evaluate(args) -> int:
 
     from .training_job import TrainingJobError, evaluate_model
 
+    from .storage.db import validate_code
+
+    try:
+        validate_code(args.participant)
+    except ValueError as e:
+        print(f"evaluate: {e}", file=sys.stderr)
+        return 2
     data_dir, db = _open(args)
     try:
         ev, rep = evaluate_model(db, data_dir, args.model, args.participant, args.day, args.phase)
     except (TrainingJobError, ModelFileError, KeyError) as e:
-        print(f"evaluate: {e}", file=sys.stderr)
+        print(f"evaluate: {_message(e)}", file=sys.stderr)
         return 2
     finally:
         db.close()

@@ -88,6 +88,14 @@ def test_record_refuses_bad_numbers_before_it_creates_anything(tmp_path, capsys,
     assert not (tmp_path / "d").exists()  # no database, no recordings folder, no file
 
 
+def test_record_refuses_an_out_folder_inside_a_file(tmp_path, capsys):
+    (tmp_path / "afile").write_text("x")
+    for out in (tmp_path / "afile", tmp_path / "afile" / "sub"):
+        refused(["record", "--seconds", "1", "--headsets", "UN-A,UN-B", "--out", out, "--data-dir", tmp_path / "d"],
+                capsys, f"{tmp_path / 'afile'} is a file, not a folder")
+    assert not (tmp_path / "d").exists()
+
+
 # ---- simulate, import, train ----------------------------------------------------------------
 @pytest.mark.parametrize("extra,words", [
     (["--day", "-4"], ["argument --day", "'-4'"]),
@@ -147,6 +155,7 @@ def test_import_of_a_wrong_mapping_in_a_fresh_process(tmp_path):
     (["train", "--participant", "P01", "--device", "gpu"], ["--device 'gpu' is not a torch device"]),
     (["train", "--participant", "Jane Doe"], ["'Jane Doe'"]),
     (["evaluate", "--model", "0", "--participant", "P01", "--day", "0"], ["argument --model", "'0'"]),
+    (["evaluate", "--model", "1", "--participant", "Jane Doe", "--day", "0"], ["'Jane Doe'", "pseudonymous"]),
     (["replay-decisions", "--run", "-1", "--model", "1"], ["argument --run", "'-1'"]),
 ])
 def test_decoder_commands_refuse_bad_values(populated, capsys, argv, words):
