@@ -64,7 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--autopilot", action="store_true", help="click through the day automatically")
     p.add_argument("--seed", type=SEED, default=None, help="schedule and simulated participant seed")
     p.add_argument("--skill", type=SKILL, default=0.8, help="simulated ERD effect size 0-1 (default 0.8)")
-    p.add_argument("--bad-electrode", default=None, metavar="NAME", help="simulate one bad electrode")
+    p.add_argument("--bad-electrode", type=simulator.electrode_arg, default=None, metavar="NAME",
+                   help="simulate one bad electrode")
     p.add_argument("--dropouts", type=finite_float(0.0, simulator.MAX_DROPOUTS_PER_MIN), default=0.5, metavar="PER_MIN",
                    help="simulated Bluetooth dropouts per minute and headset (default 0.5)")
     study_app.add_robot_arguments(p)

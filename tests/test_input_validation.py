@@ -231,6 +231,7 @@ def test_demo_refuses_bad_simulation_values(tmp_path, capsys):
                          (["--dropouts", "-1"], ["argument --dropouts", "'-1'"]),
                          (["--dropouts", "1e6"], ["argument --dropouts", "<= 60"]),
                          (["--seed", "x"], ["argument --seed", "'x'"]),
+                         (["--bad-electrode", "Fp1"], ["argument --bad-electrode", "'Fp1'"]),
                          (["--camera", "foo"], ["--camera 'foo'"])):
         refused(["demo", "--data-dir", tmp_path / "d", *extra], capsys, *words)
         assert not (tmp_path / "d").exists()

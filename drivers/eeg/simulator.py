@@ -752,7 +752,7 @@ def _headsets_arg(text: str) -> tuple[str, str]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def _electrode_arg(text: str) -> str:
+def electrode_arg(text: str) -> str:
     for name in unicorn.CHANNEL_NAMES:
         if text.lower() == name.lower():
             return name
@@ -773,7 +773,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--day", type=int_range(0, MAX_DAY), default=d.day, help="recording day, 0 = first (default %(default)s)")
     parser.add_argument("--fatigue", type=finite_float(0.0, 1.0, hi_open=True), default=d.fatigue_per_run,
                         help="fraction of the skill lost per 126 s of continuous cueing (default %(default)s)")
-    parser.add_argument("--bad-electrode", type=_electrode_arg, default=None, metavar="NAME",
+    parser.add_argument("--bad-electrode", type=electrode_arg, default=None, metavar="NAME",
                         help="make one electrode bad: " + ", ".join(unicorn.CHANNEL_NAMES))
     parser.add_argument("--bad-kind", choices=BAD_KINDS, default=d.bad_kind, help="how the bad electrode fails (default %(default)s)")
     parser.add_argument("--dropouts", type=finite_float(0.0, MAX_DROPOUTS_PER_MIN), default=d.dropout_rate_per_min, metavar="PER_MIN",
