@@ -193,7 +193,7 @@ def test_a_cued_command_holds_only_its_cue_and_half_a_second(qtbot, rig):
     last_walk, later = stood_after(fake, expiry - CUE_HOLD_S, 0.3 + CUE_HOLD_S)
     print(f"FAULT cue timer stops: last walking packet {last_walk:.3f} s after the cue's end")
     assert later and not any(walking(p) for p in later)
-    assert c.study.state == "running"  # nothing else stopped it
+    assert c.study.state == "running", rig.messages  # nothing else stopped it
 
 
 def _small_tmpfs(tmp_path) -> Path:
