@@ -26,13 +26,16 @@ Layout of the dataset::
 * electrode positions: MNE's standard 10-20 template (``standard_1020``, called ``colin27_1020``
   since MNE 1.13), not measured positions.
 
-Nothing in the data folder is changed: the database is read from a copy, and the dataset is
-written to a temporary folder beside ``--out`` that takes its place only when it is complete.
+Nothing in the data folder is changed, and nothing is made there: the database is read
+read-only (no writer lock, so an export also runs while a study goes on, and on a read-only copy;
+one of an older schema from a migrated copy in a temporary folder), and the dataset is written
+to a temporary folder beside ``--out`` that takes its place only when it is complete.
 No Qt here.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import importlib.util
 import json
@@ -50,7 +53,8 @@ from drivers.eeg.recording import RecordingError, file_sha256, read_recording
 
 from . import __version__
 from .paths import DB_NAME, add_data_dir_argument, default_data_dir
-from .storage.db import SCHEMA_VERSION, Database, DatabaseError, SchemaTooNewError
+from .storage.db import SCHEMA_VERSION, Database, DatabaseError, sqlite_failure
+from .storage.readonly import connect_readonly, open_readonly, schema_version
 
 EXIT_OK, EXIT_PROBLEMS, EXIT_USAGE = 0, 1, 2
 
@@ -192,31 +196,26 @@ def _inside(a: Path, b: Path) -> bool:
 
 
 def _read_db(db_path: Path, tmp: Path) -> Database:
-    """A migrated copy of the database (the data folder is never touched: even a read-only
-    SQLite connection would create the -wal/-shm files beside a WAL database)."""
+    """The database, read-only (:func:`app.storage.readonly.open_readonly`: no lock, no migration,
+    no file made in the data folder). One of an older schema is read from a migrated copy in
+    ``tmp`` instead (outside the data folder), so an old study can be exported as it is."""
     if not db_path.is_file():
         raise UsageError(f"no mi-teleop database at {db_path} (is --data-dir the app's data folder?)")
-    copy = tmp / DB_NAME
-    shutil.copyfile(db_path, copy)
-    wal = db_path.with_name(db_path.name + "-wal")
-    if wal.is_file():  # committed transactions not yet checkpointed into the main file
-        shutil.copyfile(wal, copy.with_name(copy.name + "-wal"))
+    conn = connect_readonly(db_path)  # DatabaseError: unreadable, not SQLite, damaged
     try:
-        conn = sqlite3.connect(str(copy))
-        try:
-            tables = {r[0] for r in conn.execute("select name from sqlite_master where type = 'table'")}
-            if "meta" not in tables:
-                raise DatabaseError(f"{db_path} is not a mi-teleop database (no schema version)")
-            row = conn.execute("select value from meta where key = 'schema_version'").fetchone()
-            version = int(row[0]) if row else 0
-        finally:
-            conn.close()
-    except (sqlite3.DatabaseError, ValueError) as e:
-        raise DatabaseError(f"{db_path} is not a mi-teleop database (or is damaged): {e}") from None
-    if version > SCHEMA_VERSION:
-        raise SchemaTooNewError(
-            f"{db_path} has schema version {version}, written by a newer mi-teleop; this is {__version__} "
-            f"(schema {SCHEMA_VERSION}). Update the app to export it; nothing was exported or changed.")
+        version = schema_version(conn, db_path, "export it")  # SchemaTooNewError for a newer app's
+    except sqlite3.Error as e:
+        raise sqlite_failure(db_path, e, writing=False) from None
+    finally:
+        conn.close()
+    if version >= SCHEMA_VERSION:
+        return open_readonly(db_path, "export it")
+    copy = tmp / DB_NAME
+    try:
+        with contextlib.closing(connect_readonly(db_path)) as src, contextlib.closing(sqlite3.connect(copy)) as dst:
+            src.backup(dst)  # a consistent copy, also of what is still in the -wal
+    except sqlite3.Error as e:
+        raise sqlite_failure(db_path, e, writing=False) from None
     try:
         return Database(copy)  # runs the missing migrations on the copy
     except DatabaseError as e:
@@ -354,6 +353,7 @@ def export_bids(data_dir, out_dir, participant: str | None = None, overwrite: bo
     with tempfile.TemporaryDirectory(prefix="mi-teleop-export-") as tmp:
         db = _read_db(data_dir / DB_NAME, Path(tmp))
         try:
+            db.db.execute("BEGIN")  # one snapshot, even while a study writes; ended by close
             plan = _plan(db, data_dir, participant, report)
             if not plan:
                 if not report.problems:

@@ -13,7 +13,7 @@ from pathlib import Path
 from drivers.eeg import unicorn
 
 from . import __version__
-from .paths import add_data_dir_argument
+from .paths import DataDirError, add_data_dir_argument
 
 EXIT_USAGE = 2
 
@@ -144,6 +144,14 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return _dispatch(parser, args)
+    except DataDirError as e:  # a --data-dir that names a file, or a folder another mi-teleop writes
+        print(f"{args.command}: {e}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+def _dispatch(parser, args) -> int:
     if args.command == "sim-eeg":
         from drivers.eeg import simulator
 
@@ -203,7 +211,10 @@ def cmd_record(args) -> int:
             print(f"record: {e}", file=sys.stderr)
             return EXIT_USAGE
     try:
-        live = LiveSession(args.headsets, args.data_dir, out_dir=args.out).start()
+        live = LiveSession(args.headsets, args.data_dir, out_dir=args.out, command="mi-teleop record").start()
+    except DataDirError as e:
+        print(f"record: {e}", file=sys.stderr)
+        return EXIT_USAGE
     except DatabaseError as e:
         print(f"record: {e}", file=sys.stderr)
         return 1
@@ -274,11 +285,11 @@ def run_gui(args, on_exit=None) -> int:
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
     app.setApplicationName("mi-teleop")
     try:
-        live = LiveSession(args.headsets, args.data_dir).start()
-    except DatabaseError as e:
+        live = LiveSession(args.headsets, args.data_dir, command="mi-teleop gui").start()
+    except (DatabaseError, DataDirError) as e:
         QtWidgets.QMessageBox.critical(None, "mi-teleop", str(e))
         print(f"mi-teleop: {e}", file=sys.stderr)
-        return 1
+        return EXIT_USAGE if isinstance(e, DataDirError) else 1
     win = ResearcherWindow(live, participant_screen=args.participant_screen)
     win.show()
     if args.participant_screen is not None:

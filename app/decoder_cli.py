@@ -1,4 +1,8 @@
-"""``mi-teleop train | finetune | evaluate | models | import``: the decoder on a study database."""
+"""``mi-teleop train | finetune | evaluate | models | import | simulate | replay-decisions``: the
+decoder on a study database. The commands that write (train, finetune, import, simulate) hold the
+data folder's writer lock (:mod:`app.storage.lock`) from before they open the database; the others
+(models, evaluate, replay-decisions) read it read-only (:func:`app.storage.readonly.open_readonly`):
+no lock, no migration, no file made, so they also work while a study runs or on a read-only copy."""
 from __future__ import annotations
 
 import json
@@ -7,7 +11,7 @@ import sys
 import threading
 from pathlib import Path
 
-from .paths import DB_NAME, add_data_dir_argument, resolve_data_dir
+from .paths import DB_NAME, add_data_dir_argument, locate_database
 
 
 def add_parsers(sub) -> None:
@@ -99,13 +103,13 @@ def cmd_simulate(args) -> int:
         print(f"simulate: {e}", file=sys.stderr)
         return 2
     datasets = args.datasets if args.datasets is not None else (10 if args.day == 0 else 3)
-    data_dir, db = _open(args)
+    data_dir, db, lock = _open(args)
     try:
         sid = simulate_day(db, data_dir, code, args.day, skill=args.skill, datasets=datasets,
                            runs_per_dataset=args.runs_per_dataset, validation_runs=args.validation_runs,
                            seed=args.seed, progress=lambda i, n: print(f"  run {i}/{n}", end="\r", flush=True))
     finally:
-        db.close()
+        _close(db, lock)
     print(f"simulate: {code} day {args.day}: {datasets} x {args.runs_per_dataset} calibration runs and "
           f"{args.validation_runs} validation runs filed (session {sid})")
     return 0
@@ -119,11 +123,36 @@ def _common(p) -> None:
 
 
 def _open(args):
+    """``(data_dir, db, lock)`` for a command that writes: the writer lock first (DataDirError /
+    DataFolderInUse, exit 2, when it cannot be had), then the database (migrated)."""
     from .storage.db import Database, DatabaseError
+    from .storage.lock import lock_data_dir
 
-    data_dir = resolve_data_dir(args.data_dir)
+    lock = lock_data_dir(args.data_dir, f"mi-teleop {args.command}")
     try:
-        return data_dir, Database(data_dir / DB_NAME)
+        return lock.data_dir, Database(lock.data_dir / DB_NAME), lock
+    except DatabaseError as e:
+        lock.release()
+        raise SystemExit(f"{args.command}: {e}")
+    except BaseException:
+        lock.release()
+        raise
+
+
+def _close(db, lock) -> None:
+    db.close()
+    lock.release()
+
+
+def _open_readonly(args, what: str, needs: int):
+    """``(data_dir, db)`` for a command that only reads (``needs``: the oldest schema version with
+    what it reads); nothing is locked, migrated or created."""
+    from .storage.db import DatabaseError
+    from .storage.readonly import open_readonly
+
+    db_path = locate_database(args.data_dir)
+    try:
+        return db_path.parent, open_readonly(db_path, what, needs=needs)
     except DatabaseError as e:
         raise SystemExit(f"{args.command}: {e}")
 
@@ -139,7 +168,7 @@ def cmd_replay(args) -> int:
 
     from .replay_decisions import ReplayError, replay_run
 
-    data_dir, db = _open(args)
+    data_dir, db = _open_readonly(args, "replay its runs", needs=5)
     try:
         out = []
         for run_id in args.run:
@@ -185,11 +214,16 @@ def cmd_train(args) -> int:
     from .storage.db import validate_code
     from .training_job import TrainingJob, TrainingJobError, TrainRequest
 
-    data_dir, db = _open(args)
-    try:
+    try:  # bad codes are refused before anything is locked or written
         code = validate_code(args.participant)
+        partners = [validate_code(p) for p in getattr(args, "partner", [])]
+    except ValueError as e:
+        print(f"{args.command}: {e}", file=sys.stderr)
+        return 2
+    data_dir, db, lock = _open(args)
+    try:
         req = TrainRequest(mode="pretrain" if args.command == "train" else "finetune", participant=code,
-                           day_index=args.day, partners=[validate_code(p) for p in getattr(args, "partner", [])],
+                           day_index=args.day, partners=partners,
                            base_model_id=getattr(args, "base_model", None), epochs=args.epochs, seed=args.seed,
                            device=args.device)
         cancel = threading.Event()
@@ -209,7 +243,7 @@ def cmd_train(args) -> int:
         print(f"{args.command}: {e}", file=sys.stderr)
         return 2
     finally:
-        db.close()
+        _close(db, lock)
 
 
 def _matrix(ev) -> str:
@@ -223,7 +257,7 @@ def cmd_evaluate(args) -> int:
 
     from .training_job import TrainingJobError, evaluate_model
 
-    data_dir, db = _open(args)
+    data_dir, db = _open_readonly(args, "evaluate its models", needs=4)
     try:
         ev, rep = evaluate_model(db, data_dir, args.model, args.participant, args.day, args.phase)
     except (TrainingJobError, ModelFileError, KeyError) as e:
@@ -240,7 +274,7 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_models(args) -> int:
-    _data_dir, db = _open(args)
+    _data_dir, db = _open_readonly(args, "list its models", needs=4)
     try:
         rows = db.models(args.participant)
     finally:
@@ -303,7 +337,7 @@ def cmd_import(args) -> int:
         return 2
     from .offline_runs import write_run
 
-    data_dir, db = _open(args)
+    data_dir, db, lock = _open(args)
     try:
         session_id = db.start_session(code, args.day, headsets=["imported"], protocol="import")
         for i, run in enumerate(imported):
@@ -318,4 +352,4 @@ def cmd_import(args) -> int:
               f"pre-train with: mi-teleop train --participant {code}")
         return 0
     finally:
-        db.close()
+        _close(db, lock)

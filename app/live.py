@@ -1,5 +1,9 @@
 """The live session behind the researcher window and ``mi-teleop record``: acquisition,
-signal quality, recording and the database, with no Qt (the window only polls it)."""
+signal quality, recording and the database, with no Qt (the window only polls it).
+
+It writes the data folder, so it holds the folder's writer lock (:mod:`app.storage.lock`) from
+before it opens the database and recovers interrupted recordings until :meth:`LiveSession.close`:
+recovery only ever touches recordings that no live process is writing."""
 from __future__ import annotations
 
 import logging
@@ -9,8 +13,9 @@ from decoder.quality import ChannelQuality, assess, bad_channels
 from drivers.eeg import unicorn
 from drivers.eeg.acquisition import Acquisition
 
-from .paths import DB_NAME, resolve_data_dir
+from .paths import DB_NAME
 from .storage.db import Database
+from .storage.lock import DataLock, lock_data_dir
 from .storage.recorder import Recorder, RecorderResult, recording_path, recover_incomplete
 
 log = logging.getLogger(__name__)
@@ -18,15 +23,28 @@ log = logging.getLogger(__name__)
 
 class LiveSession:
     def __init__(self, serials=unicorn.DEFAULT_SIM_SERIALS, data_dir=None, markers: bool = True,
-                 out_dir: Path | None = None, marker_source_id: str | None = None):
+                 out_dir: Path | None = None, marker_source_id: str | None = None,
+                 lock: DataLock | None = None, command: str = "mi-teleop"):
+        """``lock``: the data folder's writer lock, already taken by the caller (who releases it);
+        without one the session takes it for ``command`` (DataDirError / DataFolderInUse when it
+        cannot) and releases it on close."""
         self.serials = tuple(serials)
-        self.data_dir = resolve_data_dir(data_dir)
+        self._own_lock = lock is None
+        self.lock = lock_data_dir(data_dir, command) if lock is None else lock
+        self.data_dir = self.lock.data_dir
         self.out_dir = Path(out_dir) if out_dir else None
-        self.db = Database(self.data_dir / DB_NAME)
-        self.recovered = recover_incomplete(self.db, self.data_dir)
-        for row in self.recovered:
-            log.warning("recording %s: %s", row["path"], row["message"])
-        self.acq = Acquisition(self.serials, markers=markers, marker_source_id=marker_source_id)
+        self.db = None
+        try:
+            self.db = Database(self.data_dir / DB_NAME)
+            self.recovered = recover_incomplete(self.db, self.data_dir)
+            for row in self.recovered:
+                log.warning("recording %s: %s", row["path"], row["message"])
+            self.acq = Acquisition(self.serials, markers=markers, marker_source_id=marker_source_id)
+        except BaseException:
+            if self.db is not None:
+                self.db.close()
+            self._release_lock()
+            raise
         self.recorder: Recorder | None = None
         self.last_result: RecorderResult | None = None
         self.session_id: int | None = None
@@ -40,6 +58,11 @@ class LiveSession:
             self.stop_recording()
         self.acq.stop()
         self.db.close()
+        self._release_lock()
+
+    def _release_lock(self) -> None:
+        if self._own_lock:
+            self.lock.release()
 
     # ---- quality ------------------------------------------------------------------------
     def quality(self) -> list[ChannelQuality]:

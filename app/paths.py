@@ -1,4 +1,12 @@
-"""Where study data lives: ``--data-dir DIR`` or the platform's per-user data folder."""
+"""Where study data lives: ``--data-dir DIR`` or the platform's per-user data folder.
+
+Commands that write (study, demo, gui, record, train, finetune, import, simulate) get their folder
+from :func:`resolve_data_dir`, which creates it, and then lock it (:mod:`app.storage.lock`) before
+they change anything in it. Read-only commands (report, browse, models, evaluate,
+replay-decisions, export-bids) get the database from :func:`locate_database`, which never
+creates anything. Both raise :class:`DataDirError` (exit code 2) with a message that names the
+path, e.g. for a ``--data-dir`` that names a file.
+"""
 from __future__ import annotations
 
 import os
@@ -9,6 +17,11 @@ import platformdirs
 DB_NAME = "mi-teleop.sqlite"
 
 
+class DataDirError(ValueError):
+    """The data folder cannot be used (a file where a folder should be, a place that cannot be
+    written, a folder another mi-teleop is writing): the message names it."""
+
+
 def default_data_dir() -> Path:
     env = os.environ.get("MI_TELEOP_DATA_DIR")
     if env:
@@ -16,11 +29,36 @@ def default_data_dir() -> Path:
     return Path(platformdirs.user_data_dir("mi-teleop", appauthor=False))
 
 
+def _reason(e: OSError) -> str:
+    return "permission denied" if isinstance(e, PermissionError) else (e.strerror or str(e))
+
+
 def resolve_data_dir(arg: str | os.PathLike | None) -> Path:
+    """The data folder of a command that writes, created if need be (nothing in it is made here:
+    the writer lock comes first). DataDirError for a file, or a place where no folder can be made."""
     d = Path(arg).expanduser() if arg else default_data_dir()
-    d.mkdir(parents=True, exist_ok=True)
-    (d / "recordings").mkdir(exist_ok=True)
+    try:
+        if d.exists() and not d.is_dir():
+            raise DataDirError(f"the data folder {d} is a file, not a folder: name a folder with --data-dir "
+                               "(it is created if need be)")
+        d.mkdir(parents=True, exist_ok=True)
+    except DataDirError:
+        raise
+    except (FileExistsError, NotADirectoryError):  # a file somewhere on its path
+        raise DataDirError(f"cannot create the data folder {d}: a file is in the way of its path") from None
+    except OSError as e:
+        raise DataDirError(f"cannot create the data folder {d}: {_reason(e)}") from None
     return d
+
+
+def locate_database(arg: str | os.PathLike | None) -> Path:
+    """The study database a read-only command reads: ``arg`` names the data folder or the database
+    file itself. Nothing is created; a missing file is left to the reader to report."""
+    p = Path(arg).expanduser() if arg else default_data_dir()
+    try:
+        return p if p.is_file() else p / DB_NAME
+    except PermissionError:
+        raise DataDirError(f"cannot read {p}: permission denied") from None
 
 
 def add_data_dir_argument(parser) -> None:

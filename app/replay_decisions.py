@@ -6,8 +6,10 @@ float rounding), cut on the run's decision grid and decoded with the same
 :class:`decoder.online.OnlineDecoder` checks and the same :class:`decoder.online.CommandPolicy`.
 The grid is the one the run was decoded on (its stored decisions' window ends) or, for a run
 without decisions, the online rule: one window ending every 250 samples, anchored at the
-recording's first cue marker. Labels come from the recording's own markers. Nothing is written:
-the result is rows shaped like the ``decisions`` table (without latencies) and their accuracy.
+recording's first cue marker. Labels come from the recording's own markers. Nothing is written
+(``mi-teleop replay-decisions`` hands it the read-only database of
+:func:`app.storage.readonly.open_readonly`): the result is rows shaped like the ``decisions``
+table (without latencies) and their accuracy.
 Faster than real time: a 126 s run is a few hundred milliseconds of inference.
 """
 from __future__ import annotations

@@ -59,8 +59,8 @@ from pathlib import Path
 from decoder.live_scores import live_accuracy
 from protocols.markers import CLASSES
 
-from .paths import DB_NAME, default_data_dir
-from .storage.db import SCHEMA_VERSION, DatabaseError
+from .paths import default_data_dir, locate_database
+from .storage.db import SCHEMA_VERSION, DatabaseError, sqlite_failure
 from .storage.readonly import connect_readonly, json_field as _json, schema_version
 
 #: PNG sizes in pixels (width, height); every figure is drawn at DPI with figsize = size / DPI
@@ -217,18 +217,13 @@ def stored_path(data_dir: Path, path: str) -> Path:
 
 
 def db_path_of(data_dir: str | Path) -> Path:
-    p = Path(data_dir).expanduser()
-    return p if p.is_file() else p / DB_NAME
+    return locate_database(data_dir)
 
 
 def _schema_version(conn: sqlite3.Connection, db_path: Path) -> int:
-    version = schema_version(conn, db_path, "make the report")
-    if version < SCHEMA_VERSION:
-        raise DatabaseError(
-            f"{db_path} has schema version {version}, from an older mi-teleop (without the robot-run decisions "
-            f"of schema {SCHEMA_VERSION}); the report never changes a database: open it once with this app "
-            "(mi-teleop gui or study) to update it, on a copy if you prefer, then make the report.")
-    return version
+    # the report needs the robot-run decisions of the newest schema; an older database is never
+    # migrated here: the message says to open it once with the app
+    return schema_version(conn, db_path, "make the report", needs=SCHEMA_VERSION)
 
 
 def _rows(conn, sql: str, args=()) -> list[dict]:
@@ -970,8 +965,8 @@ def build_report(data_dir: str | Path, out_dir: str | Path, participant: str | N
         version = _schema_version(conn, db_path)
         codes, days, calibration, found = collect(conn, data_dir, participant, notes, messages)
         conn.execute("COMMIT")
-    except sqlite3.DatabaseError as e:
-        raise DatabaseError(f"{db_path} is not a mi-teleop database (or is damaged): {e}") from e
+    except sqlite3.Error as e:
+        raise sqlite_failure(db_path, e, writing=False) from e
     finally:
         conn.close()
     sha_after = _sha256(db_path)
@@ -1008,7 +1003,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    data_dir = Path(args.data_dir).expanduser() if args.data_dir else default_data_dir()
+    data_dir = Path(args.data_dir).expanduser() if args.data_dir else default_data_dir()  # never created here
     try:
         rep = build_report(data_dir, args.out, participant=args.participant)
     except (DatabaseError, ReportError) as e:

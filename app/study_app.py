@@ -9,20 +9,11 @@ from protocols.commands import RecordingSink
 
 
 def cmd_study(args) -> int:
-    from PySide6 import QtCore, QtWidgets
+    from protocols.schema import ProtocolError, load_named
 
-    from drivers.markers import MarkerOutlet
-    from protocols.schema import load_named
-    from protocols.schedule import build_day
-    from protocols.schema import ProtocolError
-    from protocols.study import Study
-
-    from .cli import start_simulated_participant
-    from .live import LiveSession
-    from .storage.db import DatabaseError, validate_code
-    from .storage.study_store import ProtocolChangedError, StudyStore, open_session
-    from .study_controller import StudyController
-    from .study_window import StudyWindow
+    from .paths import DataDirError
+    from .storage.db import validate_code
+    from .storage.lock import lock_data_dir
 
     try:
         protocol = load_named(args.protocol)
@@ -37,6 +28,31 @@ def cmd_study(args) -> int:
         print(f"study: protocol {protocol.name!r} is for {'day 0' if protocol.day_kind == 'first' else 'days after day 0'}"
               f", not day {args.day}", file=sys.stderr)
         return 2
+    try:  # one writer per data folder, taken before anything is started or written
+        lock = lock_data_dir(args.data_dir, f"mi-teleop {getattr(args, 'command', None) or 'study'}")
+    except DataDirError as e:
+        print(f"study: {e}", file=sys.stderr)
+        return 2
+    try:
+        return _run_study(args, protocol, code, lock)
+    finally:
+        lock.release()
+
+
+def _run_study(args, protocol, code, lock) -> int:
+    from PySide6 import QtCore, QtWidgets
+
+    from drivers.markers import MarkerOutlet
+    from protocols.schedule import build_day
+    from protocols.study import Study
+
+    from .cli import start_simulated_participant
+    from .live import LiveSession
+    from .storage.db import DatabaseError, validate_code
+    from .storage.study_store import ProtocolChangedError, StudyStore, open_session
+    from .study_controller import StudyController
+    from .study_window import StudyWindow
+
     markers = MarkerOutlet()
     stop_sim = (start_simulated_participant(args.headsets, seed=args.seed or 0, skill=args.skill, day=args.day,
                                             dropouts=getattr(args, "dropouts", 0.0),
@@ -49,8 +65,8 @@ def cmd_study(args) -> int:
     cleanups = []
     try:
         try:
-            live = LiveSession(args.headsets, args.data_dir, markers=True,
-                               marker_source_id=markers.source_id).start()
+            live = LiveSession(args.headsets, lock.data_dir, markers=True,
+                               marker_source_id=markers.source_id, lock=lock).start()
             session_id, seed, resumed = open_session(live.db, code, args.day, protocol, args.headsets,
                                                      seed=args.seed, new=args.new_session)
         except (DatabaseError, ProtocolChangedError) as e:

@@ -19,7 +19,7 @@ from collections import Counter, defaultdict
 from pathlib import Path
 
 from .paths import DB_NAME
-from .storage.db import DatabaseError
+from .storage.db import DatabaseError, sqlite_failure
 from .storage.readonly import connect_readonly, json_field as _json, schema_version
 
 #: event kinds that are data, not notes (markers and gaps are in the recordings' annotations)
@@ -58,8 +58,8 @@ class StudyCatalog:
             raise StudyBrowserError(str(e)) from None
         try:
             yield conn
-        except sqlite3.DatabaseError as e:
-            raise StudyBrowserError(f"{self.db_path} is not a mi-teleop study database (or is damaged): {e}") from e
+        except sqlite3.Error as e:
+            raise StudyBrowserError(str(sqlite_failure(self.db_path, e, writing=False))) from e
         finally:
             conn.close()
 

@@ -5,12 +5,15 @@ headset serials, app version), ``recordings`` (path relative to the data folder,
 samples, channels, gaps), ``quality_checks`` (one row per electrode per check), ``events``
 (markers, gaps, stream losses, researcher actions). ``meta.schema_version`` says which
 migrations have run; opening a database runs the missing ones in order, and a database written
-by a newer app is refused with a message instead of being changed.
+by a newer app is refused with a message instead of being changed. Only a writer (holding the
+data folder's lock, :mod:`app.storage.lock`) opens it so; commands that only read get the same
+queries on a read-only connection (:func:`app.storage.readonly.open_readonly`).
 """
 from __future__ import annotations
 
 import functools
 import json
+import os
 import re
 import sqlite3
 import threading
@@ -31,6 +34,30 @@ class DatabaseError(RuntimeError):
 
 class SchemaTooNewError(DatabaseError):
     pass
+
+
+def sqlite_failure(path: str | Path, e: sqlite3.Error, writing: bool = True) -> DatabaseError:
+    """A DatabaseError that says what went wrong with ``path``: a permission problem as a
+    permission problem, a damaged or foreign file as such, a busy or full one as such."""
+    path = Path(path)
+    name = getattr(e, "sqlite_errorname", "") or ""
+    text = str(e).lower()
+    verb = "write" if writing else "read"
+    if name.startswith(("SQLITE_NOTADB", "SQLITE_CORRUPT")) or "not a database" in text or "malformed" in text:
+        return DatabaseError(f"{path} is not a mi-teleop database (or is damaged): {e}")
+    if name.startswith(("SQLITE_CANTOPEN", "SQLITE_READONLY", "SQLITE_PERM", "SQLITE_AUTH", "SQLITE_IOERR")) \
+            or "unable to open" in text or "readonly" in text:
+        folder = path.parent
+        mode = os.R_OK | (os.W_OK if writing else 0)
+        if (path.exists() and not os.access(path, mode)) or not os.access(folder, mode | os.X_OK) \
+                or name.startswith(("SQLITE_READONLY", "SQLITE_PERM")) or "readonly" in text:
+            return DatabaseError(f"cannot {verb} {path}: permission denied ({e})")
+        return DatabaseError(f"cannot {verb} {path}: {e}")
+    if name.startswith(("SQLITE_BUSY", "SQLITE_LOCKED")) or "locked" in text:
+        return DatabaseError(f"{path} is busy (another program holds it locked); try again: {e}")
+    if name.startswith("SQLITE_FULL") or "disk is full" in text:
+        return DatabaseError(f"cannot write {path}: the disk is full")
+    return DatabaseError(f"cannot {verb} {path}: {e}")
 
 
 def now_iso() -> str:
@@ -173,8 +200,8 @@ class Database:
             conn.execute("PRAGMA synchronous=NORMAL")
             self.db = sqlite_utils.Database(conn)
             version = self.schema_version()
-        except sqlite3.DatabaseError as e:
-            raise DatabaseError(f"{self.path} is not a mi-teleop database (or is damaged): {e}") from e
+        except sqlite3.Error as e:
+            raise sqlite_failure(self.path, e) from e
         if version > len(migrations):
             raise SchemaTooNewError(
                 f"{self.path} has schema version {version}, written by a newer mi-teleop; this is "
@@ -185,6 +212,17 @@ class Database:
                 migrations[i](self.db)
                 self.db["meta"].upsert({"key": "schema_version", "value": str(i + 1)}, pk="key")
                 self.db["meta"].upsert({"key": "app_version", "value": __version__}, pk="key")
+
+    @classmethod
+    def over_connection(cls, path: str | Path, conn: sqlite3.Connection) -> "Database":
+        """The same queries on a connection opened elsewhere, as it is: no pragma, no migration
+        (:func:`app.storage.readonly.open_readonly` hands it a read-only one, so every write
+        fails)."""
+        self = cls.__new__(cls)
+        self.path = Path(path)
+        self._lock = threading.RLock()
+        self.db = sqlite_utils.Database(conn)
+        return self
 
     @_locked
     def schema_version(self) -> int:

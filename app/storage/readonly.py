@@ -1,14 +1,22 @@
-"""Reading a study database without ever writing it (the report, the study browser).
+"""Reading a study database without ever writing it: every command that only reads (report,
+browse, models, evaluate, replay-decisions, export-bids). None of them takes the data folder's
+writer lock, so they work while a study runs, and on a read-only copy of a data folder.
 
 :class:`app.storage.db.Database` migrates a database when it opens it, which changes the file;
 a finished study must stay byte-identical when it is only looked at. :func:`connect_readonly`
 opens it ``mode=ro`` with ``PRAGMA query_only``. SQLite's read-only connections to a WAL database
 create ``-wal``/``-shm`` files when none are there (or write the ``-shm``), so a WAL database
-whose ``-wal`` is missing or empty (no app has it open, or one has only just opened it) is
-opened ``immutable=1``: the file is the whole database and nothing is created. With a non-empty
-``-wal`` (an app is writing it) it is read through that WAL, so a session in progress shows its
-latest committed rows; if that open fails (a ``-wal`` without its ``-shm`` in a folder we may not
-write), the file is read as it is.
+that no app has open (no ``-shm`` beside it, and a ``-wal`` that is missing or empty) is opened
+``immutable=1``: the file is the whole database and nothing is created. With a ``-shm`` or a
+non-empty ``-wal`` (an app is writing it) it is read through that WAL, so a session in progress
+shows its latest committed rows; if that open fails (a ``-wal`` without its ``-shm`` in a folder we
+may not write), the file is read as it is. :func:`open_readonly` wraps such a connection in the
+:class:`~app.storage.db.Database` queries (one set of queries for reading and writing), after
+checking the schema version: a newer one is refused, an older one is read when it has what the
+command needs and otherwise gets a message that says how to update it.
+
+What cannot be read is said as it is: a permission problem as "cannot read X: permission
+denied", a file that is not SQLite or is damaged as such (:func:`app.storage.db.sqlite_failure`).
 """
 from __future__ import annotations
 
@@ -17,7 +25,7 @@ import sqlite3
 import urllib.parse
 from pathlib import Path
 
-from .db import SCHEMA_VERSION, DatabaseError, SchemaTooNewError
+from .db import SCHEMA_VERSION, Database, DatabaseError, SchemaTooNewError, sqlite_failure
 
 
 def _uri(db_path: Path, immutable: bool) -> str:
@@ -25,7 +33,7 @@ def _uri(db_path: Path, immutable: bool) -> str:
 
 
 def _open(uri: str) -> sqlite3.Connection:
-    conn = sqlite3.connect(uri, uri=True, isolation_level=None, timeout=10)
+    conn = sqlite3.connect(uri, uri=True, isolation_level=None, timeout=10, check_same_thread=False)
     try:
         conn.row_factory = sqlite3.Row
         conn.execute("PRAGMA query_only=ON")
@@ -36,18 +44,31 @@ def _open(uri: str) -> sqlite3.Connection:
     return conn
 
 
+def _size(path: Path) -> int | None:
+    try:
+        return path.stat().st_size
+    except FileNotFoundError:
+        return None
+
+
 def connect_readonly(db_path: str | Path) -> sqlite3.Connection:
     """A read-only connection (see the module docstring); DatabaseError with a clear message for
-    a missing file, a file that is not SQLite, or one that cannot be opened."""
+    a missing file, one that cannot be read, one that is not SQLite, or one that cannot be opened."""
     db_path = Path(db_path)
-    if not db_path.is_file():
-        raise DatabaseError(f"no study database at {db_path}: is {db_path.parent} the study's data folder (--data-dir)?")
-    with open(db_path, "rb") as f:
-        header = f.read(100)
+    try:
+        if not db_path.is_file():
+            raise DatabaseError(
+                f"no study database at {db_path}: is {db_path.parent} the study's data folder (--data-dir)?")
+        with open(db_path, "rb") as f:
+            header = f.read(100)
+        wal, shm = (_size(db_path.with_name(db_path.name + s)) for s in ("-wal", "-shm"))
+    except PermissionError:
+        raise DatabaseError(f"cannot read {db_path}: permission denied") from None
+    except OSError as e:
+        raise DatabaseError(f"cannot read {db_path}: {e.strerror or e}") from None
     if not header.startswith(b"SQLite format 3\x00"):
         raise DatabaseError(f"{db_path} is not a mi-teleop database (not an SQLite file)")
-    wal = db_path.with_name(db_path.name + "-wal")
-    immutable = len(header) >= 20 and header[18] == 2 and (not wal.exists() or wal.stat().st_size == 0)
+    immutable = len(header) >= 20 and header[18] == 2 and shm is None and not wal
     try:
         try:
             return _open(_uri(db_path, immutable))
@@ -56,7 +77,24 @@ def connect_readonly(db_path: str | Path) -> sqlite3.Connection:
                 raise
             return _open(_uri(db_path, True))
     except sqlite3.Error as e:
-        raise DatabaseError(f"cannot open {db_path} read-only: {e}") from e
+        raise sqlite_failure(db_path, e, writing=False) from e
+
+
+def open_readonly(db_path: str | Path, what: str = "read it", needs: int = 1) -> Database:
+    """The study database as a :class:`~app.storage.db.Database` that only reads (its writes fail):
+    never migrated, no lock taken, nothing created. ``needs``: the oldest schema version that has
+    what the caller reads (older ones get :func:`schema_version`'s message how to update)."""
+    conn = connect_readonly(db_path)
+    try:
+        schema_version(conn, db_path, what, needs=needs)
+    except sqlite3.Error as e:
+        conn.close()
+        raise sqlite_failure(db_path, e, writing=False) from e
+    except BaseException:
+        conn.close()
+        raise
+    conn.row_factory = None  # sqlite-utils builds its own rows
+    return Database.over_connection(db_path, conn)
 
 
 def json_field(text, default):
@@ -70,9 +108,10 @@ def json_field(text, default):
         return default
 
 
-def schema_version(conn: sqlite3.Connection, db_path: str | Path, what: str = "read it") -> int:
-    """The database's schema version; DatabaseError when it has none, SchemaTooNewError when a
-    newer app wrote it (``what`` says what the update would allow, e.g. "make the report")."""
+def schema_version(conn: sqlite3.Connection, db_path: str | Path, what: str = "read it", needs: int = 0) -> int:
+    """The database's schema version; DatabaseError when it has none or one older than ``needs``
+    (it says to open it once with the app), SchemaTooNewError when a newer app wrote it (``what``
+    says what the update would allow, e.g. "make the report")."""
     tables = {r[0] for r in conn.execute("select name from sqlite_master where type = 'table'")}
     if "meta" not in tables:
         raise DatabaseError(f"{db_path} is not a mi-teleop database (it has no schema version)")
@@ -85,4 +124,9 @@ def schema_version(conn: sqlite3.Connection, db_path: str | Path, what: str = "r
         raise SchemaTooNewError(
             f"{db_path} has schema version {version}, written by a newer mi-teleop; this app reads schema "
             f"versions up to {SCHEMA_VERSION}. Update the app to {what}; the file was not changed.")
+    if version < needs:
+        raise DatabaseError(
+            f"{db_path} has schema version {version}, from an older mi-teleop (this needs schema {needs}); "
+            f"it is only read here, never changed: open it once with the app (mi-teleop gui or study; on a copy "
+            f"if you prefer) to update it, then {what}.")
     return version
