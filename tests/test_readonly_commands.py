@@ -216,7 +216,7 @@ def test_a_database_that_cannot_be_read_is_a_permission_error_not_damaged(study)
         shutil.copytree(src, data, ignore=shutil.ignore_patterns(LOCK_NAME, "recordings", "models"))
         os.chmod(data / DB_NAME, 0o000)
         try:
-            results = run_commands(data, Path(tmp) / "out", run_id, which=("models", "report", "evaluate"),
+            results = run_commands(data, Path(tmp) / "out", run_id, which=("models", "report", "evaluate", "export-bids", "browse"),
                                    prefix=unprivileged())
         finally:
             os.chmod(data / DB_NAME, 0o644)
