@@ -54,7 +54,7 @@ from drivers.eeg.recording import RecordingError, file_sha256, read_recording
 from . import __version__
 from .paths import DB_NAME, add_data_dir_argument, default_data_dir
 from .storage.db import SCHEMA_VERSION, Database, DatabaseError, sqlite_failure
-from .storage.readonly import connect_readonly, open_readonly, schema_version
+from .storage.readonly import connect_readonly, open_readonly
 
 EXIT_OK, EXIT_PROBLEMS, EXIT_USAGE = 0, 1, 2
 
@@ -201,15 +201,10 @@ def _read_db(db_path: Path, tmp: Path) -> Database:
     ``tmp`` instead (outside the data folder), so an old study can be exported as it is."""
     if not db_path.is_file():
         raise UsageError(f"no mi-teleop database at {db_path} (is --data-dir the app's data folder?)")
-    conn = connect_readonly(db_path)  # DatabaseError: unreadable, not SQLite, damaged
-    try:
-        version = schema_version(conn, db_path, "export it")  # SchemaTooNewError for a newer app's
-    except sqlite3.Error as e:
-        raise sqlite_failure(db_path, e, writing=False) from None
-    finally:
-        conn.close()
-    if version >= SCHEMA_VERSION:
-        return open_readonly(db_path, "export it")
+    db = open_readonly(db_path, "export it")  # DatabaseError: unreadable, damaged, foreign, newer
+    if db.schema_version() >= SCHEMA_VERSION:
+        return db
+    db.close()
     copy = tmp / DB_NAME
     try:
         with contextlib.closing(connect_readonly(db_path)) as src, contextlib.closing(sqlite3.connect(copy)) as dst:
