@@ -24,20 +24,11 @@ DEFAULT_ROBOT_ADDRESS = "192.168.123.161:8082"
 
 
 def cmd_study(args) -> int:
-    from PySide6 import QtCore, QtWidgets
+    from protocols.schema import ProtocolError, load_named
 
-    from drivers.markers import MarkerOutlet
-    from protocols.schema import load_named
-    from protocols.schedule import build_day
-    from protocols.schema import ProtocolError
-    from protocols.study import Study
-
-    from .cli import start_simulated_participant
-    from .live import LiveSession
-    from .storage.db import DatabaseError, validate_code
-    from .storage.study_store import ProtocolChangedError, StudyStore, open_session
-    from .study_controller import StudyController
-    from .study_window import StudyWindow
+    from .paths import DataDirError
+    from .storage.db import validate_code
+    from .storage.lock import lock_data_dir
 
     from .decoder_cli import check_torch_device
 
@@ -57,6 +48,31 @@ def cmd_study(args) -> int:
         print(f"study: protocol {protocol.name!r} is for {'day 0' if protocol.day_kind == 'first' else 'days after day 0'}"
               f", not day {args.day}", file=sys.stderr)
         return 2
+    try:  # one writer per data folder, taken before anything is started or written
+        lock = lock_data_dir(args.data_dir, f"mi-teleop {getattr(args, 'command', None) or 'study'}")
+    except DataDirError as e:
+        print(f"study: {e}", file=sys.stderr)
+        return 2
+    try:
+        return _run_study(args, protocol, code, partners, spec, lock)
+    finally:
+        lock.release()
+
+
+def _run_study(args, protocol, code, partners, spec, lock) -> int:
+    from PySide6 import QtCore, QtWidgets
+
+    from drivers.markers import MarkerOutlet
+    from protocols.schedule import build_day
+    from protocols.study import Study
+
+    from .cli import start_simulated_participant
+    from .live import LiveSession
+    from .storage.db import DatabaseError
+    from .storage.study_store import ProtocolChangedError, StudyStore, open_session
+    from .study_controller import StudyController
+    from .study_window import StudyWindow
+
     markers = MarkerOutlet()
     stop_sim = (start_simulated_participant(args.headsets, seed=args.seed or 0, skill=args.skill, day=args.day,
                                             dropouts=getattr(args, "dropouts", 0.0),
@@ -68,9 +84,17 @@ def cmd_study(args) -> int:
     live = None
     cleanups = []
     try:
+        try:  # the robot link and the camera open before any row is written (a port in use is refused cleanly)
+            robot, camera, sink = open_robot_and_camera(spec)
+        except (OSError, ValueError) as e:
+            print(f"study: {e}", file=sys.stderr)
+            return 2
+        # closed in this order: the command stream (it sends a last stand), the camera, the robot link
+        cleanups.extend(c for c in (getattr(sink, "close", None), camera and camera.stop,
+                                    robot and robot.close) if c)
         try:
-            live = LiveSession(args.headsets, args.data_dir, markers=True,
-                               marker_source_id=markers.source_id).start()
+            live = LiveSession(args.headsets, lock.data_dir, markers=True,
+                               marker_source_id=markers.source_id, lock=lock).start()
             session_id, seed, resumed = open_session(live.db, code, args.day, protocol, args.headsets,
                                                      seed=args.seed, new=args.new_session)
         except (DatabaseError, ProtocolChangedError) as e:
@@ -82,14 +106,6 @@ def cmd_study(args) -> int:
         study = Study(build_day(protocol, seed), runs, phases)
         print(f"study: {code} day {args.day}, protocol {protocol.name} (seed {seed}), session {session_id}"
               + (" resumed" if resumed else ""), flush=True)
-        try:
-            robot, camera, sink = open_robot_and_camera(spec)
-        except (OSError, ValueError) as e:
-            print(f"study: {e}", file=sys.stderr)
-            return 2
-        # closed in this order: the command stream (it sends a last stand), the camera, the robot link
-        cleanups.extend(c for c in (getattr(sink, "close", None), camera and camera.stop,
-                                    robot and robot.close) if c)
         win = StudyWindow(live, participant_screen=args.participant_screen, video=camera, robot=robot)
         from .study_trainer import BackgroundTrainer
 

@@ -15,12 +15,17 @@ the other app threads, with a busy timeout of :data:`DEFAULT_TIMEOUT_S`. A threa
 wait long for the database (the recorder's writer thread) opens its own
 :meth:`Database.another_connection` with a short busy timeout and retries later
 (:func:`describe_error` words the failure).
+
+Only a writer (holding the data folder's lock, :mod:`app.storage.lock`) opens it so;
+commands that only read get the same queries on a read-only connection
+(:func:`app.storage.readonly.open_readonly`).
 """
 from __future__ import annotations
 
 import contextlib
 import functools
 import json
+import os
 import re
 import sqlite3
 import threading
@@ -56,6 +61,30 @@ def describe_error(path: Path, exc: BaseException) -> str:
     if "full" in low:
         return f"the disk holding the database {path} is full ({text})"
     return f"cannot write the database {path} ({type(exc).__name__}: {text})"
+
+
+def sqlite_failure(path: str | Path, e: sqlite3.Error, writing: bool = True) -> DatabaseError:
+    """A DatabaseError that says what went wrong with ``path``: a permission problem as a
+    permission problem, a damaged or foreign file as such, a busy or full one as such."""
+    path = Path(path)
+    name = getattr(e, "sqlite_errorname", "") or ""
+    text = str(e).lower()
+    verb = "write" if writing else "read"
+    if name.startswith(("SQLITE_NOTADB", "SQLITE_CORRUPT")) or "not a database" in text or "malformed" in text:
+        return DatabaseError(f"{path} is not a mi-teleop database (or is damaged): {e}")
+    if name.startswith(("SQLITE_CANTOPEN", "SQLITE_READONLY", "SQLITE_PERM", "SQLITE_AUTH", "SQLITE_IOERR")) \
+            or "unable to open" in text or "readonly" in text:
+        folder = path.parent
+        mode = os.R_OK | (os.W_OK if writing else 0)
+        if (path.exists() and not os.access(path, mode)) or not os.access(folder, mode | os.X_OK) \
+                or name.startswith(("SQLITE_READONLY", "SQLITE_PERM")) or "readonly" in text:
+            return DatabaseError(f"cannot {verb} {path}: permission denied ({e})")
+        return DatabaseError(f"cannot {verb} {path}: {e}")
+    if name.startswith(("SQLITE_BUSY", "SQLITE_LOCKED")) or "locked" in text:
+        return DatabaseError(f"{path} is busy (another program holds it locked); try again: {e}")
+    if name.startswith("SQLITE_FULL") or "disk is full" in text:
+        return DatabaseError(f"cannot write {path}: the disk is full")
+    return DatabaseError(f"cannot {verb} {path}: {e}")
 
 
 def now_iso() -> str:
@@ -203,8 +232,8 @@ class Database:
             conn.execute("PRAGMA synchronous=NORMAL")
             self.db = sqlite_utils.Database(conn)
             version = self.schema_version()
-        except sqlite3.DatabaseError as e:
-            raise DatabaseError(f"{self.path} is not a mi-teleop database (or is damaged): {e}") from e
+        except sqlite3.Error as e:
+            raise sqlite_failure(self.path, e) from e
         if version > len(migrations):
             raise SchemaTooNewError(
                 f"{self.path} has schema version {version}, written by a newer mi-teleop; this is "
@@ -260,6 +289,17 @@ class Database:
         """A second connection to this database with its own lock and busy ``timeout``, for a
         thread that must not wait for (or behind) the shared connection."""
         return Database(self.path, migrations=self._migrations, timeout=timeout)
+
+    @classmethod
+    def over_connection(cls, path: str | Path, conn: sqlite3.Connection) -> "Database":
+        """The same queries on a connection opened elsewhere, as it is: no pragma, no migration
+        (:func:`app.storage.readonly.open_readonly` hands it a read-only one, so every write
+        fails)."""
+        self = cls.__new__(cls)
+        self.path = Path(path)
+        self._lock = threading.RLock()
+        self.db = sqlite_utils.Database(conn)
+        return self
 
     @_locked
     def schema_version(self) -> int:
