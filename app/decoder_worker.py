@@ -13,7 +13,8 @@ shortly after the next decision is due. Then it hands an :class:`OnlineResult` t
 Safety, in this thread (the controller adds the study-level checks on the GUI thread):
 
 * a window with a gap, a flat or a wild electrode is no decision: stand (``"safety"``);
-* the model raising is no decision: stand, and ``on_error`` is told;
+* the model raising is no decision: stand, and ``on_error`` is told (the decoder process
+  late, starting or restarting: :class:`decoder.inference_process.InferenceError`);
 * no new sample for ``stale_s`` (0.25 s), or a missing sample among the newest ones, while the
   robot is moving: stand at once, without waiting for the next window;
 * this thread stalling (a model that hangs): the sink's ``hold`` runs out and the command
@@ -36,6 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from decoder.inference_process import InferenceError
 from decoder.online import (STEP, WINDOW, CommandPolicy, CueSpan, Decision, OnlineDecoder, grid_end,
                             label_window)
 from protocols.commands import RobotCommand
@@ -184,7 +186,10 @@ class DecoderWorker:
             try:
                 decision = decoder.decide(window, end, t_ready)
             except Exception as e:  # the robot stands; the researcher is told
-                log.exception("decoder failed")
+                if isinstance(e, InferenceError):  # the decoder process is slow, starting or restarting
+                    log.warning("no decision for the window ending at %d: %s", end, e)
+                else:
+                    log.exception("decoder failed")
                 self.errors += 1
                 decision = Decision(end, None, None, f"decoder error: {type(e).__name__}: {e}", t_ready,
                                     time.monotonic())

@@ -2,7 +2,9 @@
 stored, the run's live accuracy, the emergency stop.
 
 :class:`RobotControl` is owned by the :class:`~app.study_controller.StudyController`. It loads
-the model robot runs use (:func:`app.training_job.choose_model`), arms the
+the model robot runs use (:func:`app.training_job.choose_model`; checked here, then served by a
+:class:`decoder.inference_process.InferenceProcess` that starts in the background, :attr:`RobotControl.ready`
+once it is; nothing here ever waits on that process for more than a moment), arms the
 :class:`~app.decoder_worker.DecoderWorker` for each robot run with the run's decision grid
 (anchored at its first cue onset on the merged sample grid) and disarms it when the run ends.
 The worker's results arrive here as queued Qt signals: each decision becomes a ``decisions`` row
@@ -73,7 +75,11 @@ class RobotControl(QtCore.QObject):
 
     # ---- the model ----------------------------------------------------------------------
     def load_model(self, session_model_id: int | None = None) -> str | None:
-        """Load the model robot runs use; returns an error message, or None when loaded."""
+        """Choose and check the model robot runs use and start its decoder process; returns an
+        error message, or None. Never waits for the process: it starts in the background
+        (importing torch takes seconds) and every window is no decision until it is
+        :attr:`ready`; the controller begins a robot run only once it is. A process that could
+        not load the model makes the next call return why (and the one after start afresh)."""
         from decoder.model_files import ModelFileError
 
         from .training_job import choose_model, load_registered
@@ -85,6 +91,9 @@ class RobotControl(QtCore.QObject):
             return (f"no decoder model for {self.code}: train one (the training phase, or mi-teleop train) "
                     "before robot runs")
         if self.model_row is not None and self.model_row["id"] == row["id"]:
+            if self._backend is not None and self._backend.error:  # the decoder process could not load it
+                self.model_row = None
+                return f"model {row['id']} cannot be used: {self._backend.error}"
             return None
         from decoder.inference_process import InferenceProcess
 
@@ -97,15 +106,20 @@ class RobotControl(QtCore.QObject):
         # the model runs in its own process: no Python thread here can delay its inference
         backend = InferenceProcess(stored_path(self.live.data_dir, row["path"]), expected_sha256=row["sha256"],
                                    channel_names=unicorn.CHANNEL_NAMES)
-        if self._backend is not None:
-            self._backend.close()
-        self._backend = backend
+        old, self._backend = self._backend, backend
         decoder = OnlineDecoder(backend, self.classes, unicorn.CHANNEL_NAMES,
                                 **({"max_abs_uv": self.max_abs_uv} if self.max_abs_uv else {}))
         self.worker.set_decoder(decoder)
+        if old is not None:
+            old.close()  # kills it at once, also when it hangs
         self.model_row = row
         self.message.emit(f"robot runs use model {row['id']} ({row['kind']}, {', '.join(row['participants'])})")
         return None
+
+    @property
+    def ready(self) -> bool:
+        """The model of :meth:`load_model` is loaded in a running decoder process (never waits)."""
+        return self.model_row is not None and self._backend is not None and self._backend.ready
 
     # ---- runs ---------------------------------------------------------------------------
     def start_run(self, planned, run_row: dict | None, recording, t0: float) -> None:
@@ -227,14 +241,16 @@ class RobotControl(QtCore.QObject):
         self.estopped = False
 
     def close(self) -> None:
-        """Stop decoding; a finished run still waiting for its last window gets it (<= 1.5 s)."""
+        """Stop decoding; a finished run still waiting for its last window gets it (<= 1.5 s, the
+        event loop running); the decoder process is killed at once, also when it hangs."""
         t_end = time.monotonic() + 1.5
         while self._pending and time.monotonic() < t_end:
             QtCore.QCoreApplication.processEvents(QtCore.QEventLoop.ProcessEventsFlag.AllEvents, 20)
             time.sleep(0.01)
         for ctx in list(self._pending):
             self._score_run(ctx)
-        self.worker.close()
-        if self._backend is not None:
+        self.worker.disarm()
+        if self._backend is not None:  # first: a window waiting for its answer ends at once
             self._backend.close()
             self._backend = None
+        self.worker.close()

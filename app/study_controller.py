@@ -115,6 +115,10 @@ class StudyController(QtCore.QObject):
         self._auto = QtCore.QTimer(self)
         self._auto.setSingleShot(True)
         self._auto.timeout.connect(self._autopilot_step)
+        self._model_wait = QtCore.QTimer(self)  # begin() of a robot run while its decoder process starts
+        self._model_wait.setSingleShot(True)
+        self._model_wait.timeout.connect(self._on_model_wait)
+        self._waiting_begin = None  # (planned run, state) that begin() waits to start
         self._recording_done.connect(self._on_recording_done)
         if hasattr(screen, "closed"):
             screen.closed.connect(self._on_screen_closed)
@@ -152,7 +156,20 @@ class StudyController(QtCore.QObject):
                 self.message.emit(f"robot run not started: {problem}")
                 self.changed.emit()
                 return None
+            if not self.robot_control.ready:  # its decoder process is starting: begin once it is, never wait here
+                if self._waiting_begin is None or self._waiting_begin[0] is not pr:
+                    self.message.emit("the decoder process is loading the model: the robot run begins when it is ready")
+                self._waiting_begin = (pr, self.study.state)
+                self._model_wait.start(100)
+                return None
         return self._act(self.study.begin)
+
+    def _on_model_wait(self) -> None:
+        waiting = self._waiting_begin
+        if waiting is not None and waiting[0] is self.study.current and waiting[1] == self.study.state:
+            self.begin()  # starts the run, waits again, or says why not
+        if not self._model_wait.isActive():
+            self._waiting_begin = None
 
     def emergency_stop(self) -> None:
         """Stop the robot at once (latched until :meth:`rearm`); a running run is aborted."""
@@ -416,6 +433,9 @@ class StudyController(QtCore.QObject):
                     if problem:  # nothing can drive the robot: the phase is skipped, saying why
                         self.skip_phase(f"autopilot: {problem}")
                         return
+                    if not self.robot_control.ready:  # its decoder process is starting
+                        self._auto.start(250)
+                        return
                 self.begin()
             else:
                 self._auto.start(250)
@@ -427,6 +447,7 @@ class StudyController(QtCore.QObject):
             self.trainer.wait(10.0)
         self._tick.stop()
         self._auto.stop()
+        self._model_wait.stop()
         self._cue_timer.stop()
         self._phase_timer.stop()
         if self.study.state == RUNNING:

@@ -1,36 +1,84 @@
-"""The online model in its own process, so that no Python thread of the app can delay it.
+"""The online model in its own process, so that no Python thread of the app can delay it, and a
+protocol with that process that can never hand back a stale answer nor block its caller.
 
-A forward pass of the accelerated ATCNet is ~40 small torch operations; each gives up and takes
-back Python's GIL. In the app's process the GUI thread (pyqtgraph drawing, in Python) holds the
-GIL for up to a switch interval at a time, so in a thread a 1.3 ms inference took 3-300 ms
-(measured: see benchmarks/online_latency.py). Here the model runs in a child process with its
-own interpreter; the decoder worker thread only sends the window (one ``send_bytes`` of 112 kB)
-and reads back four probabilities.
+Why a process: a forward pass of the accelerated ATCNet is ~40 small torch operations; each
+gives up and takes back Python's GIL. In the app's process the GUI thread (pyqtgraph drawing, in
+Python) holds the GIL for up to a switch interval at a time, so in a thread a 1.3 ms inference
+took 3-300 ms (measured: see benchmarks/online_latency.py). Here the model runs in a child
+process (spawn context: nothing of the app's state, threads or Qt is inherited) with its own
+interpreter.
 
-Protocol over a :func:`multiprocessing.Pipe` (spawn context, so nothing of the app's state,
-threads or Qt is inherited): the child loads the model with every check of
-:func:`decoder.model_files.load_model` and answers ``b"R"`` (ready) or ``b"E" + message``;
-then for each window (float32 ``(samples, channels)`` bytes) it answers ``b"P"`` + float32
-probabilities or ``b"E"`` + message. An empty message or a closed pipe ends it (so it ends when
-the app dies). :meth:`InferenceProcess.probabilities` raises :class:`InferenceError` for an
-error, a dead child or no answer within ``timeout`` (the worker then stands the robot).
+The protocol. The window (float32 ``(samples, channels)``, 112 kB) is not sent through the
+pipe: the caller copies it into a shared array made for that child (``RawArray``, passed to
+it at its start) and sends a 12-byte request ``(request id, samples)``; the child copies the
+window out of the array and answers ``(request id, b"P")`` + float32 probabilities, or
+``(request id, b"E")`` + a message. Request ids increase for the life of the
+:class:`InferenceProcess`; the caller reads answers until the one naming *its* request
+arrives (within ``timeout``) and discards every other: an answer that came too late belongs to
+an earlier window and is never used (it is drained by the next request, counted in
+``discarded``). Because answers come in order, the answer to request ``n`` proves the child
+read the array for ``n`` before anything was written after it (the caller writes the array
+for ``n + 1`` only after giving up on ``n``, and then discards ``n``'s answer), so an answer is
+always computed from its own window.
+
+Every operation is bounded in time:
+
+* a send is a 12-byte message, and at most :data:`MAX_UNANSWERED` requests are ever unread
+  by the child (one more makes the process count as hung: it is killed and restarted
+  instead of sent to), so a send never meets a full pipe (a 112 kB ``send_bytes`` to a
+  stopped child did: it blocked for good). Shared memory rather than a sender thread with a
+  deadline: no thread hand-off on the latency path, and the copy into the array is ~20 us;
+* an answer is awaited with ``poll(timeout)``; a message is written whole, so ``recv`` never
+  waits once ``poll`` says data is there;
+* the start (spawn, importing torch, loading and warming up: seconds) happens in a background
+  supervisor thread; the constructor returns at once. Until the child is ready every window
+  raises :class:`InferenceError` at once ("still loading"): no decision, the robot stands.
+  :attr:`ready` says whether it is; :meth:`wait_ready` waits (tests, command-line tools);
+* :meth:`close` kills the child at once (``Process.kill``: a stopped child ignores a polite
+  end message and ``SIGTERM``, and holds nothing that needs a clean end) and returns; the
+  supervisor reaps it in the background. A request waiting for an answer ends at once (the
+  pipe breaks).
+
+Faults, restarted in the background by the supervisor, with every window "no decision" (the
+reason names it) until the new child is ready: the child ending (a crash, a kill), or hung (a
+request unanswered for ``hung_s``, or :data:`MAX_UNANSWERED` requests in a row unanswered).
+A child that cannot load the model (its message, e.g. a file changed since the app's own
+checks) is not restarted: :attr:`error` holds the message and every window raises it. A child
+that dies or hangs while starting is retried :data:`START_ATTEMPTS` times.
 """
 from __future__ import annotations
 
+import logging
 import multiprocessing as mp
+import struct
 import threading
+import time
+from collections import deque
 
 import numpy as np
 
-#: seconds the first start may take (importing torch, loading, warming up)
+log = logging.getLogger(__name__)
+
+#: seconds one start may take (spawning, importing torch, loading, warming up)
 START_TIMEOUT = 60.0
+#: consecutive failed starts (died or timed out while loading) before giving up
+START_ATTEMPTS = 3
+#: requests in a row the child may leave unanswered; one more and it is hung (restarted)
+MAX_UNANSWERED = 4
+#: a request unanswered for this long means the child is hung (restarted)
+HUNG_S = 2.0
+
+_REQUEST = struct.Struct("<qI")  # request id, samples in the shared array
+_ANSWER = struct.Struct("<qc")  # request id, b"P" (probabilities follow) | b"E" (a message follows)
+_MAX_MESSAGE = 2000  # bytes of an error message
 
 
 class InferenceError(RuntimeError):
     pass
 
 
-def _serve(conn, path: str, sha256: str | None, channel_names, n_times: int) -> None:  # pragma: no cover - child
+def _serve(conn, shared, path: str, sha256: str | None, channel_names, n_times: int,
+           delays: dict | None) -> None:  # pragma: no cover - runs in the child
     try:
         import torch
 
@@ -45,91 +93,278 @@ def _serve(conn, path: str, sha256: str | None, channel_names, n_times: int) -> 
         with torch.inference_mode():
             forward(torch.zeros(1, len(channel_names), n_times))
     except Exception as e:
-        conn.send_bytes(b"E" + f"{type(e).__name__}: {e}".encode())
+        conn.send_bytes(b"E" + f"{type(e).__name__}: {e}".encode()[:_MAX_MESSAGE])
         return
     conn.send_bytes(b"R")
     n_ch = len(channel_names)
+    array = np.frombuffer(shared, dtype=np.float32)
     while True:
         try:
             data = conn.recv_bytes()
         except (EOFError, OSError):
-            return
-        if not data:
-            return
+            return  # the app closed the pipe or died
+        if len(data) != _REQUEST.size:
+            return  # the end message
+        req, n = _REQUEST.unpack(data)
         try:
-            x = torch.from_numpy(np.frombuffer(data, np.float32).reshape(-1, n_ch).T.copy())[None]
+            if delays and req in delays:  # test hook: this request's answer is late
+                time.sleep(delays[req])
+            x = torch.from_numpy(array[: n * n_ch].reshape(n, n_ch).T.copy())[None]
             with torch.inference_mode():
                 p = torch.softmax(forward(x).float(), dim=1)[0].numpy().astype(np.float32)
-            conn.send_bytes(b"P" + p.tobytes())
+            out = _ANSWER.pack(req, b"P") + p.tobytes()
         except Exception as e:
-            conn.send_bytes(b"E" + f"{type(e).__name__}: {e}".encode())
+            out = _ANSWER.pack(req, b"E") + f"{type(e).__name__}: {e}".encode()[:_MAX_MESSAGE]
+        try:
+            conn.send_bytes(out)
+        except OSError:
+            return
+
+
+class _Child:
+    """One started child process, its pipe and its shared window array."""
+
+    def __init__(self, proc, conn, view: np.ndarray, first_id: int):
+        self.proc = proc
+        self.conn = conn
+        self.view = view  # (capacity, channels) float32 over the shared array
+        self.last_answered = first_id - 1  # id of the last answer read (answers come in order)
+        self.sent: deque[tuple[int, float]] = deque()  # (id, time.monotonic()) of unanswered requests
+        self.retired: str | None = None  # why it is being replaced
+
+    def answered(self, rid: int) -> None:
+        self.last_answered = max(self.last_answered, rid)
+        while self.sent and self.sent[0][0] <= rid:
+            self.sent.popleft()
+
+    def oldest_unanswered(self) -> float | None:
+        try:
+            return self.sent[0][1]
+        except IndexError:
+            return None
 
 
 class InferenceProcess:
-    """A model file served by a child process (see the module docstring). Thread-safe."""
+    """A model file served by a child process (see the module docstring). Thread-safe; the
+    constructor, :attr:`ready` and :meth:`close` never wait for the child.
+
+    ``child_delays`` is a test hook: ``{request id: seconds}`` makes the child sleep that long
+    before reading that request's window (a late answer)."""
 
     def __init__(self, path, *, expected_sha256: str | None, channel_names, n_times: int = 1750,
-                 timeout: float = 0.5):
+                 timeout: float = 0.5, start_timeout: float = START_TIMEOUT, hung_s: float = HUNG_S,
+                 child_delays: dict[int, float] | None = None):
         self.path = str(path)
-        self.timeout = timeout
-        ctx = mp.get_context("spawn")
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child, self.path, expected_sha256, list(channel_names), n_times),
-                                 name="mi-teleop-decoder", daemon=True)
-        self._proc.start()
-        child.close()
-        self._lock = threading.Lock()
-        self._ready = False
-        self.error: str | None = None
+        self.timeout = float(timeout)
+        self.start_timeout = float(start_timeout)
+        self.hung_s = float(hung_s)
+        self.channel_names = list(channel_names)
+        self.n_times = int(n_times)
+        self._sha256 = expected_sha256
+        self._delays = dict(child_delays) if child_delays else None
+        self._lock = threading.Lock()  # one request at a time; guards the current child's pipe
+        self._child: _Child | None = None  # set while a started child is ready
+        self._next_id = 0
+        self._closed = threading.Event()
+        self._wake = threading.Event()
+        self._reason: str | None = None  # why the last child was replaced
+        self.error: str | None = None  #: the model could not be loaded (permanent; no restart)
+        self.restarts = 0  #: children replaced after a fault
+        self.discarded = 0  #: late answers (for earlier requests) read and thrown away
+        self._supervisor = threading.Thread(target=self._supervise, name="mi-teleop-decoder-supervisor",
+                                            daemon=True)
+        self._supervisor.start()
+
+    # ---- state (any thread, never waits) ---------------------------------------------------
+    @property
+    def ready(self) -> bool:
+        """A child is up with the model loaded and warmed up."""
+        return self._child is not None and not self._closed.is_set()
 
     @property
     def pid(self) -> int | None:
-        return self._proc.pid
+        child = self._child
+        return child.proc.pid if child is not None else None
+
+    @property
+    def next_request_id(self) -> int:
+        return self._next_id
+
+    def _not_ready(self) -> str:
+        if self._closed.is_set():
+            return "the decoder process is closed"
+        if self.error:
+            return self.error
+        if self._reason:
+            return f"{self._reason}; it is being restarted (no decision until it is back)"
+        return f"the decoder process is still loading {self.path} (no decision until it is ready)"
 
     def wait_ready(self, timeout: float = START_TIMEOUT) -> None:
-        """Block until the model is loaded; raises InferenceError with the child's message."""
-        with self._lock:
-            self._wait_ready_locked(timeout)
+        """Block until a child is ready; raises InferenceError with the reason it is not."""
+        t_end = time.monotonic() + timeout
+        while not self.ready:
+            if self.error or self._closed.is_set():
+                raise InferenceError(self._not_ready())
+            if time.monotonic() > t_end:
+                raise InferenceError(f"{self._not_ready()}: not ready within {timeout:g} s")
+            time.sleep(0.01)
 
-    def _wait_ready_locked(self, timeout: float) -> None:
-        if self._ready:
-            return
-        if self.error:
-            raise InferenceError(self.error)
-        try:
-            if not self._conn.poll(timeout):
-                raise InferenceError(f"the decoder process did not load {self.path} within {timeout:g} s")
-            msg = self._conn.recv_bytes()
-        except (EOFError, OSError):
-            msg = b"Ethe decoder process ended while loading the model"
-        if msg[:1] == b"R":
-            self._ready = True
-            return
-        self.error = f"the decoder process could not load {self.path}: {msg[1:].decode(errors='replace')}"
-        raise InferenceError(self.error)
-
+    # ---- a window ----------------------------------------------------------------------------
     def probabilities(self, window: np.ndarray) -> np.ndarray:
+        """Class probabilities of one ``(samples, channels)`` window, computed by the child from
+        this window; raises InferenceError (no decision) within about ``timeout`` otherwise."""
+        w = np.asarray(window, dtype=np.float32)
+        if w.ndim != 2 or w.shape[1] != len(self.channel_names) or not 0 < len(w) <= self.n_times:
+            raise InferenceError(f"a window of shape {w.shape}: the decoder process takes up to "
+                                 f"({self.n_times}, {len(self.channel_names)})")
         with self._lock:
-            self._wait_ready_locked(self.timeout)
+            child = self._child
+            if child is None or self._closed.is_set():
+                raise InferenceError(self._not_ready())
+            if self._next_id - 1 - child.last_answered >= MAX_UNANSWERED:
+                self._retire(child, f"the decoder process left {MAX_UNANSWERED} windows in a row unanswered")
+                raise InferenceError(self._not_ready())
+            req = self._next_id
+            self._next_id += 1
+            child.view[: len(w)] = w
+            deadline = time.monotonic() + self.timeout
             try:
-                self._conn.send_bytes(np.ascontiguousarray(window, dtype=np.float32).tobytes())
-                if not self._conn.poll(self.timeout):
-                    raise InferenceError(f"the decoder process gave no answer within {self.timeout:g} s")
-                msg = self._conn.recv_bytes()
-            except (EOFError, OSError, BrokenPipeError) as e:
-                code = self._proc.exitcode
-                raise InferenceError(f"the decoder process is gone (exit code {code}): {e}") from None
-            if msg[:1] == b"P":
-                return np.frombuffer(msg[1:], np.float32).copy()
-            raise InferenceError(f"the decoder process failed: {msg[1:].decode(errors='replace')}")
+                child.conn.send_bytes(_REQUEST.pack(req, len(w)))
+                child.sent.append((req, time.monotonic()))
+                while True:
+                    left = deadline - time.monotonic()
+                    if left <= 0 or not child.conn.poll(left):
+                        raise InferenceError(f"the decoder process gave no answer within {self.timeout:g} s")
+                    msg = child.conn.recv_bytes()
+                    rid, kind = _ANSWER.unpack_from(msg)
+                    child.answered(rid)
+                    if rid == req:
+                        break
+                    self.discarded += 1  # the late answer for an earlier window: never used
+            except (EOFError, OSError, struct.error) as e:
+                code = child.proc.exitcode
+                self._retire(child, f"the decoder process is gone (exit code {code}: {type(e).__name__})")
+                raise InferenceError(self._not_ready()) from None
+        body = msg[_ANSWER.size:]
+        if kind == b"P":
+            return np.frombuffer(body, np.float32).copy()
+        raise InferenceError(f"the decoder process failed: {body.decode(errors='replace')}")
 
+    # ---- the end ----------------------------------------------------------------------------
     def close(self) -> None:
+        """Kill the child at once and return (the supervisor reaps it in the background)."""
+        if self._closed.is_set():
+            return
+        self._closed.set()
+        child = self._child
+        if child is not None:
+            self._kill(child)
+        self._wake.set()
+
+    @staticmethod
+    def _kill(child: _Child) -> None:
         try:
-            self._conn.send_bytes(b"")
-        except (OSError, ValueError):
+            child.proc.kill()  # SIGKILL / TerminateProcess: returns at once
+        except (OSError, ValueError, AttributeError):
             pass
-        self._proc.join(1.0)
-        if self._proc.is_alive():
-            self._proc.kill()
-            self._proc.join(1.0)
-        self._conn.close()
+
+    def _retire(self, child: _Child, reason: str) -> None:
+        """Replace ``child`` (any thread, never waits): it is killed now, restarted by the supervisor."""
+        if child.retired is None:
+            child.retired = reason
+            log.warning("%s: restarting it", reason)
+        self._reason = reason
+        if self._child is child:
+            self._child = None
+        self._kill(child)
+        self._wake.set()
+
+    # ---- the supervisor thread: start, watch, restart, reap ---------------------------------
+    def _supervise(self) -> None:
+        failed_starts = 0
+        while not self._closed.is_set():
+            child, problem, permanent = self._start()
+            if child is None:
+                if self._closed.is_set():
+                    break
+                failed_starts += 1
+                if permanent or failed_starts >= START_ATTEMPTS:
+                    self.error = f"the decoder process could not load {self.path}: {problem}"
+                    log.error(self.error)
+                    break
+                log.warning("the decoder process did not start (%s): trying again", problem)
+                self._reason = problem
+                continue
+            failed_starts = 0
+            self._child = child
+            if self._closed.is_set():  # closed while it was starting
+                self._child = None
+                self._kill(child)
+            self._watch(child)
+            self._reap(child)
+            if not self._closed.is_set():
+                self.restarts += 1
+
+    def _start(self) -> tuple[_Child | None, str, bool]:
+        """A new child, once it says it is ready; or (None, why, permanent)."""
+        ctx = mp.get_context("spawn")
+        n_ch = len(self.channel_names)
+        shared = ctx.RawArray("f", self.n_times * n_ch)
+        conn, child_end = ctx.Pipe()
+        proc = ctx.Process(target=_serve, args=(child_end, shared, self.path, self._sha256, self.channel_names,
+                                                self.n_times, self._delays), name="mi-teleop-decoder", daemon=True)
+        try:
+            proc.start()
+        except Exception as e:
+            conn.close()
+            child_end.close()
+            return None, f"{type(e).__name__}: {e}", False
+        child_end.close()
+        child = _Child(proc, conn, np.frombuffer(shared, dtype=np.float32).reshape(self.n_times, n_ch),
+                       self._next_id)
+        t_end = time.monotonic() + self.start_timeout
+        msg = None
+        try:
+            while not self._closed.is_set():
+                if conn.poll(0.1):
+                    msg = conn.recv_bytes()
+                    break
+                if time.monotonic() > t_end:
+                    msg = f"no answer within {self.start_timeout:g} s".encode()
+                    break
+        except (EOFError, OSError):
+            proc.join(1.0)
+            msg = f"it ended while loading the model (exit code {proc.exitcode})".encode()
+        if msg is not None and msg[:1] == b"R":
+            return child, "", False
+        self._reap(child)
+        if msg is None:  # closed
+            return None, "closed", False
+        if msg[:1] == b"E":  # the child's own message: loading this file fails (no restart helps)
+            return None, msg[1:].decode(errors="replace"), True
+        return None, msg.decode(errors="replace"), False
+
+    def _watch(self, child: _Child) -> None:
+        """Until ``child`` is retired or closed: notice it ending or hanging."""
+        while not self._closed.is_set() and child.retired is None:
+            self._wake.wait(0.1)
+            self._wake.clear()
+            if self._closed.is_set() or child.retired is not None:
+                return
+            if not child.proc.is_alive():
+                self._retire(child, f"the decoder process ended (exit code {child.proc.exitcode})")
+                return
+            t = child.oldest_unanswered()
+            if t is not None and time.monotonic() - t > self.hung_s:
+                self._retire(child, f"the decoder process did not answer for {self.hung_s:g} s")
+                return
+
+    def _reap(self, child: _Child) -> None:
+        self._kill(child)
+        child.proc.join(5.0)
+        with self._lock:  # after a request still reading this pipe (it ends at once: the child is dead)
+            child.conn.close()
+        try:
+            child.proc.close()
+        except ValueError:  # still running (the kill did not take): leave it to the OS
+            pass
