@@ -141,6 +141,12 @@ def stood_after(fake, t0: float) -> float | None:
     return None
 
 
+def arrived_after(fake, t0: float, timeout: float = 2.0) -> bool:
+    """Wait until the fake Go1 has received a packet stamped after ``t0`` (so every packet sent
+    before ``t0`` has been decoded: one socket, in order)."""
+    return wait_until(lambda: bool(fake.since(t0)), timeout)
+
+
 def wait_until(cond, timeout):
     t_end = time.monotonic() + timeout
     while time.monotonic() < t_end:
@@ -157,6 +163,7 @@ def test_one_decision_per_second_follows_the_eeg_and_reaches_the_robot(rig):
     assert wait_until(lambda: len(rig.results) == plan.n_windows, 20), len(rig.results)
     eeg.stop()
     res = rig.results
+    assert arrived_after(rig.fake, res[-1].t_sent)
     # one window per 250 samples on the run's grid, each decided once, in order
     assert [r.decision.end for r in res] == [grid_end(plan.anchor, k) for k in range(plan.n_windows)]
     # spaced by a second of wall-clock time (the sample clock in real time)
@@ -194,7 +201,7 @@ def test_a_gap_in_the_eeg_stands_the_robot_within_half_a_second(rig):
     rig.worker.arm(plan)
     assert wait_until(lambda: rig.results and rig.results[-1].decision.cls == "K"
                       and rig.results[-1].decision.end > plan.anchor + 500, 20)
-    assert walking(rig.fake.last())
+    assert wait_until(lambda: walking(rig.fake.last()), 2)
     eeg.gap(250)
     assert wait_until(lambda: stood_after(rig.fake, eeg.t_gap) is not None, 2)
     assert stood_after(rig.fake, eeg.t_gap) < 0.5
@@ -223,7 +230,7 @@ def test_a_decoder_exception_stands_the_robot_and_says_so(rig):
     eeg = LiveEEG(rig.buffer, cues).start()
     rig.worker.arm(plan)
     assert wait_until(lambda: rig.results and rig.results[-1].decision.cls == "K", 20)
-    assert walking(rig.fake.last())
+    assert wait_until(lambda: walking(rig.fake.last()), 2)
     n = len(rig.results)
     rig.model.fail.set()
     t_fail = time.monotonic()
@@ -231,7 +238,9 @@ def test_a_decoder_exception_stands_the_robot_and_says_so(rig):
     bad = rig.results[-1]
     assert bad.command == "stand" and "injected failure" in bad.decision.reason
     assert rig.errors and "RuntimeError: injected failure" in rig.errors[0]
-    # within 0.5 s of the failing window's decision time (at most 1 s after the failure)
+    # within 0.5 s of the failing window's decision time (at most 1 s after the failure); the
+    # stand was handed to the streamer before the result: wait for it to reach the Go1
+    assert wait_until(lambda: stood_after(rig.fake, t_fail) is not None, 2)
     t_stand = stood_after(rig.fake, t_fail)
     assert t_stand is not None and t_stand < bad.t_sent - t_fail + 0.5
     eeg.stop()
