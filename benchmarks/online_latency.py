@@ -202,7 +202,7 @@ def main(argv=None) -> int:
         if c.study.state == "rest":
             c._act(c.study.rest_elapsed)
         c.begin()
-        wait(lambda: c.study.state == "running", 10)
+        wait(lambda: c.study.state == "running", 90)  # the first once the decoder process is ready
         phase["name"] = "robot"
         wait(lambda: c.study.state != "running", 120)
         phase["name"] = "setup"

@@ -15,8 +15,8 @@ window out of the array and answers ``(request id, b"P")`` + float32 probabiliti
 ``(request id, b"E")`` + a message. Request ids increase for the life of the
 :class:`InferenceProcess`; the caller reads answers until the one naming *its* request
 arrives (within ``timeout``) and discards every other: an answer that came too late belongs to
-an earlier window and is never used (it is drained by the next request, counted in
-``discarded``). Because answers come in order, the answer to request ``n`` proves the child
+an earlier window and is never used (it is drained by the next request, or by the supervisor
+between requests, and counted in ``discarded``). Because answers come in order, the answer to request ``n`` proves the child
 read the array for ``n`` before anything was written after it (the caller writes the array
 for ``n + 1`` only after giving up on ``n``, and then discards ``n``'s answer), so an answer is
 always computed from its own window.
@@ -70,7 +70,7 @@ HUNG_S = 2.0
 
 _REQUEST = struct.Struct("<qI")  # request id, samples in the shared array
 _ANSWER = struct.Struct("<qc")  # request id, b"P" (probabilities follow) | b"E" (a message follows)
-_MAX_MESSAGE = 2000  # bytes of an error message
+_MAX_MESSAGE = 1000  # bytes of an error message
 
 
 class InferenceError(RuntimeError):
@@ -235,12 +235,9 @@ class InferenceProcess:
                     left = deadline - time.monotonic()
                     if left <= 0 or not child.conn.poll(left):
                         raise InferenceError(f"the decoder process gave no answer within {self.timeout:g} s")
-                    msg = child.conn.recv_bytes()
-                    rid, kind = _ANSWER.unpack_from(msg)
-                    child.answered(rid)
+                    rid, kind, msg = self._read(child, req)
                     if rid == req:
                         break
-                    self.discarded += 1  # the late answer for an earlier window: never used
             except (EOFError, OSError, struct.error) as e:
                 code = child.proc.exitcode
                 self._retire(child, f"the decoder process is gone (exit code {code}: {type(e).__name__})")
@@ -250,13 +247,36 @@ class InferenceProcess:
             return np.frombuffer(body, np.float32).copy()
         raise InferenceError(f"the decoder process failed: {body.decode(errors='replace')}")
 
+    def _read(self, child: _Child, want: int | None) -> tuple[int, bytes, bytes]:
+        """One answer (the caller holds the lock and knows one is there); any but ``want`` is counted."""
+        msg = child.conn.recv_bytes()
+        rid, kind = _ANSWER.unpack_from(msg)
+        child.answered(rid)
+        if rid != want:
+            self.discarded += 1  # the late answer for an earlier window: never used
+        return rid, kind, msg
+
+    def _drain(self, child: _Child) -> None:
+        """Between requests (the supervisor): read and discard late answers already in the pipe,
+        so that a child that did answer, late, is not taken for a hung one."""
+        if not child.sent or not self._lock.acquire(blocking=False):
+            return
+        try:
+            if self._child is child:
+                while child.sent and child.conn.poll(0):
+                    self._read(child, None)
+        except (EOFError, OSError, struct.error):
+            pass  # a dead child: the supervisor sees it end
+        finally:
+            self._lock.release()
+
     # ---- the end ----------------------------------------------------------------------------
     def close(self) -> None:
         """Kill the child at once and return (the supervisor reaps it in the background)."""
         if self._closed.is_set():
             return
         self._closed.set()
-        child = self._child
+        child, self._child = self._child, None
         if child is not None:
             self._kill(child)
         self._wake.set()
@@ -354,6 +374,7 @@ class InferenceProcess:
             if not child.proc.is_alive():
                 self._retire(child, f"the decoder process ended (exit code {child.proc.exitcode})")
                 return
+            self._drain(child)
             t = child.oldest_unanswered()
             if t is not None and time.monotonic() - t > self.hung_s:
                 self._retire(child, f"the decoder process did not answer for {self.hung_s:g} s")

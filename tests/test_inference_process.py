@@ -134,6 +134,24 @@ def test_a_late_answer_is_never_used_and_the_next_windows_get_their_own(model_fi
         backend.close()
 
 
+def test_a_late_answer_between_windows_is_drained_not_taken_for_a_hang(model_file, windows):
+    path, sha = model_file
+    ws, ref = windows
+    backend = started(path, sha, timeout=0.5, hung_s=4.0, child_delays={1: 1.0})
+    try:
+        pid = backend.pid
+        assert own_answer(backend.probabilities(ws[0]), 0, ref)
+        with pytest.raises(InferenceError, match="no answer within 0.5 s"):
+            backend.probabilities(ws[1])
+        # no more windows (between runs): the answer, 1 s late, is read and thrown away by the supervisor
+        assert wait_until(lambda: backend.discarded == 1, 10)
+        time.sleep(4.0)  # past hung_s since the late request: still the same process
+        assert backend.ready and backend.pid == pid and backend.restarts == 0
+        assert own_answer(backend.probabilities(ws[2]), 2, ref)
+    finally:
+        backend.close()
+
+
 @POSIX_ONLY
 def test_a_stopped_child_never_blocks_the_caller_and_is_restarted(model_file, windows):
     path, sha = model_file

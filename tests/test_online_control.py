@@ -35,9 +35,11 @@ from protocols.study import Study
 from tests.fake_go1 import FakeGo1
 
 REPO = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.timeout(150)
+pytestmark = pytest.mark.timeout(240)
 
 MAPPING = {"R": "yaw_left", "L": "yaw_right", "K": "forward", "N": "stand"}
+#: the first robot run begins once its decoder process has loaded the model (seconds; a minute on a loaded machine)
+MODEL_START_MS = 90000
 
 
 def protocol_text():
@@ -138,7 +140,7 @@ def test_a_robot_run_follows_the_decoder_and_stores_every_decision(qtbot, rig):
     sent = []
     c.robot_control.decided.connect(lambda r: sent.append(r))
     c.begin()
-    qtbot.waitUntil(lambda: c.study.state == "running", timeout=10000)
+    qtbot.waitUntil(lambda: c.study.state == "running", timeout=MODEL_START_MS)
     qtbot.waitUntil(lambda: c.study.state != "running", timeout=30000)
     qtbot.wait(300)
     run = c.store.runs()[0]
@@ -202,7 +204,7 @@ def test_space_on_the_participant_screen_is_an_emergency_stop_latched_until_rear
     c, fake = rig.c, rig.fake
     to_robot_phase(c)
     c.begin()
-    qtbot.waitUntil(lambda: c.study.state == "running", timeout=10000)
+    qtbot.waitUntil(lambda: c.study.state == "running", timeout=MODEL_START_MS)
     qtbot.waitUntil(lambda: walking(fake.last()), timeout=5000)  # the model always says K: forward
     t = time.monotonic()
     qtbot.keyClick(rig.win.participant, QtCore.Qt.Key.Key_Space)
@@ -236,7 +238,7 @@ def test_killing_the_eeg_process_stands_the_robot_within_half_a_second(qtbot, ri
     c, fake = rig.c, rig.fake
     to_robot_phase(c)
     c.begin()
-    qtbot.waitUntil(lambda: c.study.state == "running", timeout=10000)
+    qtbot.waitUntil(lambda: c.study.state == "running", timeout=MODEL_START_MS)
     qtbot.waitUntil(lambda: walking(fake.last()), timeout=5000)
     qtbot.wait(300)
     t = time.monotonic()
@@ -255,7 +257,7 @@ def test_closing_the_app_during_a_robot_run_stands_the_robot_and_the_commands_st
     c, fake = rig.c, rig.fake
     to_robot_phase(c)
     c.begin()
-    qtbot.waitUntil(lambda: c.study.state == "running", timeout=10000)
+    qtbot.waitUntil(lambda: c.study.state == "running", timeout=MODEL_START_MS)
     qtbot.waitUntil(lambda: walking(fake.last()), timeout=5000)
     t = time.monotonic()
     rig.win.close()  # the researcher closes the window (the study controller closes with it)
