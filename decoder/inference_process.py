@@ -16,10 +16,11 @@ window out of the array and answers ``(request id, b"P")`` + float32 probabiliti
 :class:`InferenceProcess`; the caller reads answers until the one naming *its* request
 arrives (within ``timeout``) and discards every other: an answer that came too late belongs to
 an earlier window and is never used (it is drained by the next request, or by the supervisor
-between requests, and counted in ``discarded``). Because answers come in order, the answer to request ``n`` proves the child
-read the array for ``n`` before anything was written after it (the caller writes the array
-for ``n + 1`` only after giving up on ``n``, and then discards ``n``'s answer), so an answer is
-always computed from its own window.
+between requests, and counted in ``discarded``). So an answer used is always computed from its
+own window: the caller writes the array for request ``n + 1`` only once ``n`` was answered or
+given up; in the second case the child may read ``n + 1``'s data for ``n``, but that answer
+names ``n`` and is discarded, and the child reads the array for ``n + 1`` only after that
+request arrived, i.e. after the array was written.
 
 Every operation is bounded in time:
 
@@ -27,7 +28,8 @@ Every operation is bounded in time:
   by the child (one more makes the process count as hung: it is killed and restarted
   instead of sent to), so a send never meets a full pipe (a 112 kB ``send_bytes`` to a
   stopped child did: it blocked for good). Shared memory rather than a sender thread with a
-  deadline: no thread hand-off on the latency path, and the copy into the array is ~20 us;
+  deadline: no thread hand-off (another wait for the GIL) on the latency path, and the copy into
+  the array (0.1 ms on a busy 2-core machine) is cheaper than the pipe write it replaces;
 * an answer is awaited with ``poll(timeout)``; a message is written whole, so ``recv`` never
   waits once ``poll`` says data is there;
 * the start (spawn, importing torch, loading and warming up: seconds) happens in a background
@@ -44,7 +46,7 @@ reason names it) until the new child is ready: the child ending (a crash, a kill
 request unanswered for ``hung_s``, or :data:`MAX_UNANSWERED` requests in a row unanswered).
 A child that cannot load the model (its message, e.g. a file changed since the app's own
 checks) is not restarted: :attr:`error` holds the message and every window raises it. A child
-that dies or hangs while starting is retried :data:`START_ATTEMPTS` times.
+that dies or hangs while starting is tried :data:`START_ATTEMPTS` times in a row.
 """
 from __future__ import annotations
 
