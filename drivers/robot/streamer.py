@@ -43,7 +43,7 @@ class CommandStreamer:
         with self._lock:
             self._command, self._source = RobotCommand(command), source
             self._expires = float("inf") if hold is None else time.monotonic() + float(hold)
-        self._send()
+            self._send_locked()
 
     def heartbeat(self) -> None:
         self._beat = time.monotonic()
@@ -53,10 +53,10 @@ class CommandStreamer:
         with self._lock:
             return self._command, self._source
 
-    def _send(self) -> None:
-        with self._lock:
-            cmd, src = self._command, self._source
-        self.robot.command(cmd, src)
+    def _send_locked(self) -> None:
+        """Hand the current command to the robot. Called with the lock held, so a command set by
+        another thread (a stand) can never be overtaken by an older one this thread read first."""
+        self.robot.command(self._command, self._source)
         self.sent += 1
 
     def _run(self) -> None:
@@ -71,10 +71,10 @@ class CommandStreamer:
                     if self._command is not RobotCommand.STAND:
                         self._command, self._source = RobotCommand.STAND, "safety"
                         self.expired += 1
-            try:
-                self._send()
-            except Exception:  # the link is gone: the robot stands by itself
-                pass
+                try:
+                    self._send_locked()
+                except Exception:  # the link is gone: the robot stands by itself
+                    pass
 
     def close(self) -> None:
         self._stop.set()
