@@ -398,6 +398,10 @@ class StudyController(QtCore.QObject):
     def _on_phase_timer(self) -> None:
         state = self.study.state
         if state == GET_READY:
+            self._flush_unsaved()
+            if self._unsaved:  # no run begins while the database refuses the study's changes
+                self._act(self.study.abort_run, f"the database refuses {self._unsaved[0][0]}")
+                return
             self._act(self.study.get_ready_elapsed)
         elif state == REST:
             self._act(self.study.rest_elapsed)
@@ -570,7 +574,8 @@ class StudyController(QtCore.QObject):
                     if not self.robot_control.ready:  # its decoder process is starting
                         self._auto.start(250)
                         return
-                self.begin()
+                if self.begin() is None and self.study.state in (READY, PAUSED):
+                    self._auto.start(1000)  # refused (the database, the e-stop): try again
             else:
                 self._auto.start(250)
 
