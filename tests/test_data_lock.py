@@ -197,13 +197,15 @@ def unprivileged() -> list[str]:
     if getattr(os, "geteuid", lambda: 1)() != 0:
         return []
     assert shutil.which("setpriv"), "running the tests as root needs setpriv (util-linux) to drop root"
-    return ["setpriv", "--reuid=nobody", "--regid=nogroup", "--clear-groups"]
+    # root without any capability: file modes apply to it as to its owner, and the checkout (which
+    # may sit in a folder only root can enter, as a CI clone does) stays readable
+    return ["setpriv", "--bounding-set=-all", "--inh-caps=-all", "--"]
 
 
 def test_a_data_folder_that_cannot_be_written_is_exit_2_permission_denied(tmp_path):
     import tempfile
 
-    with tempfile.TemporaryDirectory() as tmp:  # outside pytest's root-only tmp, so nobody can reach it
+    with tempfile.TemporaryDirectory() as tmp:  # a folder of its own, made unwritable below
         os.chmod(tmp, 0o755)
         data = Path(tmp) / "data"
         data.mkdir()

@@ -111,7 +111,9 @@ def unprivileged() -> list[str]:
     if getattr(os, "geteuid", lambda: 1)() != 0:
         return []
     assert shutil.which("setpriv"), "running the tests as root needs setpriv (util-linux) to drop root"
-    return ["setpriv", "--reuid=nobody", "--regid=nogroup", "--clear-groups"]
+    # root without any capability: file modes apply to it as to its owner, and the checkout (which
+    # may sit in a folder only root can enter, as a CI clone does) stays readable
+    return ["setpriv", "--bounding-set=-all", "--inh-caps=-all", "--"]
 
 
 def run_commands(data: Path, out: Path, run_id: int, which=ALL, prefix=()) -> dict:
@@ -155,7 +157,7 @@ def make_writable(folder: Path) -> None:
 @pytest.mark.timeout(900)
 def test_on_a_read_only_copy_every_read_only_command_works_and_changes_no_byte(study):
     src, run_id, accuracy = study
-    with tempfile.TemporaryDirectory() as tmp:  # outside pytest's root-only tmp, so nobody can reach it
+    with tempfile.TemporaryDirectory() as tmp:  # a folder of its own, made unwritable below
         os.chmod(tmp, 0o755)
         data = Path(tmp) / "data"
         shutil.copytree(src, data, ignore=shutil.ignore_patterns(LOCK_NAME))
