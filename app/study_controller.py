@@ -36,6 +36,9 @@ from .storage.study_store import StudyStore
 log = logging.getLogger(__name__)
 
 LEAD_S = 0.040  # the timer fires this much before an onset; the rest is spun off
+#: a run's start (and first cue) is this far after the get-ready ends: room for arming the decoder
+#: and resetting the views before the first cue, so that it is drawn on time on a busy machine
+FIRST_CUE_MARGIN_S = 0.25
 RUN_PHASES = ("practice", "calibration", "validation", "robot")
 #: robot runs: the recording starts at least this long before the run, so that it holds all of the
 #: first decoded window (7 s ending 1 s into the run) and a replay sees what the decoder saw
@@ -411,20 +414,24 @@ class StudyController(QtCore.QObject):
         pr = self.study.current
         rec = self.study.record(key_of(pr))
         schedule = build_run(self.protocol, rec.seed)
-        t0 = pylsl.local_clock() + LEAD_S + 0.005
+        if self.recorder is not None:
+            self._recording_runs[self.recorder.recording_id] = rec.key
+            fields = {"recording_id": self.recorder.recording_id, "quality": self.current_quality}
+            self._persist(f"run {rec.key}'s recording", lambda: self.store.attach(rec.key, rec.attempt, **fields))
+        robot = pr.phase_kind == "robot"
+        run_row = self.store.run_row(rec.key, rec.attempt) if robot else None
+        # the run starts FIRST_CUE_MARGIN_S from now, after the database work above: what is left
+        # before the first cue (arming the decoder, the views' reset) fits in it on a busy machine
+        t0 = pylsl.local_clock() + FIRST_CUE_MARGIN_S
         events = []
         for cue in schedule.cues:
             events.append((t0 + cue.onset, "cue", cue))
         events.append((t0 + schedule.duration, "end", None))
         self.run = RunClock(pr, rec, t0, events)
-        if self.recorder is not None:
-            self._recording_runs[self.recorder.recording_id] = rec.key
-            fields = {"recording_id": self.recorder.recording_id, "quality": self.current_quality}
-            self._persist(f"run {rec.key}'s recording", lambda: self.store.attach(rec.key, rec.attempt, **fields))
         self.markers.push(mk.RUN_START, t0)
-        if pr.phase_kind == "robot":  # the decoder drives the robot from the run's first window on
+        if robot:  # the decoder drives the robot from the run's first window on
             self._stall_reported = False
-            self.robot_control.start_run(pr, self.store.run_row(rec.key, rec.attempt), self.recorder, t0)
+            self.robot_control.start_run(pr, run_row, self.recorder, t0)
         self._schedule_next()
 
     def _schedule_next(self) -> None:

@@ -96,6 +96,14 @@ def _gone(info: dict | None) -> bool:
             and not pid_alive(info.get("pid")))
 
 
+def writer_active(data_dir: str | Path) -> bool:
+    """Whether a writing mi-teleop seems to hold this data folder (its holder record names a
+    process that still runs), found without touching the lock file: for readers, never decisive
+    for writers (they take the OS lock)."""
+    info = read_holder(data_dir)
+    return info is not None and not _gone(info)
+
+
 class DataLock:
     """The writer lock of one data folder, for ``command`` (e.g. "mi-teleop study")."""
 

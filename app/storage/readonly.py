@@ -5,10 +5,11 @@ writer lock, so they work while a study runs, and on a read-only copy of a data 
 :class:`app.storage.db.Database` migrates a database when it opens it, which changes the file;
 a finished study must stay byte-identical when it is only looked at. :func:`connect_readonly`
 opens it ``mode=ro`` with ``PRAGMA query_only``. SQLite's read-only connections to a WAL database
-create ``-wal``/``-shm`` files when none are there (or write the ``-shm``), so a WAL database
-that no app has open (no ``-shm`` beside it, and a ``-wal`` that is missing or empty) is opened
-``immutable=1``: the file is the whole database and nothing is created. With a ``-shm`` or a
-non-empty ``-wal`` (an app is writing it) it is read through that WAL, so a session in progress
+create ``-wal``/``-shm`` files when none are there (or write the ``-shm``), and the last one to close
+deletes them, so a WAL database that no app has open (no live writer holds the data folder, see
+:func:`app.storage.lock.writer_active`, and its ``-wal`` is missing or empty) is opened
+``immutable=1``: the file is the whole database and nothing is created or removed. With a live
+writer or a non-empty ``-wal`` it is read through that WAL, so a session in progress
 shows its latest committed rows; if that open fails (a ``-wal`` without its ``-shm`` in a folder we
 may not write), the file is read as it is. :func:`open_readonly` wraps such a connection in the
 :class:`~app.storage.db.Database` queries (one set of queries for reading and writing), after
@@ -26,6 +27,7 @@ import urllib.parse
 from pathlib import Path
 
 from .db import SCHEMA_VERSION, Database, DatabaseError, SchemaTooNewError, sqlite_failure
+from .lock import writer_active
 
 
 def _uri(db_path: Path, immutable: bool) -> str:
@@ -68,7 +70,9 @@ def connect_readonly(db_path: str | Path) -> sqlite3.Connection:
         raise DatabaseError(f"cannot read {db_path}: {e.strerror or e}") from None
     if not header.startswith(b"SQLite format 3\x00"):
         raise DatabaseError(f"{db_path} is not a mi-teleop database (not an SQLite file)")
-    immutable = len(header) >= 20 and header[18] == 2 and shm is None and not wal
+    # an empty WAL and no writer: the file is the whole database. Read through the WAL instead
+    # and the closing read-only connection, the last one, would delete the -wal and -shm files
+    immutable = len(header) >= 20 and header[18] == 2 and not wal and not writer_active(db_path.parent)
     try:
         try:
             return _open(_uri(db_path, immutable))
