@@ -19,10 +19,10 @@ import _common  # noqa: F401
 import numpy as np
 from PySide6 import QtCore, QtWidgets
 
-import app.study_controller as sc
-from app.live import LiveSession
+import app.session.controller as sc
+from app.session.live import LiveSession
 from app.storage.study_store import StudyStore, open_session
-from app.study_window import StudyWindow
+from app.windows.study_window import StudyWindow
 from drivers.eeg.simulator import SimSettings, SimulatedHeadsets
 from drivers.markers import MarkerOutlet
 from drivers.robot.sim import SimulatedRobot

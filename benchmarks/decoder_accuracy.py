@@ -8,7 +8,7 @@ four classes as in the paper: L = imagined left fist (T1 of runs 4/8/12), R = im
 fist (T2 of 4/8/12), K = imagined both feet (T2 of runs 6/10/14), N = rest (T0 of all those
 runs); T1 of runs 6/10/14 (both fists) is not used. The 16 channels of the app's montage are
 picked by name and resampled 160 -> 250 Hz (:func:`decoder.edf_import.read_labelled_edf`),
-then high-passed with the app's causal FIR (:func:`decoder.filters.highpass`) over each whole
+then high-passed with the app's causal FIR (:func:`drivers.eeg.filters.highpass`) over each whole
 run, exactly as live. One epoch per cue: ``--epoch-s`` seconds (default 4.0 s = 1000 samples)
 from the cue onset (cues last 4.1-4.2 s).
 
@@ -91,7 +91,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from decoder.edf_import import eegmmidb_describe, eegmmidb_event_map, eegmmidb_runs, read_labelled_edf  # noqa: E402
-from decoder.filters import highpass  # noqa: E402
+from drivers.eeg.filters import highpass  # noqa: E402
 from protocols.markers import CLASSES  # noqa: E402
 
 SFREQ = 250.0

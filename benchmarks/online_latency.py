@@ -8,7 +8,7 @@ Set-up: the simulated participant in a separate process (two Unicorn-like LSL st
 headsets), the study window with the scope at 30 frames/s and the participant screen (800x600)
 showing the simulated camera at 30 fps, a registered ATCNet (the paper's variant, seeded random
 weights: the timing does not depend on what it learnt), the command streamer and the Go1 driver
-sending to a fake Go1 on 127.0.0.1 (tests/fake_go1.py) that timestamps each packet it decodes.
+sending to a fake Go1 on 127.0.0.1 (tests/fakes/go1.py) that timestamps each packet it decodes.
 One practice run (cued commands, no decoding) is the baseline; then robot runs with the decoder.
 
 Measured per decision: ``ready -> sent``: the window's last sample written to the ring buffer
@@ -50,11 +50,11 @@ import numpy as np
 import torch
 from PySide6 import QtCore, QtWidgets
 
-from app.cli import start_simulated_participant
-from app.live import LiveSession
+from app.session.simulated import start_simulated_participant
+from app.session.live import LiveSession
 from app.storage.study_store import StudyStore, open_session
-from app.study_controller import StudyController
-from app.study_window import StudyWindow
+from app.session.controller import StudyController
+from app.windows.study_window import StudyWindow
 from decoder.model_files import save_model
 from decoder.models.atcnet import ATCNet
 from drivers.eeg import unicorn
@@ -66,7 +66,7 @@ from protocols.commands import RobotCommand
 from protocols.schedule import build_day
 from protocols.schema import parse_protocol
 from protocols.study import Study
-from tests.fake_go1 import FakeGo1
+from tests.fakes.go1 import FakeGo1
 
 REPO = _common.REPO
 

@@ -23,7 +23,7 @@ What it does, in order:
    the file has (nothing to train on, so nothing is imported).
 
 No filtering besides the resampler's anti-alias filter: the app's causal high-pass
-(:func:`decoder.filters.highpass`) is applied by whoever uses the data, exactly as live.
+(:func:`drivers.eeg.filters.highpass`) is applied by whoever uses the data, exactly as live.
 
 The PhysioNet EEG Motor Movement/Imagery dataset (eegmmidb) is supported by
 :func:`eegmmidb_event_map` (its T0/T1/T2 codes per run) and :func:`eegmmidb_runs` (its folder

@@ -1,7 +1,7 @@
 """Online decoding: one 7 s window of the live high-passed signal -> class probabilities -> a
 robot command (the run's accuracy is :mod:`decoder.live_scores`).
 
-Pure code (numpy, torch): the decoder worker thread (:mod:`app.decoder_worker`) feeds it windows
+Pure code (numpy, torch): the decoder worker thread (:mod:`app.session.decoder_worker`) feeds it windows
 from the acquisition's ring buffer; the tests feed it arrays.
 
 Windows and the decision grid

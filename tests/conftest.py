@@ -12,8 +12,7 @@ import torch  # noqa: E402
 # and torch's thread pool on a busy 2-core machine is up to 10x slower than one thread.
 torch.set_num_threads(1)
 
-#: ../shared/data beside the checkout (PhysioNet eegmmidb, g.tec Unicorn Recorder CSVs)
-SHARED_DATA = Path(os.environ.get("MI_TELEOP_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+from tests import REPO, SHARED_DATA  # noqa: E402,F401
 
 
 @pytest.fixture
@@ -40,7 +39,7 @@ def autopilot_study(tmp_path_factory):
     import subprocess
     import sys
 
-    repo = Path(__file__).resolve().parents[1]
+    repo = REPO
     data = tmp_path_factory.mktemp("autopilot") / "data"
     # development only: MI_TELEOP_REUSE_STUDY=.../autopilot0/data copies an earlier autopilot study
     # (and the day0/day1.stdout files beside it) instead of running the two days again

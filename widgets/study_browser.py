@@ -1,7 +1,7 @@
 """The study browser: participants, days and sessions on the left; the selected session's runs,
 models and notes on the right. Read-only: there is nothing to edit, only to look at.
 
-A thin view: :meth:`StudyBrowser.load` takes a catalog (``app.study_browser.StudyCatalog`` or
+A thin view: :meth:`StudyBrowser.load` takes a catalog (``app.results.browser_model.StudyCatalog`` or
 anything with its methods, returning plain dicts) and only reads from it."""
 from __future__ import annotations
 

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import filelock
 
-from ..paths import DataDirError, resolve_data_dir
+from app.paths import DataDirError, resolve_data_dir
 
 log = logging.getLogger(__name__)
 

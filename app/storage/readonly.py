@@ -26,8 +26,8 @@ import sqlite3
 import urllib.parse
 from pathlib import Path
 
-from .db import SCHEMA_VERSION, Database, DatabaseError, SchemaTooNewError, sqlite_failure
-from .lock import writer_active
+from app.storage.db import SCHEMA_VERSION, Database, DatabaseError, SchemaTooNewError, sqlite_failure
+from app.storage.lock import writer_active
 
 
 def _uri(db_path: Path, immutable: bool) -> str:

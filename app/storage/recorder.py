@@ -36,7 +36,7 @@ from drivers.eeg import unicorn
 from drivers.eeg.merge import Block
 from drivers.eeg.recording import RecordingError, RecordingWriter, file_sha256, read_recording, recover
 
-from .db import Database, DatabaseError, describe_error, now_iso
+from app.storage.db import Database, DatabaseError, describe_error, now_iso
 
 log = logging.getLogger(__name__)
 

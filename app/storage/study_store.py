@@ -14,7 +14,7 @@ from protocols.schedule import build_run
 from protocols.schema import Protocol
 from protocols.study import PhaseRecord, RunRecord, Study
 
-from .db import Database, now_iso
+from app.storage.db import Database, now_iso
 
 
 class ProtocolChangedError(RuntimeError):

@@ -24,7 +24,7 @@ import numpy as np
 import pylsl
 from pylsl.util import LostError
 
-from decoder.filters import StreamingFIR
+from drivers.eeg.filters import StreamingFIR
 from protocols.markers import MARKER_STREAM_NAME, MARKER_STREAM_TYPE
 
 from . import unicorn

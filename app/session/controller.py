@@ -1,0 +1,613 @@
+"""Drives a study day in the Qt application: the state machine's timers, the participant
+screen, the cue markers, the per-run recordings and the robot command.
+
+Everything here runs on the GUI thread. Timing: each cue's onset is scheduled on the LSL clock
+when the run starts; a precise QTimer fires ``LEAD_S`` early and the remaining time is spun off,
+so a paint of the scope that delays the event loop by up to ``LEAD_S`` does not delay the cue.
+At the onset the cue is set on the participant screen (painted at once) and its marker is pushed
+with the LSL time of that moment; the acquisition reads the marker stream back like any other
+LSL client, so its sample index in the recording goes through the same clock correction as the
+EEG. The marker marks when the cue was drawn into the window; it reaches the monitor at its next
+refresh (a photodiode is the only way to measure that last step).
+"""
+from __future__ import annotations
+
+import functools
+import logging
+import time
+from dataclasses import dataclass
+
+import pylsl
+from PySide6 import QtCore
+
+from drivers.eeg.quality import bad_channels
+from drivers.eeg import unicorn
+from drivers.markers import MarkerOutlet
+from protocols import markers as mk
+from protocols.commands import CommandSink, RobotCommand
+from protocols.schedule import PlannedRun, build_run
+from protocols.study import (DONE, ENDED, GET_READY, PAUSED, READY, REST, RUNNING, SIGNAL_CHECK, TRAINING,
+                             PhaseRecord, RunRecord, Study, TransitionError, key_of)
+
+from app.session.live import LiveSession
+from app.session.robot_control import RobotControl
+from app.storage.study_store import StudyStore
+
+log = logging.getLogger(__name__)
+
+LEAD_S = 0.040  # the timer fires this much before an onset; the rest is spun off
+#: a run's start (and first cue) is this far after the get-ready ends: room for arming the decoder
+#: and resetting the views before the first cue, so that it is drawn on time on a busy machine
+FIRST_CUE_MARGIN_S = 0.25
+RUN_PHASES = ("practice", "calibration", "validation", "robot")
+#: robot runs: the recording starts at least this long before the run, so that it holds all of the
+#: first decoded window (7 s ending 1 s into the run) and a replay sees what the decoder saw
+ROBOT_GET_READY_S = 6.5
+CUED_COMMAND_PHASES = ("practice", "calibration", "validation")
+#: a cued command holds for its cue and this much longer (the next cue renews it at once)
+CUE_HOLD_S = 0.5
+
+
+def guarded(slot):
+    """A Qt slot of the controller (timers, queued signals): an exception in it stands the robot
+    first, stops a running run (kept, redone) and is reported; it never reaches Qt's event loop."""
+
+    @functools.wraps(slot)
+    def wrapper(self, *args):
+        try:
+            return slot(self, *args)
+        except Exception as e:
+            self._fault(f"{slot.__name__.strip('_').replace('_', ' ')} failed: {type(e).__name__}: {e}")
+            self.changed.emit()
+            return None
+
+    return wrapper
+
+
+class UnavailableTrainer:
+    """Until the decoder lands, the training phase says so and is skipped with that reason."""
+
+    def start(self, controller: "StudyController", done) -> None:
+        done(False, "model training is not available yet (the decoder arrives in a later release)")
+
+    def cancel(self) -> None:
+        pass
+
+
+@dataclass
+class RunClock:
+    """The running run's schedule on the LSL clock."""
+
+    planned: PlannedRun
+    record: RunRecord
+    t0: float
+    events: list  # (lsl_time, kind, payload) in time order
+    next_event: int = 0
+    cue_index: int = -1
+
+    def time_left(self) -> float:
+        return max(0.0, self.events[-1][0] - pylsl.local_clock())
+
+
+class StudyController(QtCore.QObject):
+    changed = QtCore.Signal()
+    message = QtCore.Signal(str)
+    finished = QtCore.Signal(str)
+    _recording_done = QtCore.Signal(object)  # from the recorder thread, queued to the GUI thread
+
+    def __init__(self, live: LiveSession, study: Study, store: StudyStore, participant_code: str,
+                 day_index: int, screen, markers: MarkerOutlet, sink: CommandSink, trainer=None,
+                 autopilot: bool = False, robot=None, robot_control: RobotControl | None = None, parent=None):
+        super().__init__(parent)
+        self.live = live
+        self.study = study
+        self.store = store
+        self.code = participant_code
+        self.day_index = day_index
+        self.screen = screen
+        self.markers = markers
+        self.sink = sink
+        self.trainer = trainer or UnavailableTrainer()
+        self.model_id: int | None = None  #: the model trained in this session's training phase
+        self.autopilot = autopilot
+        self.protocol = study.protocol
+        self.robot = robot
+        self.robot_control = robot_control or RobotControl(live, sink, store, study.protocol, participant_code,
+                                                           day_index, robot=robot, parent=self)
+        self.robot_control.message.connect(self.message)
+        self._stall_reported = False
+        study.listener = self
+        self.run: RunClock | None = None
+        self.recorder = None
+        self.pending_recordings = 0
+        self.state_deadline: float | None = None  # end of the current get-ready / rest (LSL time)
+        self.cue_jitter: list[float] = []  # marker time - scheduled onset, seconds
+        self.last_error = ""
+        self._recording_runs: dict[int, tuple] = {}  # recording id -> the run key it holds
+        self._unsaved: list[tuple[str, object, tuple]] = []  # study changes the database refused, in order
+        self._cue_timer = QtCore.QTimer(self)
+        self._cue_timer.setSingleShot(True)
+        self._cue_timer.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
+        self._cue_timer.timeout.connect(self._on_cue_timer)
+        self._phase_timer = QtCore.QTimer(self)  # get-ready and rest
+        self._phase_timer.setSingleShot(True)
+        self._phase_timer.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
+        self._phase_timer.timeout.connect(self._on_phase_timer)
+        self._tick_n = 0
+        self._tick = QtCore.QTimer(self)  # countdowns, health checks, robot heartbeat: 10 Hz
+        self._tick.timeout.connect(self._on_tick)
+        self._tick.start(100)
+        self._auto = QtCore.QTimer(self)
+        self._auto.setSingleShot(True)
+        self._auto.timeout.connect(self._autopilot_step)
+        self._model_wait = QtCore.QTimer(self)  # begin() of a robot run while its decoder process starts
+        self._model_wait.setSingleShot(True)
+        self._model_wait.timeout.connect(self._on_model_wait)
+        self._waiting_begin = None  # (planned run, state) that begin() waits to start
+        self._recording_done.connect(self._on_recording_done)
+        if hasattr(screen, "closed"):
+            screen.closed.connect(self._on_screen_closed)
+        self.sink.command(RobotCommand.STAND, "idle")
+
+    # ---- researcher actions (GUI thread) ------------------------------------------------
+    def _act(self, fn, *args):
+        try:
+            return fn(*args)
+        except TransitionError as e:
+            self.message.emit(str(e))
+            return None
+        except Exception as e:  # a fault in a transition: the robot stands before anything else
+            self._fault(f"{getattr(fn, '__name__', 'action')} failed: {type(e).__name__}: {e}")
+            return None
+        finally:
+            self.changed.emit()
+
+    # ---- faults -------------------------------------------------------------------------
+    def stand_now(self, why: str = "safety", disarm: bool = True, source: str = "safety") -> None:
+        """Stand the robot; never raises (each step is tried on its own). ``disarm=False`` lets the
+        decoder still decode (and store) a finished robot run's last window, sending nothing."""
+        worker = self.robot_control.worker
+        for step in (worker.disarm if disarm else worker.finish,
+                     lambda: self.sink.command(RobotCommand.STAND, source)):
+            try:
+                step()
+            except Exception:  # pragma: no cover - the next step still runs
+                log.exception("standing the robot (%s)", why)
+
+    def _fault(self, text: str) -> None:
+        """Something went wrong on the GUI thread: stand first, then stop the run (kept, redone)
+        and pause, then tell the researcher."""
+        self.stand_now(text)
+        log.error("%s", text)
+        self.last_error = text
+        if self.study.state in (GET_READY, RUNNING):
+            try:
+                self.study.abort_run(text)
+            except Exception:
+                log.exception("aborting the run after a fault")
+        self.study.pause_requested = self.study.state in (RUNNING, REST)
+        self.message.emit(f"{text}; the robot stands")
+
+    def _persist(self, what: str, fn, *args) -> None:
+        """Write a study change to the database, or keep it for :meth:`_flush_unsaved` when the
+        database refuses it (locked, read-only, full disk): the robot stands, the study pauses
+        after this run, and no run begins until every change is stored."""
+        if self._unsaved:  # keep the order: nothing is written ahead of an earlier unsaved change
+            self._unsaved.append((what, fn, args))
+            return
+        try:
+            fn(*args)
+        except Exception as e:
+            self._unsaved.append((what, fn, args))
+            self.stand_now("database")
+            self.study.pause_requested = True
+            log.exception("storing %s failed", what)
+            self.message.emit(f"the database refused {what} ({type(e).__name__}: {e}): the robot stands, "
+                              "the study pauses after this run; the change is kept and saved when the database "
+                              "is writable again")
+
+    def _flush_unsaved(self) -> None:
+        while self._unsaved:
+            what, fn, args = self._unsaved[0]
+            try:
+                fn(*args)
+            except Exception:
+                return
+            self._unsaved.pop(0)
+            if not self._unsaved:
+                self.message.emit("the database is writable again: every change is stored")
+                self.changed.emit()
+
+    @property
+    def unsaved(self) -> int:
+        """Study changes not yet in the database."""
+        return len(self._unsaved)
+
+    def start(self):
+        return self._act(self.study.start)
+
+    def signal_ok(self):
+        report = self.live.quality()
+        self._persist("the signal check", lambda: self.live.db.add_quality_check(
+            report, session_id=self.store.session_id, accepted=True))
+        return self._act(self.study.signal_ok)
+
+    def begin(self):
+        if self.study.state == "idle":
+            return self.start()
+        if self.robot_control.estopped:
+            self.message.emit("the emergency stop is latched: re-arm the robot before the next run")
+            self.changed.emit()
+            return None
+        self._flush_unsaved()
+        if self._unsaved:
+            self.message.emit(f"no run starts while {len(self._unsaved)} study change(s) wait for the database "
+                              f"(first: {self._unsaved[0][0]}); free the database and try again")
+            self.changed.emit()
+            return None
+        pr = self.study.current
+        if pr is not None and pr.phase_kind == "robot" and self.study.state in (READY, PAUSED):
+            problem = self.robot_control.load_model(self.model_id)
+            if problem:
+                self.message.emit(f"robot run not started: {problem}")
+                self.changed.emit()
+                return None
+            if not self.robot_control.ready:  # its decoder process is starting: begin once it is, never wait here
+                if self._waiting_begin is None or self._waiting_begin[0] is not pr:
+                    self.message.emit("the decoder process is loading the model: the robot run begins when it is ready")
+                self._waiting_begin = (pr, self.study.state)
+                self._model_wait.start(100)
+                return None
+        return self._act(self.study.begin)
+
+    def _on_model_wait(self) -> None:
+        waiting = self._waiting_begin
+        if waiting is not None and waiting[0] is self.study.current and waiting[1] == self.study.state:
+            self.begin()  # starts the run, waits again, or says why not
+        if not self._model_wait.isActive():
+            self._waiting_begin = None
+
+    def emergency_stop(self) -> None:
+        """Stop the robot at once (latched until :meth:`rearm`); a running run is aborted."""
+        self.robot_control.emergency_stop()
+        self._persist("the emergency stop note", self.store.add_note, "emergency stop", "estop")
+        self.message.emit("EMERGENCY STOP: the robot is stopped; re-arm it to go on")
+        if self.study.state in (GET_READY, RUNNING):
+            self._act(self.study.abort_run, "emergency stop")
+        self.changed.emit()
+
+    def rearm(self) -> None:
+        if not self.robot_control.estopped:
+            return
+        self.robot_control.rearm()
+        self._persist("the re-arm note", self.store.add_note, "robot re-armed", "estop")
+        self.message.emit("robot re-armed: it stands and waits")
+        self.changed.emit()
+
+    def pause(self):
+        r = self._act(self.study.pause)
+        if self.study.pause_requested:
+            self.message.emit("the study pauses when this run ends")
+        return r
+
+    def abort_run(self, reason: str = "aborted by the researcher"):
+        return self._act(self.study.abort_run, reason)
+
+    def mark_bad(self, key, note: str):
+        return self._act(self.study.mark_bad, key, note)
+
+    def skip_phase(self, reason: str):
+        if self.study.state == TRAINING:
+            self.trainer.cancel()  # its late "done" finds the phase over and is ignored
+        return self._act(self.study.skip_phase, reason)
+
+    def end_day(self, reason: str = "ended by the researcher"):
+        self.trainer.cancel()
+        return self._act(self.study.end_day, reason)
+
+    def add_note(self, text: str) -> None:
+        if text.strip():
+            n = len(self._unsaved)
+            self._persist("a note", self.store.add_note, text.strip())
+            if len(self._unsaved) == n:
+                self.message.emit("note saved")
+
+    # ---- study listener -----------------------------------------------------------------
+    def on_run(self, study: Study, rec: RunRecord) -> None:
+        if rec.status != "running":
+            self.stand_now("run over", disarm=False)  # a run's end stands the robot before its row is written
+        self._persist(f"run {rec.key} ({rec.status})", self.store.on_run, study, rec)
+
+    def on_phase(self, study: Study, rec: PhaseRecord) -> None:
+        self._persist(f"phase {rec.index} ({rec.status})", self.store.on_phase, study, rec)
+        if rec.status == "skipped":
+            self._persist("a note", self.store.add_note,
+                          f"phase {rec.index} ({self.protocol.phases[rec.index].kind}) skipped: {rec.reason}",
+                          "phase_skipped")
+
+    def on_phase_reopened(self, study: Study, index: int) -> None:
+        self._persist(f"phase {index} reopened", self.store.on_phase_reopened, study, index)
+
+    def on_state(self, study: Study, old: str, new: str) -> None:
+        if new != RUNNING:  # every state but a run stands, before anything is written
+            self.stand_now("state", disarm=False, source="idle")
+        self._persist(f"the state {new}", self.store.on_state, study, old, new)
+        self._phase_timer.stop()
+        self.state_deadline = None
+        if old == RUNNING and new != RUNNING:
+            self._leave_run(aborted=new in (PAUSED, ENDED) and self._run_unfinished())
+        if old == GET_READY and new != RUNNING:
+            self._discard_get_ready()
+        ph = self.protocol.phases[study.phase_index] if study.phase_index is not None else None
+        if new == SIGNAL_CHECK:
+            self.screen.set_message("Please sit still", "the electrodes are being checked")
+        elif new == READY:
+            title = {"practice": "Practice", "calibration": "Calibration", "validation": "Validation",
+                     "robot": "Robot control"}.get(ph.kind, ph.kind)
+            self.screen.set_message(title, ph.instructions or "The next run starts soon.")
+        elif new == GET_READY:
+            self._enter_get_ready()
+        elif new == RUNNING:
+            self._enter_run()
+        elif new == REST:
+            secs = study.current.rest_after_s
+            self.markers.push(mk.REST)
+            self._countdown("Rest", secs, "the next run starts in {:.0f} s")
+        elif new == PAUSED:
+            self.screen.set_message("Paused", "the researcher will continue")
+        elif new == TRAINING:
+            self.screen.set_message("Please relax", "the decoder is being prepared")
+            self.trainer.start(self, self._training_done)
+        elif new in (DONE, ENDED):
+            self.screen.set_message("Thank you", "the session is complete" if new == DONE else "the session has ended")
+            self.finished.emit(new)
+        self.changed.emit()
+        if self.autopilot:
+            self._auto.start(300)
+
+    # ---- get ready / rest ---------------------------------------------------------------
+    def _countdown(self, title: str, seconds: float, sub: str) -> None:
+        self.state_deadline = pylsl.local_clock() + seconds
+        self._countdown_text = (title, sub)
+        self.screen.set_message(title, sub.format(seconds))
+        self._phase_timer.start(max(0, int(seconds * 1000)))
+
+    def _enter_get_ready(self) -> None:
+        pr = self.study.current
+        report = self.live.quality()
+        bad = bad_channels(report)
+        self.current_quality = ("all 16 electrodes good" if not bad else
+                                f"{16 - len(bad)}/16 good; " + ", ".join(f"{q.channel} {q.verdict}" for q in bad))
+        if self.live.recorder is not None:  # left over from an aborted get-ready
+            self.live.finish_recording()
+        self.recorder = self.live.start_recording(
+            participant=self.code, day_index=self.day_index, kind=pr.phase_kind, report=report,
+            on_done=self._recording_done.emit)
+        self.pending_recordings += 1
+        seconds = self.protocol.get_ready_seconds
+        if pr.phase_kind == "robot":  # the recording must hold every decoded window (replay, analysis)
+            seconds = max(seconds, ROBOT_GET_READY_S)
+        self._countdown("Get ready", seconds, "the run starts in {:.0f} s")
+
+    def _discard_get_ready(self) -> None:
+        if self.recorder is not None:
+            rid = self.recorder.recording_id
+            self._persist("a recording's note", lambda: self.live.db.update_recording(
+                rid, message="stopped before its run started"))
+            self.live.finish_recording()
+            self.recorder = None
+
+    @guarded
+    def _on_phase_timer(self) -> None:
+        state = self.study.state
+        if state == GET_READY:
+            self._flush_unsaved()
+            if self._unsaved:  # no run begins while the database refuses the study's changes
+                self._act(self.study.abort_run, f"the database refuses {self._unsaved[0][0]}")
+                return
+            self._act(self.study.get_ready_elapsed)
+        elif state == REST:
+            self._act(self.study.rest_elapsed)
+
+    # ---- the run ------------------------------------------------------------------------
+    def _enter_run(self) -> None:
+        pr = self.study.current
+        rec = self.study.record(key_of(pr))
+        schedule = build_run(self.protocol, rec.seed)
+        if self.recorder is not None:
+            self._recording_runs[self.recorder.recording_id] = rec.key
+            fields = {"recording_id": self.recorder.recording_id, "quality": self.current_quality}
+            self._persist(f"run {rec.key}'s recording", lambda: self.store.attach(rec.key, rec.attempt, **fields))
+        robot = pr.phase_kind == "robot"
+        run_row = self.store.run_row(rec.key, rec.attempt) if robot else None
+        # the run starts FIRST_CUE_MARGIN_S from now, after the database work above: what is left
+        # before the first cue (arming the decoder, the views' reset) fits in it on a busy machine
+        t0 = pylsl.local_clock() + FIRST_CUE_MARGIN_S
+        events = []
+        for cue in schedule.cues:
+            events.append((t0 + cue.onset, "cue", cue))
+        events.append((t0 + schedule.duration, "end", None))
+        self.run = RunClock(pr, rec, t0, events)
+        self.markers.push(mk.RUN_START, t0)
+        if robot:  # the decoder drives the robot from the run's first window on
+            self._stall_reported = False
+            self.robot_control.start_run(pr, run_row, self.recorder, t0)
+        self._schedule_next()
+
+    def _schedule_next(self) -> None:
+        run = self.run
+        if run is None or run.next_event >= len(run.events):
+            return
+        t = run.events[run.next_event][0]
+        wait = t - LEAD_S - pylsl.local_clock()
+        self._cue_timer.start(max(0, int(wait * 1000)))
+
+    @guarded
+    def _on_cue_timer(self) -> None:
+        run = self.run
+        if run is None or self.study.state != RUNNING:
+            return
+        t_event, kind, payload = run.events[run.next_event]
+        while pylsl.local_clock() < t_event:  # spin off the last milliseconds
+            pass
+        now = pylsl.local_clock()
+        run.next_event += 1
+        if run.cue_index >= 0:
+            self.markers.push(mk.CUE_END, now)
+        if kind == "cue":
+            run.cue_index += 1
+            self.screen.set_cue(payload.cls)
+            self.screen.repaint()
+            self.markers.push(mk.cue_marker(payload.cls), now)
+            self.cue_jitter.append(now - t_event)
+            self._send_command(run.planned, payload)
+            self._schedule_next()
+            self.changed.emit()
+        else:
+            self.markers.push(mk.RUN_END, now)
+            self.screen.set_cue(None)
+            self._act(self.study.run_finished)
+
+    def _send_command(self, pr: PlannedRun, cue) -> None:
+        if pr.phase_kind in CUED_COMMAND_PHASES and not self.robot_control.estopped:
+            # held for the cue and CUE_HOLD_S more: a frozen app never lets the robot walk on
+            self.sink.command(RobotCommand(self.protocol.mapping[cue.cls]), "cue", hold=cue.duration + CUE_HOLD_S)
+        # robot runs: the decoder worker sends the decoded command itself
+
+    def _run_unfinished(self) -> bool:
+        return self.run is not None and self.run.next_event < len(self.run.events)
+
+    def _leave_run(self, aborted: bool) -> None:
+        self._cue_timer.stop()
+        self.robot_control.end_run(completed=not self._run_unfinished())
+        if aborted:
+            self.markers.push("run/abort")
+        self.run = None
+        self.screen.set_cue(None)
+        if self.recorder is not None:
+            self.live.finish_recording()
+            self.recorder = None
+
+    @guarded
+    def _on_recording_done(self, result) -> None:
+        self.pending_recordings -= 1
+        if result.error:
+            self._recording_failed(result)
+        self.changed.emit()
+
+    def _recording_failed(self, result) -> None:
+        """A run whose recording failed (a full disk, a write error) is never complete: the robot
+        stands, a running run stops, a finished one is marked incomplete and redone."""
+        text = f"recording {result.path.name} failed: {result.error}"
+        self.stand_now(text)
+        mine = self.recorder is not None and self.recorder.recording_id == result.recording_id
+        if mine:
+            self.recorder = None
+            self.live.finish_recording()  # its thread has ended: this only releases it
+        if mine and self.study.state in (GET_READY, RUNNING):
+            self._act(self.study.abort_run, text)
+        else:
+            key = self._recording_runs.get(result.recording_id)
+            if key is not None:
+                self._act(self.study.redo_run, key, text)
+        self.last_error = text
+        self.message.emit(f"{text}; the robot stands and the run will be redone "
+                          f"({result.n_samples / unicorn.SFREQ:.1f} s are safely in the file)")
+
+    # ---- training -----------------------------------------------------------------------
+    @guarded
+    def _training_done(self, ok: bool, message: str) -> None:
+        if self.study.state != TRAINING:  # skipped or ended meanwhile
+            return
+        if not ok:
+            self.message.emit(f"training: {message}")
+        res = getattr(self.trainer, "last_result", None)
+        if ok and res is not None and res.model_id is not None:
+            self.model_id = res.model_id
+            self.store.add_note(f"training: {message}", kind="training")
+        self._act(self.study.training_finished, ok, message)
+
+    # ---- health, countdowns -------------------------------------------------------------
+    @guarded
+    def _on_tick(self) -> None:
+        if hasattr(self.sink, "heartbeat"):
+            self.sink.heartbeat()  # the robot keeps its command only while the GUI is alive
+        if self._unsaved and self._tick_n % 10 == 0:  # retry refused writes once a second
+            self._flush_unsaved()
+        self._tick_n += 1
+        state = self.study.state
+        if self.state_deadline is not None and state in (GET_READY, REST):
+            left = self.state_deadline - pylsl.local_clock()
+            title, sub = self._countdown_text
+            self.screen.set_message(title, sub.format(max(0.0, left)))
+        if state in (GET_READY, RUNNING):
+            lost = [s for s in self.live.acq.status() if s.state != "connected"]
+            if lost:
+                msg = "; ".join(f"device {s.device + 1} ({s.serial}) {s.state}" for s in lost)
+                self.last_error = msg
+                self.message.emit(f"run stopped: {msg}; redo it when the headset is back")
+                self._act(self.study.stream_lost, msg)
+        if state == RUNNING and self.live.acq.error:
+            self.message.emit(f"acquisition: {self.live.acq.error}")
+        if state == RUNNING and self.robot_control.stalled() and not self._stall_reported:
+            self._stall_reported = True  # the command streamer has already stood the robot
+            self.message.emit("the decoder has made no decision for 2 s: the robot stands")
+
+    @guarded
+    def _on_screen_closed(self) -> None:
+        if self.study.state in (GET_READY, RUNNING):
+            self.message.emit("the participant screen was closed: the run is kept, marked, and will be redone")
+            self._act(self.study.abort_run, "participant screen closed")
+
+    # ---- autopilot ----------------------------------------------------------------------
+    @guarded
+    def _autopilot_step(self) -> None:
+        state = self.study.state
+        if state == SIGNAL_CHECK:
+            if self.live.acq.end >= 2 * unicorn.SFREQ:
+                self.signal_ok()
+            else:
+                self._auto.start(250)
+        elif state in (READY, PAUSED):
+            marker_reader = self.live.acq.marker_reader
+            if (all(s.state == "connected" for s in self.live.acq.status()) and self.markers.have_consumers()
+                    and (marker_reader is None or marker_reader.connected)):
+                pr = self.study.current
+                if pr is not None and pr.phase_kind == "robot":
+                    problem = self.robot_control.load_model(self.model_id)
+                    if problem:  # nothing can drive the robot: the phase is skipped, saying why
+                        self.skip_phase(f"autopilot: {problem}")
+                        return
+                    if not self.robot_control.ready:  # its decoder process is starting
+                        self._auto.start(250)
+                        return
+                if self.begin() is None and self.study.state in (READY, PAUSED):
+                    self._auto.start(1000)  # refused (the database, the e-stop): try again
+            else:
+                self._auto.start(250)
+
+    # ---- shutdown -----------------------------------------------------------------------
+    def close(self) -> None:
+        self.trainer.cancel()
+        if hasattr(self.trainer, "wait"):
+            self.trainer.wait(10.0)
+        self._tick.stop()
+        self._auto.stop()
+        self._model_wait.stop()
+        self._cue_timer.stop()
+        self._phase_timer.stop()
+        if self.study.state == RUNNING:
+            self.study.abort_run("the app was closed during the run")
+        self.robot_control.worker.disarm()
+        self.sink.command(RobotCommand.STAND, "safety")
+        self.robot_control.close()
+        if self.recorder is not None:
+            self.live.stop_recording()
+            self.recorder = None
+
+    def wait_for_recordings(self, timeout: float = 5.0) -> bool:
+        t = time.monotonic()
+        while self.pending_recordings > 0 and time.monotonic() - t < timeout:
+            QtCore.QCoreApplication.processEvents(QtCore.QEventLoop.ProcessEventsFlag.AllEvents, 50)
+            time.sleep(0.01)
+        return self.pending_recordings <= 0

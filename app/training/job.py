@@ -1,0 +1,329 @@
+"""Training a decoder from a study database: data selection, training, validation, registry.
+
+No Qt here: the study's training phase runs :class:`TrainingJob` on a worker thread
+(:mod:`app.session.trainer`), and ``mi-teleop train / finetune / evaluate`` run it directly.
+
+What trains on what (SPEC.md, paper Sec. III):
+
+* **pre-training** (day 0): the calibration runs of the participant and of the partner(s)
+  the researcher pairs them with (their day-0 sessions), validated on the participant's
+  validation dataset of that day. With no partner data yet (the first of a pair) it trains on
+  the participant alone and says so.
+* **fine-tuning** (day N): starts from the newest pre-trained model that includes the
+  participant (or one the researcher names) and trains on that day's calibration datasets,
+  validated on that day's validation dataset.
+
+Only runs whose status is ``complete`` are used (``bad``, aborted and incomplete runs are not).
+Every window comes from the app's own recordings, high-passed with the same causal filter
+as online, labelled and balanced by :mod:`decoder.windows`.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from decoder import windows as W
+from drivers.eeg.filters import NUMTAPS, highpass
+from decoder.metrics import Evaluation, evaluate
+from decoder.model_files import ModelFileError, load_model, save_model
+from drivers.eeg import unicorn
+from drivers.eeg.recording import RecordingError, read_recording
+
+from app.storage.db import Database
+
+log = logging.getLogger(__name__)
+
+PRETRAIN_EPOCHS = 500
+FINETUNE_EPOCHS = 15
+
+
+class TrainingJobError(ValueError):
+    """Why a model cannot be trained from this data (names the participant, day or run)."""
+
+
+# ----------------------------------------------------------------------------- data
+
+
+def stored_path(data_dir: str | Path, path: str) -> Path:
+    """A path as the database stores it (relative to the data folder, or absolute)."""
+    return Path(path) if Path(path).is_absolute() else Path(data_dir) / path
+
+
+def load_registered(db: Database, data_dir: str | Path, row: dict):
+    """The registered model of ``row``, checked against its hash and the montage."""
+    return load_model(stored_path(data_dir, row["path"]), expected_sha256=row["sha256"],
+                      channel_names=unicorn.CHANNEL_NAMES)[0]
+
+
+def choose_model(db: Database, participant: str, day_index: int, session_id: int | None = None) -> dict | None:
+    """The model robot runs use: this session's newest, else the newest fine-tuned on this day,
+    else the newest fine-tuned one, else the newest pre-trained one that includes the participant."""
+    rows = [r for r in db.models(participant=participant) if (r.get("status") or "ok") == "ok"]
+    for pick in (lambda r: session_id is not None and r["session_id"] == session_id,
+                 lambda r: r["kind"] == "finetuned" and day_index in r["days"],
+                 lambda r: r["kind"] == "finetuned",
+                 lambda r: r["kind"] == "pretrained"):
+        found = [r for r in rows if pick(r)]
+        if found:
+            return found[-1]
+    return None
+
+
+def select_runs(db: Database, participant: str, *, day_index: int | None = None,
+                phase_kind: str = "calibration", session_id: int | None = None) -> list[dict]:
+    """Done runs of one participant (optionally one day or session), with session and path."""
+    sql = ("select runs.id as run_id, runs.session_id, runs.phase_index, runs.phase_kind, runs.block, "
+           "runs.run, runs.attempt, runs.recording_id, sessions.day_index, sessions.participant, "
+           "recordings.path as path, recordings.sha256 as sha256 "
+           "from runs join sessions on runs.session_id = sessions.id "
+           "left join recordings on runs.recording_id = recordings.id "
+           "where sessions.participant = ? and runs.phase_kind = ? and runs.status = 'complete'")
+    args: list = [participant, phase_kind]
+    if day_index is not None:
+        sql += " and sessions.day_index = ?"
+        args.append(int(day_index))
+    if session_id is not None:
+        sql += " and runs.session_id = ?"
+        args.append(int(session_id))
+    sql += " order by runs.session_id, runs.phase_index, runs.block, runs.run, runs.attempt"
+    with db._lock:
+        cur = db.db.execute(sql, args)
+        cols = [c[0] for c in cur.description]
+        return [dict(zip(cols, row)) for row in cur.fetchall()]
+
+
+@dataclass
+class DataReport:
+    n_runs: int = 0
+    n_windows: int = 0
+    counts: dict = field(default_factory=dict)
+    dropped_gaps: int = 0
+    participants: list = field(default_factory=list)
+
+    def text(self) -> str:
+        c = ", ".join(f"{k} {v}" for k, v in self.counts.items())
+        extra = f"; {self.dropped_gaps} windows dropped for missing samples" if self.dropped_gaps else ""
+        return f"{self.n_windows} windows ({c}) from {self.n_runs} runs{extra}"
+
+
+def load_windows(db: Database, data_dir: Path, runs: list[dict], *, balance_seed: int | None = 0
+                 ) -> tuple[W.WindowSet, DataReport]:
+    """Labelled windows of ``runs``; unless ``balance_seed`` is None, balanced within each
+    dataset (on the paper's protocol: 108 windows of each class per dataset, 432 in all)."""
+    if not runs:
+        raise TrainingJobError("no recorded runs were selected")
+    sets, rep = [], DataReport(n_runs=len(runs))
+    for r in runs:
+        where = f"run {r['run'] + 1} of dataset {r['block'] + 1} ({r['phase_kind']}, {r['participant']}, day {r['day_index']})"
+        if not r.get("path"):
+            raise TrainingJobError(f"{where} has no recording")
+        path = stored_path(data_dir, r["path"])
+        try:
+            rec = read_recording(path)
+        except (RecordingError, OSError) as e:
+            raise TrainingJobError(f"{where}: cannot read its recording {path}: {e}") from e
+        if rec.channel_names != list(unicorn.CHANNEL_NAMES):
+            raise TrainingJobError(f"{where}: the recording {path} has channels {rec.channel_names}, "
+                                   f"not the 16-channel montage")
+        filtered = highpass(rec.data)
+        with np.errstate(invalid="ignore"):
+            std = np.nanstd(filtered[NUMTAPS:], axis=0)  # after the filter's start-up
+        dead = [unicorn.CHANNEL_NAMES[c] for c in np.flatnonzero(~(std > 0.01))]  # < 0.01 uV rms, or all NaN
+        if dead:
+            raise TrainingJobError(f"{where}: electrode {', '.join(dead)} is flat in its recording (dead or "
+                                   f"unplugged); mark the run bad (it is then left out) or redo it")
+        try:
+            X, y, ends, _owner, erep = W.extract(filtered, rec.annotations, rec.sfreq)
+        except W.WindowError as e:
+            raise TrainingJobError(f"{where}: {e} ({path})") from e
+        rep.dropped_gaps += erep.with_gaps
+        n = len(y)
+        sets.append(W.WindowSet(X, y, {
+            "run": np.full(n, r["run_id"]), "session": np.full(n, r["session_id"]),
+            "dataset": np.full(n, r["session_id"] * 1000 + r["phase_index"] * 100 + r["block"]),
+            "day": np.full(n, r["day_index"]),
+            "participant": np.full(n, r["participant"], dtype=object)}, ends, list(rec.channel_names)))
+    if not sum(len(x.y) for x in sets):
+        raise TrainingJobError(f"the {len(runs)} selected runs hold no labelled {W.WINDOW / 250:g} s window "
+                               "(are the cues shorter than 2 s?)")
+    ws = W.WindowSet.concat(sets)
+    if balance_seed is not None:
+        ws = W.balance(ws, "dataset", balance_seed)
+    rep.n_windows, rep.counts = len(ws), ws.counts()
+    rep.participants = sorted(set(ws.groups["participant"]))
+    return ws, rep
+
+
+# ----------------------------------------------------------------------------- the job
+
+
+@dataclass
+class TrainRequest:
+    mode: str  #: "pretrain" or "finetune"
+    participant: str
+    day_index: int
+    partners: list[str] = field(default_factory=list)  #: pre-training: the pair's other participant(s)
+    base_model_id: int | None = None  #: fine-tuning: start from this model (default: newest pre-trained)
+    epochs: int = 0  #: 0: the paper's (500 / 15)
+    seed: int = 0
+    session_id: int | None = None
+    device: str | None = None
+    num_threads: int | None = None  #: torch intra-op threads (None: torch's default)
+
+
+@dataclass
+class JobResult:
+    model_id: int | None
+    path: Path | None
+    evaluation: Evaluation | None
+    message: str
+    cancelled: bool = False
+    seconds: float = 0.0
+
+
+def predict(model, X: np.ndarray) -> np.ndarray:
+    from decoder.training import predict_proba
+
+    return predict_proba(model, X).argmax(axis=1)
+
+
+class TrainingJob:
+    """One pre-training or fine-tuning, from data selection to the registered model file."""
+
+    def __init__(self, db: Database, data_dir: str | Path, request: TrainRequest,
+                 progress: Callable | None = None, cancel: threading.Event | None = None,
+                 status: Callable[[str], None] | None = None):
+        self.db, self.data_dir, self.req = db, Path(data_dir), request
+        self.progress = progress
+        self.cancel = cancel or threading.Event()
+        self.status = status or (lambda text: log.info("%s", text))
+
+    def _data(self):
+        req = self.req
+        train_runs = select_runs(self.db, req.participant, day_index=req.day_index, session_id=req.session_id)
+        if req.mode == "pretrain":
+            for partner in req.partners:
+                p_runs = select_runs(self.db, partner, day_index=0)
+                if not p_runs:
+                    raise TrainingJobError(f"the partner {partner} has no complete day-0 calibration runs yet")
+                train_runs += p_runs
+        if not train_runs:
+            raise TrainingJobError(f"{req.participant} has no complete calibration runs on day {req.day_index}")
+        val_runs = select_runs(self.db, req.participant, day_index=req.day_index, phase_kind="validation",
+                               session_id=req.session_id)
+        train, trep = load_windows(self.db, self.data_dir, train_runs, balance_seed=req.seed)
+        val, vrep = (load_windows(self.db, self.data_dir, val_runs, balance_seed=req.seed)
+                     if val_runs else (None, None))
+        from decoder.training import TrainingError, check_training_data
+        from protocols.markers import CLASSES
+
+        for ws, what, minimum in ((train, "training", None), (val, "validation", 1)):
+            if ws is None:
+                continue
+            try:
+                check_training_data(ws.X, ws.y, what=what, channel_names=unicorn.CHANNEL_NAMES,
+                                    class_names=CLASSES, **({"min_per_class": minimum} if minimum else {}))
+            except TrainingError as e:
+                raise TrainingJobError(f"the {what} data of {req.participant} day {req.day_index} cannot be "
+                                       f"used: {e}") from e
+        return train_runs, train, trep, val_runs, val, vrep
+
+    def _base_model(self):
+        req = self.req
+        if req.base_model_id is not None:
+            row = self.db.model(req.base_model_id)
+        else:
+            rows = [r for r in self.db.models(req.participant, kind="pretrained") if r["status"] == "ok"]
+            if not rows:
+                raise TrainingJobError(
+                    f"there is no pre-trained model that includes {req.participant}: pre-train on day 0 "
+                    f"first (mi-teleop train), or name a model with --base-model")
+            row = rows[-1]
+        return row, load_registered(self.db, self.data_dir, row)
+
+    def run(self) -> JobResult:
+        from decoder import training as T
+
+        req = self.req
+        if req.mode not in ("pretrain", "finetune"):
+            raise TrainingJobError(f"training mode {req.mode!r}; use pretrain or finetune")
+        base_row = None
+        if req.mode == "finetune":
+            try:
+                base_row, base = self._base_model()
+            except ModelFileError as e:
+                raise TrainingJobError(str(e)) from e
+        train_runs, train, trep, val_runs, val, vrep = self._data()
+        self.status(f"training data: {trep.text()}" + (f"; validation: {vrep.text()}" if vrep else "; no validation dataset"))
+        if req.mode == "pretrain" and not req.partners:
+            self.status(f"pre-training on {req.participant} alone (no partner named)")
+        epochs = req.epochs or (PRETRAIN_EPOCHS if req.mode == "pretrain" else FINETUNE_EPOCHS)
+        config = (T.PRETRAIN if req.mode == "pretrain" else T.FINETUNE)
+        config = type(config)(**{**config.to_dict(), "epochs": epochs, "seed": req.seed,
+                                 "device": req.device or config.device, "num_threads": req.num_threads})
+        kw = dict(config=config, X_val=None if val is None else val.X, y_val=None if val is None else val.y,
+                  progress=self.progress, cancel=self.cancel)
+        try:
+            if req.mode == "pretrain":
+                folder = self.data_dir / "models" / req.participant
+                folder.mkdir(parents=True, exist_ok=True)
+                ckpt = folder / f"pretrain-d{req.day_index}-s{req.seed}.ckpt"
+                try:
+                    result = T.pretrain(train.X, train.y, checkpoint=ckpt, **kw)
+                except T.CheckpointMismatch as e:  # left by a training on other data or settings
+                    stale = ckpt.with_name(ckpt.name + f".stale-{datetime.now():%Y%m%dT%H%M%S}")
+                    ckpt.rename(stale)
+                    self.status(f"{e}; set aside as {stale.name}, training from the start")
+                    result = T.pretrain(train.X, train.y, checkpoint=ckpt, **kw)
+            else:
+                result = T.finetune(base, train.X, train.y, **kw)
+        except T.TrainingError as e:
+            raise TrainingJobError(f"the training data cannot be used: {e}") from e
+        if result.cancelled:
+            return JobResult(None, None, None, f"training cancelled after {result.epochs_done} of {epochs} epochs"
+                             + (" (pre-training resumes from its checkpoint next time)" if req.mode == "pretrain" else ""),
+                             cancelled=True, seconds=result.seconds)
+        evaluation = evaluate(val.y, predict(result.model, val.X)) if val is not None else None
+        kind = "pretrained" if req.mode == "pretrain" else "finetuned"
+        stamp = datetime.now().strftime("%Y%m%dT%H%M%S")
+        rel = Path("models") / req.participant / f"{kind}-d{req.day_index}-{stamp}.pt"
+        meta = {"participants": trep.participants, "day_index": req.day_index, "mode": req.mode,
+                "train_windows": trep.n_windows, "parent_sha256": base_row["sha256"] if base_row else None}
+        sha = save_model(self.data_dir / rel, result.model, channel_names=unicorn.CHANNEL_NAMES, meta=meta)
+        days = sorted({int(d) for d in train.groups["day"]})
+        metrics = {"validation": evaluation.to_dict() if evaluation else None,
+                   "final_loss": result.history[-1].loss if result.history else None,
+                   "train_accuracy": result.history[-1].train_accuracy if result.history else None,
+                   "epochs_done": result.epochs_done, "seconds": result.seconds,
+                   "train_counts": trep.counts, "validation_counts": vrep.counts if vrep else None}
+        model_id = self.db.add_model(
+            kind=kind, path=str(rel), sha256=sha, arch=type(result.model).__name__,
+            participants=trep.participants, days=days, runs=[r["run_id"] for r in train_runs + val_runs],
+            sessions=sorted({r["session_id"] for r in train_runs}), hyperparameters={
+                **config.to_dict(), "model": result.model.hparams,
+                "trainable": "conv_block + max_norm_linears" if req.mode == "finetune" else "all"},
+            metrics=metrics, channel_names=unicorn.CHANNEL_NAMES, n_windows=trep.n_windows,
+            parent_id=base_row["id"] if base_row else None, session_id=req.session_id)
+        if req.mode == "pretrain" and ckpt.exists():
+            ckpt.unlink()
+        msg = f"model {model_id} ({kind}, {trep.n_windows} windows, {result.seconds:.0f} s)"
+        if evaluation:
+            msg += f": validation {evaluation.summary()}"
+        return JobResult(model_id, self.data_dir / rel, evaluation, msg, seconds=result.seconds)
+
+
+def evaluate_model(db: Database, data_dir: str | Path, model_id: int, participant: str, day_index: int,
+                   phase_kind: str = "validation") -> tuple[Evaluation, DataReport]:
+    """A registered model's accuracy on one participant's runs of one day (balanced windows)."""
+    model = load_registered(db, data_dir, db.model(model_id))
+    runs = select_runs(db, participant, day_index=day_index, phase_kind=phase_kind)
+    if not runs:
+        raise TrainingJobError(f"{participant} has no complete {phase_kind} runs on day {day_index}")
+    ws, rep = load_windows(db, data_dir, runs)
+    return evaluate(ws.y, predict(model, ws.X)), rep
