@@ -54,11 +54,21 @@ def resolve_data_dir(arg: str | os.PathLike | None) -> Path:
 def locate_database(arg: str | os.PathLike | None) -> Path:
     """The study database a read-only command reads: ``arg`` names the data folder or the database
     file itself. Nothing is created; a missing file is left to the reader to report."""
-    p = Path(arg).expanduser() if arg else default_data_dir()
+    p = read_data_dir(arg)
     try:
         return p if p.is_file() else p / DB_NAME
     except PermissionError:
         raise DataDirError(f"cannot read {p}: permission denied") from None
+
+
+def read_data_dir(arg: str | os.PathLike | None) -> Path:
+    """The data folder of a command that only reads (``--data-dir`` or the default); never created."""
+    return Path(arg).expanduser() if arg else default_data_dir()
+
+
+def stored_path(data_dir: str | os.PathLike, path: str) -> Path:
+    """A file as the database stores it: relative to the data folder, or absolute."""
+    return Path(path) if Path(path).is_absolute() else Path(data_dir) / path
 
 
 def add_data_dir_argument(parser) -> None:

@@ -52,7 +52,7 @@ from pathlib import Path
 from drivers.eeg.recording import RecordingError, file_sha256, read_recording
 
 from app import __version__
-from app.paths import DB_NAME, add_data_dir_argument, default_data_dir
+from app.paths import DB_NAME, add_data_dir_argument, read_data_dir, stored_path
 from app.storage.db import SCHEMA_VERSION, Database, DatabaseError, sqlite_failure
 from app.storage.readonly import connect_readonly, open_readonly
 
@@ -182,11 +182,6 @@ def subject_label(code: str) -> str:
     if not label:
         raise ExportError(f"participant code {code!r} has no letters or digits for a BIDS subject label")
     return label
-
-
-def _stored_path(data_dir: Path, path: str) -> Path:
-    # as app.training.job.stored_path (not imported: that module loads torch)
-    return Path(path) if Path(path).is_absolute() else data_dir / path
 
 
 def _inside(a: Path, b: Path) -> bool:
@@ -435,7 +430,7 @@ def _plan(db: Database, data_dir: Path, participant: str | None, report: ExportR
             if r["recording_id"] is None or r["rec_path"] is None:
                 leave("complete but no recording is linked to it", True)
                 continue
-            path = _stored_path(data_dir, r["rec_path"])
+            path = stored_path(data_dir, r["rec_path"])
             if r["rec_status"] not in ("complete", "recovered"):
                 leave(f"its recording {path} has status {r['rec_status']}"
                       + (f": {r['rec_message']}" if r["rec_message"] else ""), True)
@@ -693,7 +688,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run(args) -> int:
     """Exit 0: exported, nothing amiss; 1: problems (a run left out for a missing or changed file,
     a session still running, an unreadable database, nothing to export); 2: usage."""
-    data_dir = Path(args.data_dir).expanduser() if args.data_dir else default_data_dir()
+    data_dir = read_data_dir(args.data_dir)
     try:
         report = export_bids(data_dir, args.out, participant=args.participant,
                              overwrite=getattr(args, "overwrite", False))

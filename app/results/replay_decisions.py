@@ -28,7 +28,8 @@ from protocols.markers import CLASSES
 from protocols.schema import parse_protocol
 
 from app.storage.db import Database
-from app.training.job import load_registered, stored_path
+from app.paths import stored_path
+from app.training.job import load_registered
 
 
 class ReplayError(RuntimeError):

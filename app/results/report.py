@@ -44,7 +44,6 @@ from __future__ import annotations
 import argparse
 import base64
 import csv
-import hashlib
 import html
 import io
 import math
@@ -59,7 +58,9 @@ from pathlib import Path
 from decoder.live_scores import live_accuracy
 from protocols.markers import CLASSES
 
-from app.paths import default_data_dir, locate_database
+from drivers.eeg.recording import file_sha256
+
+from app.paths import default_data_dir, locate_database, read_data_dir, stored_path
 from app.storage.db import SCHEMA_VERSION, DatabaseError, sqlite_failure
 from app.storage.readonly import connect_readonly, json_field as _json, schema_version
 
@@ -200,20 +201,6 @@ class Report:
 
 
 # ----------------------------------------------------------------------------- reading
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def stored_path(data_dir: Path, path: str) -> Path:
-    """The rule of :func:`app.training.job.stored_path` (relative to the data folder, or absolute),
-    without importing the training stack (torch) into the report."""
-    return Path(path) if Path(path).is_absolute() else Path(data_dir) / path
 
 
 def db_path_of(data_dir: str | Path) -> Path:
@@ -957,7 +944,7 @@ def build_report(data_dir: str | Path, out_dir: str | Path, participant: str | N
     db_path = db_path_of(data_dir)
     data_dir = db_path.parent
     conn = connect_readonly(db_path)
-    sha_before = _sha256(db_path)
+    sha_before = file_sha256(db_path)
     notes: list[str] = []
     messages: dict[str, str] = {}
     try:
@@ -969,7 +956,7 @@ def build_report(data_dir: str | Path, out_dir: str | Path, participant: str | N
         raise sqlite_failure(db_path, e, writing=False) from e
     finally:
         conn.close()
-    sha_after = _sha256(db_path)
+    sha_after = file_sha256(db_path)
     if sha_after != sha_before:
         notes.append("the database file changed while the report was read (an app has it open and checkpointed); "
                      "the report is one consistent snapshot")
@@ -1003,7 +990,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    data_dir = Path(args.data_dir).expanduser() if args.data_dir else default_data_dir()  # never created here
+    data_dir = read_data_dir(args.data_dir)
     try:
         rep = build_report(data_dir, args.out, participant=args.participant)
     except (DatabaseError, ReportError) as e:

@@ -97,7 +97,7 @@ class RobotControl(QtCore.QObject):
             return None
         from decoder.inference_process import InferenceProcess
 
-        from app.training.job import stored_path
+        from app.paths import stored_path
 
         try:  # every check in this process first (hash, montage, rate, classes), for a clear message at once
             load_registered(db, self.live.data_dir, row)

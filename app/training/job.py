@@ -35,6 +35,7 @@ from decoder.model_files import ModelFileError, load_model, save_model
 from drivers.eeg import unicorn
 from drivers.eeg.recording import RecordingError, read_recording
 
+from app.paths import stored_path
 from app.storage.db import Database
 
 log = logging.getLogger(__name__)
@@ -48,11 +49,6 @@ class TrainingJobError(ValueError):
 
 
 # ----------------------------------------------------------------------------- data
-
-
-def stored_path(data_dir: str | Path, path: str) -> Path:
-    """A path as the database stores it (relative to the data folder, or absolute)."""
-    return Path(path) if Path(path).is_absolute() else Path(data_dir) / path
 
 
 def load_registered(db: Database, data_dir: str | Path, row: dict):

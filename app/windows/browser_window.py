@@ -11,7 +11,7 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 from widgets.study_browser import StudyBrowser
 
-from app.paths import add_data_dir_argument, default_data_dir
+from app.paths import add_data_dir_argument, read_data_dir
 from app.results.browser_model import StudyBrowserError, StudyCatalog
 
 
@@ -57,7 +57,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    data_dir = Path(args.data_dir).expanduser() if args.data_dir else default_data_dir()  # never created here
+    data_dir = read_data_dir(args.data_dir)
     try:
         catalog = StudyCatalog(data_dir)
     except StudyBrowserError as e:

@@ -247,8 +247,6 @@ def file_sha256(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
-_sha256 = file_sha256  # old private name
-
 
 # ----------------------------------------------------------------------------- header
 

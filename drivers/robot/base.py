@@ -167,3 +167,11 @@ class Robot(ABC):
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def wrap_angle(angle: float) -> float:
+    """An angle wrapped to (-pi, pi]."""
+    a = math.fmod(angle + math.pi, 2 * math.pi)
+    if a <= 0:
+        a += 2 * math.pi
+    return a - math.pi

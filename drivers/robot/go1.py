@@ -146,6 +146,7 @@ from typing import Iterable
 
 from protocols.commands import RobotCommand
 
+from .base import wrap_angle
 from .base import (
     DEFAULT_COMMAND_TIMEOUT,
     ESTOP_SOURCE,
@@ -407,13 +408,6 @@ def _mode_name(mode: int) -> str:
     return "stand"
 
 
-def _wrap(angle: float) -> float:
-    a = math.fmod(angle + math.pi, 2 * math.pi)
-    if a <= 0:
-        a += 2 * math.pi
-    return a - math.pi
-
-
 def _resolve(host: str, port: int, what: str) -> tuple[str, int]:
     """Validate an IPv4 host:port (``ValueError`` naming it)."""
     label = f"{host}:{port}"
@@ -575,7 +569,7 @@ class Go1Robot(Robot):
             else:
                 mode = _mode_name(self._last_mode_sent)
             if hs is not None:
-                x, y, heading = hs.position[0], hs.position[1], _wrap(hs.rpy[2])
+                x, y, heading = hs.position[0], hs.position[1], wrap_angle(hs.rpy[2])
                 v, w, battery = hs.velocity[0], hs.yaw_speed, float(hs.soc)
             else:
                 x = y = heading = v = w = 0.0

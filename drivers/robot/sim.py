@@ -55,6 +55,7 @@ from dataclasses import dataclass
 
 from protocols.commands import RobotCommand
 
+from .base import wrap_angle
 from .base import (
     DEFAULT_COMMAND_TIMEOUT,
     ESTOP_SOURCE,
@@ -71,14 +72,6 @@ MAX_SUBSTEP = 0.01
 #: the thread's rate (Hz)
 THREAD_HZ = 100.0
 _BISECT_ITERATIONS = 8
-
-
-def _wrap(angle: float) -> float:
-    """Wrap to (-pi, pi]."""
-    a = math.fmod(angle + math.pi, 2 * math.pi)
-    if a <= 0:
-        a += 2 * math.pi
-    return a - math.pi
 
 
 @dataclass(frozen=True)
@@ -191,7 +184,7 @@ class SimulatedRobot(Robot):
         self._t = time.monotonic() if (realtime or t0 is None) else float(t0)
         x, y, h = pose if pose is not None else self.arena.start
         self._check_free(x, y)
-        self._x, self._y, self._h = float(x), float(y), _wrap(float(h))
+        self._x, self._y, self._h = float(x), float(y), wrap_angle(float(h))
         self._v_gait = 0.0       # the gait's speed (follows the command's target)
         self._w = 0.0            # yaw rate
         self._v_meas = 0.0       # measured speed along the heading
@@ -295,7 +288,7 @@ class SimulatedRobot(Robot):
         x, y, h = pose if pose is not None else self.arena.start
         self._check_free(x, y)
         with self._lock:
-            self._x, self._y, self._h = float(x), float(y), _wrap(float(h))
+            self._x, self._y, self._h = float(x), float(y), wrap_angle(float(h))
             self._v_gait = self._w = self._v_meas = 0.0
             self._bumped = False
             if not self._estopped:
@@ -379,7 +372,7 @@ class SimulatedRobot(Robot):
             if w_target == 0.0 and abs(self._w) < 0.01:
                 self._w = 0.0
         h_mid = self._h + 0.5 * self._w * h
-        self._h = _wrap(self._h + self._w * h)
+        self._h = wrap_angle(self._h + self._w * h)
         if self._v_gait != 0.0:
             ux, uy = math.cos(h_mid), math.sin(h_mid)
             nx, ny, blocked = self._move(self._x, self._y, self._v_gait * h * ux, self._v_gait * h * uy)

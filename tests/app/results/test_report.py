@@ -474,10 +474,10 @@ def test_paper_sized_study_numbers_runs_1_to_12_with_the_rest_after_run_6(paper_
     assert not (out / "accuracy_runs_C.png").exists() and (out / "confusion_C_day0.png").exists()
     assert any("in progress" in n for n in rep.notes)
     assert any("recording files are missing" in n and "unaffected" in n for n in rep.notes)  # never written
-    from app.training.job import stored_path
+    from app.paths import stored_path
 
-    for p in ("recordings/A/x.bdf", str(data / "y.bdf")):
-        assert R.stored_path(data, p) == stored_path(data, p)
+    assert stored_path(data, "recordings/A/x.bdf") == data / "recordings" / "A" / "x.bdf"
+    assert stored_path(data, str(data.parent / "y.bdf")) == data.parent / "y.bdf"  # absolute paths stay
     for name, kind in (("accuracy_runs_A.png", "accuracy"), ("decoded_A.png", "decoded"),
                        ("confusion_A_day2.png", "confusion")):
         assert png_size(out / name) == R.PNG_SIZES[kind]
