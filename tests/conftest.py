@@ -15,6 +15,13 @@ torch.set_num_threads(1)
 from tests import REPO, SHARED_DATA  # noqa: E402,F401
 
 
+def pytest_collection_modifyitems(items):
+    """Every test that reads the simulated study day of :func:`autopilot_study` is ``slow``."""
+    for item in items:
+        if "autopilot_study" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.slow)
+
+
 @pytest.fixture
 def serials():
     """Unique headset serials per test so concurrent LSL streams never mix."""
