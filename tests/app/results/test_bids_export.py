@@ -95,7 +95,11 @@ def test_export_reads_back_like_the_app(exported):
                               "join sessions s on s.id = r.session_id where r.status = 'complete' order by r.id")
     assert [r.run_id for r in report.runs] == [r["id"] for r in complete]
     assert report.subjects == ["sub-P01"] and report.sessions == ["sub-P01/ses-day0", "sub-P01/ses-day1"]
-    assert not report.left_out
+    # left out: exactly the attempts the app itself marked incomplete and redid (a loaded machine can
+    # lose a headset for a moment), each as a note, never as a problem
+    redone = _db_rows(data, "select id from runs where status != 'complete' order by id")
+    assert [r.run_id for r in report.left_out] == [r["id"] for r in redone]
+    assert all(not r.problem and r.reason.startswith("incomplete attempt") for r in report.left_out)
     by_id = {r.run_id: r for r in report.runs}
     worst = 0.0
     for row in complete:
