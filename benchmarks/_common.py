@@ -13,6 +13,8 @@ REPO = Path(__file__).resolve().parents[1]
 PUBLISHER = r'''
 import sys, time, numpy as np, pylsl
 sys.path.insert(0, sys.argv[3])
+from drivers.eeg import quiet_liblsl
+quiet_liblsl()
 from drivers.eeg.outlets import open_unicorn_outlet
 serials = sys.argv[1].split(","); mode = sys.argv[2]
 outs = [open_unicorn_outlet(s) for s in serials]
@@ -86,3 +88,7 @@ def cpu_percent_during(seconds: float) -> float:
 
 sys.path.insert(0, str(REPO))
 os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
+
+from drivers.eeg import quiet_liblsl  # noqa: E402  (the checkout is on sys.path now)
+
+quiet_liblsl()  # the benchmarks open LSL streams; liblsl would log every connection

@@ -12,6 +12,10 @@ import torch  # noqa: E402
 # and torch's thread pool on a busy 2-core machine is up to 10x slower than one thread.
 torch.set_num_threads(1)
 
+from drivers.eeg import quiet_liblsl  # noqa: E402
+
+quiet_liblsl()  # before the first LSL stream of the test process (liblsl logs every connection)
+
 from tests import REPO, SHARED_DATA  # noqa: E402,F401
 
 

@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from drivers.eeg import unicorn
+from drivers.eeg import quiet_liblsl, unicorn
 from protocols.argtypes import MAX_DAY, MAX_SEED, finite_float, int_range
 
 from app import __version__
@@ -39,7 +39,8 @@ def _add_headsets(p: argparse.ArgumentParser, default=unicorn.DEFAULT_SIM_SERIAL
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from drivers.eeg import replay, simulator
+    from drivers.eeg import replay
+    from drivers.eeg.simulator import cli as simulator
 
     from app.cli import study_cmd as study_app
 
@@ -152,6 +153,7 @@ def _add_gui_options(p: argparse.ArgumentParser) -> None:
 
 
 def main(argv=None) -> int:
+    quiet_liblsl()  # before any command opens an LSL stream
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
@@ -165,7 +167,7 @@ def main(argv=None) -> int:
 
 def _dispatch(parser, args) -> int:
     if args.command == "sim-eeg":
-        from drivers.eeg import simulator
+        from drivers.eeg.simulator import cli as simulator
 
         return simulator.run(args)
     if args.command == "replay":

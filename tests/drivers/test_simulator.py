@@ -1,4 +1,4 @@
-"""The simulated participant (drivers/eeg/simulator.py): what a user of the simulator notices."""
+"""The simulated participant (drivers/eeg/simulator/): what a user of the simulator notices."""
 from __future__ import annotations
 
 import time
@@ -10,15 +10,8 @@ from scipy import signal as sps
 from scipy.stats import f_oneway
 
 from drivers.eeg import unicorn
-from drivers.eeg.simulator import (
-    SimSettings,
-    SimulatedHeadsets,
-    SimulatedParticipant,
-    add_arguments,
-    build_parser,
-    main,
-    settings_from_args,
-)
+from drivers.eeg.simulator import SimSettings, SimulatedHeadsets, SimulatedParticipant
+from drivers.eeg.simulator.cli import add_arguments, build_parser, main, settings_from_args
 from protocols import markers
 
 FS = 250

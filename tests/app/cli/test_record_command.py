@@ -128,6 +128,8 @@ FULL_DISK_CHILD = textwrap.dedent("""
     os.makedirs(out_dir, exist_ok=True)
     subprocess.run(["mount", "-t", "tmpfs", "-o", "size=48k", "tmpfs", out_dir], check=True)
     sys.path.insert(0, os.getcwd())
+    from drivers.eeg import quiet_liblsl
+    quiet_liblsl()  # the fake headsets open their outlets before main() would
     from tests.fakes.lsl import FakeHeadset, Pump
     from app.cli import main
     from app.storage.db import Database

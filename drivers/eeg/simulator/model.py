@@ -1,15 +1,11 @@
-"""The simulated participant: two Unicorn-like EEG streams of a person doing motor imagery.
+"""The simulated participant's signal model: the EEG of a person doing motor imagery.
 
-Two layers:
-
-* :class:`SimulatedParticipant` (numpy/scipy only, no LSL) generates the two headsets'
-  sample rows in the Unicorn stream layout (:mod:`drivers.eeg.unicorn`) and is told what the
-  participant is doing with :meth:`~SimulatedParticipant.set_class` /
-  :meth:`~SimulatedParticipant.note_rest`.
-* :class:`SimulatedHeadsets` publishes those rows as two LSL outlets exactly like the Unicorn
-  LSL app (one per serial) and follows the app's marker stream (``cue/R`` ... ``cue/end``,
-  ``rest``) so the participant "sees" the cues. ``mi-teleop sim-eeg`` (:func:`main`) runs it
-  as its own process, like a real headset pair.
+:class:`SimulatedParticipant` (numpy/scipy only, no LSL) generates the two headsets' sample
+rows in the Unicorn stream layout (:mod:`drivers.eeg.unicorn`) and is told what the participant
+is doing with :meth:`~SimulatedParticipant.set_class` / :meth:`~SimulatedParticipant.note_rest`.
+:class:`SimSettings` says who the participant is and what the hardware does. The LSL side is
+:mod:`drivers.eeg.simulator.publisher`, the ``mi-teleop sim-eeg`` command
+:mod:`drivers.eeg.simulator.cli`.
 
 Physiology and signal model
 ---------------------------
@@ -92,36 +88,19 @@ Streaming and determinism
 """
 from __future__ import annotations
 
-import argparse
-import os
 import bisect
 import math
-import signal
-import sys
 import threading
-import time
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 from scipy import signal as sps
 
 from protocols import markers
-from protocols.argtypes import MAX_DAY, MAX_SEED, finite_float, int_range
 
-from . import unicorn
+from .. import unicorn
 
-__all__ = [
-    "SimSettings",
-    "SimulatedParticipant",
-    "SimulatedHeadsets",
-    "BAD_KINDS",
-    "add_arguments",
-    "settings_from_args",
-    "run",
-    "build_parser",
-    "main",
-]
+__all__ = ["SimSettings", "SimulatedParticipant", "BAD_KINDS"]
 
 FS = unicorn.SFREQ
 BAD_KINDS = ("noisy", "flat", "line")
@@ -290,11 +269,30 @@ class SimulatedParticipant:
     def __init__(self, settings: SimSettings | None = None):
         self.settings = s = settings if settings is not None else SimSettings()
         self._lock = threading.RLock()
-        n_ch = unicorn.N_CHANNELS
-        p_rng = _rng(s.seed, 11)  # the person
+        # The steps draw from the person's and the day's generators in this order; reordering
+        # them would change every simulated participant.
         d_rng = _rng(s.seed, 22, s.day)  # the day
+        freq, amp = self._draw_person(_rng(s.seed, 11))
+        elec, src_shift, spread = self._draw_day(d_rng, freq, amp)
+        self._setup_background(elec)
+        self._setup_rhythms(elec, src_shift, spread, freq, amp)
+        self._setup_blinks(d_rng)
+        line_phase = self._setup_line_and_dc(d_rng)
+        self._setup_bad_electrode(line_phase)
+        self._setup_hardware(d_rng)
+        self._setup_noise_streams()
+        self._setup_behaviour()
 
-        # --- the person: individual frequencies and amplitudes
+        self._gen_end = 0  # next sample to synthesise
+        self._served = 0  # samples handed out by generate()
+        self._buf_rows = np.zeros((0, 2, unicorn.N_STREAM_CHANNELS), np.float32)
+        self._buf_deliv = np.zeros((0, 2), bool)
+
+    # ------------------------------------------------------------------ construction
+    def _draw_person(self, p_rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """The individual frequencies and amplitudes (``seed`` only). Returns the frequency (Hz)
+        and rms amplitude (uV) of the 9 rhythm sources: alpha under P3, P4, POz, then mu and
+        beta under C3, C4, Cz."""
         self.alpha_peak_hz = float(p_rng.uniform(9.5, 10.5))
         self.mu_peak_hz = float(p_rng.uniform(10.5, 11.5))
         self.beta_peak_hz = float(p_rng.uniform(19.0, 24.0))
@@ -304,51 +302,63 @@ class SimulatedParticipant:
         alpha_f = self.alpha_peak_hz + p_rng.normal(0, 0.2, 3)
         mu_f = self.mu_peak_hz + p_rng.normal(0, 0.15, 3)
         beta_f = self.beta_peak_hz + p_rng.normal(0, 0.7, 3)
+        return np.concatenate([alpha_f, mu_f, beta_f]), np.concatenate([alpha_amp, mu_amp, beta_amp])
 
-        # --- the day: headset placement, source changes, ERD depth, alpha
+    def _draw_day(self, d_rng: np.random.Generator, freq: np.ndarray, amp: np.ndarray):
+        """The day: headset placement, source changes, ERD depth, alpha (``freq`` and ``amp`` of
+        :meth:`_draw_person` change in place). Returns the electrode positions (16, 3) cm, the
+        shifts of the 6 source sites (6, 3) cm and their spreads (6,)."""
         pos = np.array([POSITIONS_CM[c] for c in unicorn.CHANNEL_NAMES])
         elec = pos + d_rng.normal(0, 0.4, pos.shape)
-        alpha_f = alpha_f + d_rng.normal(0, 0.25)
-        alpha_amp = alpha_amp * d_rng.uniform(0.75, 1.3)
-        mu_amp = mu_amp * d_rng.uniform(0.85, 1.15, 3)
-        self.erd_depth = np.minimum(0.95, s.erd_depth * d_rng.uniform(0.85, 1.15, 3))
+        freq[:3] += d_rng.normal(0, 0.25)
+        amp[:3] *= d_rng.uniform(0.75, 1.3)
+        amp[3:6] *= d_rng.uniform(0.85, 1.15, 3)
+        self.erd_depth = np.minimum(0.95, self.settings.erd_depth * d_rng.uniform(0.85, 1.15, 3))
         src_shift = d_rng.normal(0, 0.5, (6, 3))
         spread = d_rng.uniform(0.85, 1.15, 6)
+        return elec, src_shift, spread
 
-        # background mixing (volume conduction)
+    def _setup_background(self, elec: np.ndarray) -> None:
+        """Background mixing (volume conduction) of the pink sources into the electrodes."""
         bg_pos = np.array([POSITIONS_CM[c] for c in BACKGROUND_SOURCES])
         mix = np.exp(-_distances(elec, bg_pos) / 3.0)
         self._bg_mix = mix / np.linalg.norm(mix, axis=1, keepdims=True)  # (16, n_bg)
-        self._bg_scale = s.background_uv / math.sqrt(_power_above(_PINK_B, _PINK_A))
+        self._bg_scale = self.settings.background_uv / math.sqrt(_power_above(_PINK_B, _PINK_A))
+        self._pink_zi = np.zeros((3, len(BACKGROUND_SOURCES)))
 
-        # oscillatory sources: 3 alpha, 3 mu, 3 beta (mu/beta share the motor site)
+    def _setup_rhythms(self, elec, src_shift, spread, freq: np.ndarray, amp: np.ndarray) -> None:
+        """Oscillatory sources: 3 alpha, 3 mu, 3 beta (mu/beta share the motor site), their
+        spatial patterns, narrow-band filters and slow envelopes."""
         sites = np.array([POSITIONS_CM[c] for c in ALPHA_SITES + MOTOR_SITES]) + src_shift
         sigma = np.concatenate([np.full(3, 3.5), np.full(3, 3.0)]) * spread
         pat = np.exp(-_distances(elec, sites) ** 2 / (2 * sigma[None, :] ** 2))  # (16, 6)
         self._osc_pattern = np.concatenate([pat, pat[:, 3:]], axis=1)  # (16, 9)
         # narrow-band noise = quadrature low-pass noise on a carrier: a cos(wt) - b sin(wt)
-        self._osc_freq = np.concatenate([alpha_f, mu_f, beta_f])
+        self._osc_freq = freq
         self._osc_lp = []  # (b, a, columns, zi) per bandwidth group
         for cols, half_bw in ((np.arange(6), 1.2), (np.arange(6, 9), 2.5)):
             b, a = sps.butter(2, half_bw, "lowpass", fs=FS)
             self._osc_lp.append((b, a, cols, np.zeros((2, 2 * len(cols)))))
-        amps = np.concatenate([alpha_amp, mu_amp, beta_amp])
         lp_power = [_power_above(b, a, 0.0) for b, a, _, _ in self._osc_lp]
-        self._osc_scale = amps / np.sqrt(np.repeat(lp_power, [6, 3]))
+        self._osc_scale = amp / np.sqrt(np.repeat(lp_power, [6, 3]))
         # slow log-normal envelopes (waxing and waning)
         self._env_b, self._env_a = sps.butter(2, 0.4, "lowpass", fs=FS)
         self._env_norm = 1.0 / math.sqrt(_power_above(self._env_b, self._env_a, 0.0))
         self._env_sigma = np.array([0.4] * 3 + [0.3] * 6)
         self._env_zi = np.zeros((2, 9))
 
-        # blinks: cubic fall-off from the eyes, 1 on AF3/AF4
-        # (nominal positions: so close to the eyes the cube law would turn 4 mm into 20 %)
+    def _setup_blinks(self, d_rng: np.random.Generator) -> None:
+        """Blinks: cubic fall-off from the eyes, 1 on AF3/AF4 (nominal positions: so close to the
+        eyes the cube law would turn 4 mm of placement into 20 %)."""
+        pos = np.array([POSITIONS_CM[c] for c in unicorn.CHANNEL_NAMES])
         w = (1.0 / _distances(pos, np.array(EYES_CM)) ** 3).sum(axis=1)
         af = [unicorn.CHANNEL_NAMES.index("AF3"), unicorn.CHANNEL_NAMES.index("AF4")]
-        self._blink_pattern = w / w[af].mean() * d_rng.uniform(0.9, 1.1, n_ch)
+        self._blink_pattern = w / w[af].mean() * d_rng.uniform(0.9, 1.1, unicorn.N_CHANNELS)
         self._blink_tail = np.zeros(0)
 
-        # line noise, DC offsets, drift
+    def _setup_line_and_dc(self, d_rng: np.random.Generator) -> np.ndarray:
+        """Line noise, DC offsets and drift; returns the line phase per channel."""
+        s, n_ch = self.settings, unicorn.N_CHANNELS
         line_amp = s.line_noise_uv * math.sqrt(2) * d_rng.uniform(0.6, 1.4, n_ch)
         line_phase = d_rng.uniform(0, 2 * np.pi) + d_rng.normal(0, 0.3, n_ch)
         self._line_args = (s.line_freq, line_amp, line_phase)
@@ -356,37 +366,45 @@ class SimulatedParticipant:
         self.dc_offset_uv = d_rng.uniform(5000, 40000, n_ch) * d_rng.choice([-1.0, 1.0], n_ch)
         self._drift = np.zeros(n_ch)
         self._drift_step = 3.0 / math.sqrt(FS)
+        return line_phase
 
-        # bad electrode
+    def _setup_bad_electrode(self, line_phase: np.ndarray) -> None:
+        """The bad electrode's extra noise and line components (``bad_electrode``, ``bad_kind``)."""
+        s = self.settings
         self._bad = unicorn.CHANNEL_NAMES.index(s.bad_electrode) if s.bad_electrode else None
-        if self._bad is not None:
-            self._bad_white = 120.0
-            self._bad_pink_scale = 90.0 / math.sqrt(_power_above(_PINK_B, _PINK_A))
-            self._bad_pink_zi = np.zeros(3)
-            one = np.ones(1)
-            ph = line_phase[self._bad : self._bad + 1]
-            if s.bad_kind == "noisy":
-                self._bad_lines = [(s.line_freq, 60.0 * math.sqrt(2) * one, ph)]
-            elif s.bad_kind == "line":
-                self._bad_lines = [(s.line_freq, 80.0 * math.sqrt(2) * one, ph)]
-                if 2 * s.line_freq < FS / 2:
-                    self._bad_lines.append((2 * s.line_freq, 15.0 * math.sqrt(2) * one, 2 * ph))
-            else:
-                self._bad_lines = []
-            self._bad_tables = [_line_table(*args) for args in self._bad_lines]
+        if self._bad is None:
+            return
+        self._bad_white = 120.0
+        self._bad_pink_scale = 90.0 / math.sqrt(_power_above(_PINK_B, _PINK_A))
+        self._bad_pink_zi = np.zeros(3)
+        one = np.ones(1)
+        ph = line_phase[self._bad : self._bad + 1]
+        if s.bad_kind == "noisy":
+            self._bad_lines = [(s.line_freq, 60.0 * math.sqrt(2) * one, ph)]
+        elif s.bad_kind == "line":
+            self._bad_lines = [(s.line_freq, 80.0 * math.sqrt(2) * one, ph)]
+            if 2 * s.line_freq < FS / 2:
+                self._bad_lines.append((2 * s.line_freq, 15.0 * math.sqrt(2) * one, 2 * ph))
+        else:
+            self._bad_lines = []
+        self._bad_tables = [_line_table(*args) for args in self._bad_lines]
 
-        # hardware extras per headset
+    def _setup_hardware(self, d_rng: np.random.Generator) -> None:
+        """Hardware extras per headset: accelerometer, gyroscope, battery, dropouts."""
         self._acc_mean = np.array([0.0, 1.0, 0.0]) + d_rng.normal(0, 0.01, (2, 3))
         self._gyro_bias = d_rng.normal(0, 0.2, (2, 3))
         self._battery_rate = 100.0 / (6 * 3600 * FS) * d_rng.uniform(0.9, 1.1, 2)  # % per sample
         self._drop_until = [0, 0]
 
-        # noise streams, one generator each (split invariance)
+    def _setup_noise_streams(self) -> None:
+        """One generator per noise stream (split invariance)."""
+        s = self.settings
         names = ("bg", "osc", "env", "blink", "drift", "imu", "drop", "bad")
         self._noise = {nm: _rng(s.seed, 33, s.day, i) for i, nm in enumerate(names)}
-        self._pink_zi = np.zeros((3, len(BACKGROUND_SOURCES)))
 
-        # behaviour
+    def _setup_behaviour(self) -> None:
+        """What the participant is cued to do, the ERD ramp and fatigue."""
+        s = self.settings
         self._classes = _Timeline()  # what the participant is cued to do
         self._erd = _Timeline()  # when the ERD sets in (cue + onset)
         self._onset = int(round(s.erd_onset_s * FS))
@@ -399,11 +417,6 @@ class SimulatedParticipant:
         self._retention = 1.0
         self.class_changes: list[tuple[int, str | None]] = []
         self.rests: list[int] = []
-
-        self._gen_end = 0  # next sample to synthesise
-        self._served = 0  # samples handed out by generate()
-        self._buf_rows = np.zeros((0, 2, unicorn.N_STREAM_CHANNELS), np.float32)
-        self._buf_deliv = np.zeros((0, 2), bool)
 
     # ------------------------------------------------------------------ behaviour
     def set_class(self, cls: str | None, at_sample: int) -> int:
@@ -472,13 +485,25 @@ class SimulatedParticipant:
             return rows, deliv
 
     def _synthesise(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        s = self.settings
+        """The next ``n`` samples (a multiple of :data:`BLOCK`) from the synthesis front."""
         s0 = self._gen_end
         idx = s0 + np.arange(n, dtype=np.int64)
-        nz = self._noise
-        n_ch = unicorn.N_CHANNELS
+        gain = self._erd_gain(s0, n)
+        eeg = self._background(n)
+        self._add_rhythms(eeg, idx, gain)
+        eeg += self._blinks(n)[:, None] * self._blink_pattern[None, :]
+        eeg += _line(*self._line_args, self._line_table, idx)
+        if self._bad is not None:
+            self._add_bad_electrode(eeg, idx)
+        eeg = self._offsets_and_adc(eeg)
+        rows = self._unicorn_rows(eeg, idx)
+        delivered = self._dropouts(idx)
+        self._gen_end = s0 + n
+        return rows, delivered
 
-        # behaviour: fatigue per block, ERD ramps per motor source
+    def _erd_gain(self, s0: int, n: int) -> np.ndarray:
+        """Behaviour: fatigue per block, ERD ramps per motor source. Returns the amplitude gain
+        of the 3 motor sources' mu and beta, ``(n, 3)``."""
         cue_on = (self._classes.fill(s0, n) != 0).reshape(-1, BLOCK).sum(axis=1)
         retention = np.empty(len(cue_on))
         r = self._retention
@@ -487,22 +512,27 @@ class SimulatedParticipant:
             r = r * self._fatigue_per_sample**n_cue
             r = 1.0 - (1.0 - r) * self._recovery_per_sample ** (BLOCK - n_cue)
         self._retention = r
-        skill = s.skill * np.repeat(retention, BLOCK)
+        skill = self.settings.skill * np.repeat(retention, BLOCK)
         target = (_ERD_SOURCE_OF_CODE[self._erd.fill(s0, n)][:, None] == np.arange(3)[None, :]).astype(float)
         ramp, self._ramp_zi = sps.lfilter(self._ramp_b, [1.0], target, axis=0, zi=self._ramp_zi)
-        gain = 1.0 - self.erd_depth[None, :] * (skill[:, None] * ramp)  # (n, 3)
+        return 1.0 - self.erd_depth[None, :] * (skill[:, None] * ramp)  # (n, 3)
 
-        # background: spatially mixed pink noise
+    def _background(self, n: int) -> np.ndarray:
+        """Spatially mixed pink noise, ``(n, 16)`` uV."""
         pink, self._pink_zi = sps.lfilter(
-            _PINK_B, _PINK_A, nz["bg"].standard_normal((n, len(BACKGROUND_SOURCES))), axis=0, zi=self._pink_zi
+            _PINK_B, _PINK_A, self._noise["bg"].standard_normal((n, len(BACKGROUND_SOURCES))), axis=0, zi=self._pink_zi
         )
         pink *= self._bg_scale
-        eeg = np.zeros((n, n_ch))
+        eeg = np.zeros((n, unicorn.N_CHANNELS))
         for j in range(pink.shape[1]):
             eeg += pink[:, j, None] * self._bg_mix[None, :, j]
+        return eeg
 
-        # rhythms: alpha, mu, beta with slow envelopes; mu and beta carry the ERD
-        white = nz["osc"].standard_normal((n, 18))  # columns: a of source k at 2k, b at 2k + 1
+    def _add_rhythms(self, eeg: np.ndarray, idx: np.ndarray, gain: np.ndarray) -> None:
+        """Alpha, mu and beta with slow envelopes, into ``eeg`` ``(n, 16)`` in place; mu and beta
+        carry the ERD ``gain`` of :meth:`_erd_gain`."""
+        n = len(idx)
+        white = self._noise["osc"].standard_normal((n, 18))  # columns: a of source k at 2k, b at 2k + 1
         quad = np.empty((n, 18))
         for i, (b, a, cols, zi) in enumerate(self._osc_lp):
             c = np.concatenate([2 * cols, 2 * cols + 1])
@@ -511,7 +541,7 @@ class SimulatedParticipant:
         phase = 2 * np.pi * np.mod(idx[:, None] * (self._osc_freq[None, :] / FS), 1.0)
         osc = quad[:, 0::2] * np.cos(phase) - quad[:, 1::2] * np.sin(phase)
         env_z, self._env_zi = sps.lfilter(
-            self._env_b, self._env_a, nz["env"].standard_normal((n, 9)), axis=0, zi=self._env_zi
+            self._env_b, self._env_a, self._noise["env"].standard_normal((n, 9)), axis=0, zi=self._env_zi
         )
         osc *= self._osc_scale[None, :] * np.exp(
             self._env_sigma[None, :] * (env_z * self._env_norm) - self._env_sigma[None, :] ** 2
@@ -521,46 +551,41 @@ class SimulatedParticipant:
         for k in range(9):
             eeg += osc[:, k, None] * self._osc_pattern[None, :, k]
 
-        # blinks
-        eeg += self._blinks(n)[:, None] * self._blink_pattern[None, :]
-        # line noise
-        eeg += _line(*self._line_args, self._line_table, idx)
+    def _add_bad_electrode(self, eeg: np.ndarray, idx: np.ndarray) -> None:
+        """The bad electrode's noise, flat line or line noise, into ``eeg`` in place."""
+        kind, b = self.settings.bad_kind, self._bad
+        noise = self._noise["bad"].standard_normal((len(idx), 2))
+        if kind == "noisy":
+            pk, self._bad_pink_zi = sps.lfilter(_PINK_B, _PINK_A, noise[:, 1], zi=self._bad_pink_zi)
+            eeg[:, b] += self._bad_white * noise[:, 0] + self._bad_pink_scale * pk
+        elif kind == "flat":
+            eeg[:, b] = 0.1 * noise[:, 0]
+        for args, table in zip(self._bad_lines, self._bad_tables):
+            eeg[:, b] += _line(*args, table, idx)[:, 0]
 
-        # bad electrode
-        if self._bad is not None:
-            b = self._bad
-            noise = nz["bad"].standard_normal((n, 2))
-            if s.bad_kind == "noisy":
-                pk, self._bad_pink_zi = sps.lfilter(_PINK_B, _PINK_A, noise[:, 1], zi=self._bad_pink_zi)
-                eeg[:, b] += self._bad_white * noise[:, 0] + self._bad_pink_scale * pk
-            elif s.bad_kind == "flat":
-                eeg[:, b] = 0.1 * noise[:, 0]
-            for args, table in zip(self._bad_lines, self._bad_tables):
-                eeg[:, b] += _line(*args, table, idx)[:, 0]
-
-        # DC offsets with random-walk drift, 24-bit quantisation
-        steps = nz["drift"].standard_normal((n, n_ch)) * self._drift_step
+    def _offsets_and_adc(self, eeg: np.ndarray) -> np.ndarray:
+        """DC offsets with random-walk drift, then the 24-bit quantisation."""
+        steps = self._noise["drift"].standard_normal(eeg.shape) * self._drift_step
         drift = np.cumsum(np.concatenate([self._drift[None, :], steps]), axis=0)[1:]
         self._drift = drift[-1]
-        if self._bad is not None and s.bad_kind == "flat":
+        if self._bad is not None and self.settings.bad_kind == "flat":
             drift[:, self._bad] = 0.0
         eeg += self.dc_offset_uv[None, :] + drift
-        eeg = np.round(eeg / ADC_STEP_UV) * ADC_STEP_UV
+        return np.round(eeg / ADC_STEP_UV) * ADC_STEP_UV
 
-        # the Unicorn rows
+    def _unicorn_rows(self, eeg: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """The two headsets' Unicorn rows ``(n, 2, 17)`` float32: EEG, IMU, battery, counter."""
+        n = len(idx)
         rows = np.empty((n, 2, unicorn.N_STREAM_CHANNELS), np.float32)
         rows[:, 0, unicorn.EEG_SLICE] = eeg[:, :8]
         rows[:, 1, unicorn.EEG_SLICE] = eeg[:, 8:]
-        imu = nz["imu"].standard_normal((n, 2, 6))
+        imu = self._noise["imu"].standard_normal((n, 2, 6))
         rows[:, :, unicorn.ACC_SLICE] = self._acc_mean[None] + 0.002 * imu[:, :, :3]
         rows[:, :, unicorn.GYRO_SLICE] = self._gyro_bias[None] + 0.15 * imu[:, :, 3:]
         rows[:, :, unicorn.BATTERY_INDEX] = np.clip(100.0 - idx[:, None] * self._battery_rate[None, :], 0, 100)
         rows[:, :, unicorn.COUNTER_INDEX] = (idx + 1)[:, None]
         rows[:, :, unicorn.VALIDATION_INDEX] = 1.0
-
-        delivered = self._dropouts(idx)
-        self._gen_end = s0 + n
-        return rows, delivered
+        return rows
 
     def _blinks(self, n: int) -> np.ndarray:
         u = self._noise["blink"].random((n, 3))
@@ -592,269 +617,3 @@ class SimulatedParticipant:
                 delivered[i : min(n, until - s0), k] = False
             self._drop_until[k] = until
         return delivered
-
-
-# ---------------------------------------------------------------------- the process side
-class SimulatedHeadsets:
-    """Two Unicorn-like LSL outlets driven by a :class:`SimulatedParticipant` that follows the
-    app's marker stream.
-
-    The marker follower resolves a stream of type ``markers.MARKER_STREAM_TYPE`` (preferring the
-    name ``markers.MARKER_STREAM_NAME``; ``marker_source_id`` restricts it to one stream), retries
-    every second while there is none and re-resolves when it is lost. Each marker's timestamp
-    (clock-synchronised) becomes the sample index ``round((ts - pusher.t0) * 250)``.
-    """
-
-    def __init__(
-        self,
-        settings: SimSettings | None = None,
-        *,
-        participant: SimulatedParticipant | None = None,
-        marker_name: str = markers.MARKER_STREAM_NAME,
-        marker_source_id: str | None = None,
-        follow_markers: bool = True,
-    ):
-        if settings is None:
-            settings = participant.settings if participant is not None else SimSettings()
-        self.settings = settings
-        self.participant = participant if participant is not None else SimulatedParticipant(settings)
-        self.serials: tuple[str, str] = tuple(self.settings.serials)
-        self.marker_name = marker_name
-        self.marker_source_id = marker_source_id
-        self.follow_markers = follow_markers
-        #: set while an inlet to a marker stream is open
-        self.marker_connected = threading.Event()
-        #: name of the marker stream followed (None while there is none)
-        self.marker_stream: str | None = None
-        #: (marker, LSL timestamp, sample index) of every marker received
-        self.markers_received: list[tuple[str, float, int]] = []
-        self.pusher = None
-        self._outlets: list | None = None
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-
-    # lifecycle
-    def start(self) -> "SimulatedHeadsets":
-        from . import outlets
-
-        if self.pusher is not None and not self.pusher.finished.is_set():
-            raise RuntimeError("the simulated headsets are already running")
-        self._stop.clear()
-        self._outlets = [outlets.open_unicorn_outlet(serial) for serial in self.serials]
-        self.pusher = outlets.RealtimePusher(self._outlets, source=self.participant.generate)
-        self.pusher.start()
-        if self.follow_markers:
-            self._thread = threading.Thread(target=self._follow, name="sim-marker-follower", daemon=True)
-            self._thread.start()
-        return self
-
-    def stop(self, timeout: float = 3.0) -> None:
-        self._stop.set()
-        if self.pusher is not None:
-            self.pusher.stop(timeout)
-            if self.pusher.finished.is_set():
-                self.pusher.outlets = []  # the last references: the streams leave the network
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(timeout)
-        self._thread = None
-        self._outlets = None
-
-    def __enter__(self) -> "SimulatedHeadsets":
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
-
-    def sample_index(self, timestamp: float) -> int | None:
-        """The sample index of an LSL timestamp (None before the pusher has started)."""
-        t0 = self.pusher.t0 if self.pusher is not None else None
-        if t0 is None:
-            return None
-        return max(0, int(round((timestamp - t0) * self.pusher.sfreq * self.pusher.speed)))
-
-    def handle_marker(self, marker: str, timestamp: float) -> None:
-        """Apply one marker (``cue/X``, ``cue/end``, ``rest``; others are ignored)."""
-        cls = markers.parse_cue(marker)
-        if cls is None and marker not in (markers.CUE_END, markers.REST):
-            return
-        at = self.sample_index(timestamp)
-        if at is None:
-            at = 0
-        self.markers_received.append((marker, timestamp, at))
-        if marker == markers.REST:
-            self.participant.note_rest(at)
-        else:
-            self.participant.set_class(cls, at)
-
-    # marker follower
-    def _resolve(self):
-        import pylsl
-
-        base = f"type='{markers.MARKER_STREAM_TYPE}'"
-        if self.marker_source_id is not None:
-            base += f" and source_id='{self.marker_source_id}'"
-        for pred in (f"{base} and name='{self.marker_name}'", base):
-            found = [
-                info
-                for info in pylsl.resolve_bypred(pred, minimum=1, timeout=0.5)
-                if info.channel_format() == pylsl.cf_string
-            ]
-            if found:
-                return found[0]
-            if self._stop.is_set():
-                return None
-        return None
-
-    def _follow(self) -> None:
-        import pylsl
-
-        flags = pylsl.proc_clocksync | pylsl.proc_dejitter
-        while not self._stop.is_set():
-            try:
-                info = self._resolve()
-            except Exception:  # noqa: BLE001 - keep following whatever the network does
-                info = None
-            if info is None:
-                continue  # resolving took ~1 s: that is the retry interval
-            try:
-                inlet = pylsl.StreamInlet(info, max_buflen=60, processing_flags=flags, recover=False)
-                inlet.open_stream(timeout=2.0)
-            except Exception:  # noqa: BLE001 - stream vanished between resolve and open
-                self._stop.wait(1.0)
-                continue
-            self.marker_stream = info.name()
-            self.marker_connected.set()
-            try:
-                while not self._stop.is_set():
-                    sample, ts = inlet.pull_sample(timeout=0.2)
-                    if sample is not None and sample:
-                        self.handle_marker(str(sample[0]), ts)
-            except Exception:  # noqa: BLE001 - LostError: resolve again
-                pass
-            finally:
-                self.marker_connected.clear()
-                self.marker_stream = None
-                try:
-                    inlet.close_stream()
-                except Exception:  # noqa: BLE001
-                    pass
-                del inlet
-
-
-# ---------------------------------------------------------------------- command line
-#: the most ``--dropouts`` bursts per minute (one a second; a real headset drops a few an hour)
-MAX_DROPOUTS_PER_MIN = 60.0
-
-def _headsets_arg(text: str) -> tuple[str, str]:
-    try:
-        return unicorn.parse_headsets(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def electrode_arg(text: str) -> str:
-    for name in unicorn.CHANNEL_NAMES:
-        if text.lower() == name.lower():
-            return name
-    raise argparse.ArgumentTypeError(
-        f"{text!r} is not one of the 16 electrodes of the montage: {', '.join(unicorn.CHANNEL_NAMES)}"
-    )
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add the ``sim-eeg`` options to ``parser`` (a parser or a subparser)."""
-    d = SimSettings()
-    parser.add_argument("--headsets", type=_headsets_arg, default=unicorn.DEFAULT_SIM_SERIALS,
-                        metavar="S1,S2", help="serials (LSL source_id) of device 1 and device 2 "
-                        f"(default {','.join(unicorn.DEFAULT_SIM_SERIALS)})")
-    parser.add_argument("--seed", type=int_range(0, MAX_SEED), default=d.seed, help="participant seed (default %(default)s)")
-    parser.add_argument("--skill", type=finite_float(0.0, 1.0), default=d.skill,
-                        help="ERD effect size in [0, 1]; 0 = no class information (default %(default)s)")
-    parser.add_argument("--day", type=int_range(0, MAX_DAY), default=d.day, help="recording day, 0 = first (default %(default)s)")
-    parser.add_argument("--fatigue", type=finite_float(0.0, 1.0, hi_open=True), default=d.fatigue_per_run,
-                        help="fraction of the skill lost per 126 s of continuous cueing (default %(default)s)")
-    parser.add_argument("--bad-electrode", type=electrode_arg, default=None, metavar="NAME",
-                        help="make one electrode bad: " + ", ".join(unicorn.CHANNEL_NAMES))
-    parser.add_argument("--bad-kind", choices=BAD_KINDS, default=d.bad_kind, help="how the bad electrode fails (default %(default)s)")
-    parser.add_argument("--dropouts", type=finite_float(0.0, MAX_DROPOUTS_PER_MIN), default=d.dropout_rate_per_min, metavar="PER_MIN",
-                        help="Bluetooth dropout bursts per minute and headset (default %(default)s)")
-    parser.add_argument("--line-freq", type=float, choices=(50.0, 60.0), default=d.line_freq,
-                        help="mains frequency in Hz (default %(default)g)")
-    parser.add_argument("--marker-source-id", default=None, metavar="ID",
-                        help="follow only the marker stream with this LSL source_id (the app passes its own)")
-    parser.add_argument("--duration", type=finite_float(0.0, lo_open=True), default=None, metavar="SECONDS",
-                        help="stop after this many seconds (default: run until Ctrl-C)")
-    return parser
-
-
-def settings_from_args(args: argparse.Namespace) -> SimSettings:
-    return SimSettings(
-        seed=args.seed,
-        skill=args.skill,
-        day=args.day,
-        fatigue_per_run=args.fatigue,
-        bad_electrode=args.bad_electrode,
-        bad_kind=args.bad_kind,
-        dropout_rate_per_min=args.dropouts,
-        line_freq=args.line_freq,
-        serials=tuple(args.headsets),
-    )
-
-
-def build_parser(prog: str = "mi-teleop sim-eeg") -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog=prog,
-        description="Simulated participant: publishes two Unicorn-like LSL EEG streams and follows "
-        "the app's cue markers.",
-    )
-    return add_arguments(parser)
-
-
-def run(args: argparse.Namespace) -> int:
-    """Run the simulated headsets until Ctrl-C, SIGTERM or ``--duration``; returns 0."""
-    try:
-        settings = settings_from_args(args)
-    except ValueError as exc:
-        print(f"sim-eeg: {exc}", file=sys.stderr)
-        return 2
-    stop = threading.Event()
-    previous = {}
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            if signal.getsignal(sig) is not signal.SIG_IGN:
-                previous[sig] = signal.signal(sig, lambda *_: stop.set())
-    headsets = SimulatedHeadsets(settings, marker_source_id=getattr(args, "marker_source_id", None))
-    try:
-        headsets.start()
-        names = [" ".join(m) for m in unicorn.DEVICE_MONTAGE]
-        print(
-            f"sim-eeg: publishing LSL streams {settings.serials[0]} (device 1: {names[0]}) and "
-            f"{settings.serials[1]} (device 2: {names[1]}), type {unicorn.STREAM_TYPE}, "
-            f"{unicorn.N_STREAM_CHANNELS} ch at {FS:g} Hz; following {markers.MARKER_STREAM_TYPE} "
-            f"stream {markers.MARKER_STREAM_NAME!r}; seed {settings.seed}, skill {settings.skill:g}, "
-            f"day {settings.day}" + (f"; stopping after {args.duration:g} s" if args.duration else "; Ctrl-C to stop"),
-            flush=True,
-        )
-        deadline = None if args.duration is None else time.monotonic() + args.duration
-        # started by `mi-teleop demo`: end with the app even if it dies without stopping us
-        parent = int(os.environ.get("MI_TELEOP_PARENT_PID", "0") or 0)
-        while not stop.is_set():
-            left = 0.5 if deadline is None else deadline - time.monotonic()
-            if left <= 0 or (parent and os.getppid() != parent):
-                break
-            stop.wait(min(0.5, left))
-    except KeyboardInterrupt:
-        pass
-    finally:
-        headsets.stop()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    return 0
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    return run(build_parser().parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())
