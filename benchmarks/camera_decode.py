@@ -50,9 +50,10 @@ from pathlib import Path
 import _common
 import numpy as np
 
-from drivers.video.network import PatternSender, StreamCamera, free_rtp_port, read_pattern, write_sdp
+from drivers.video.network import StreamCamera, write_sdp
+from tests.fakes.camera import PatternSender, free_rtp_port, read_pattern
 
-ROOT = _common.REPO  # importing _common put the checkout on sys.path
+ROOT = _common.REPO  # importing _common put the checkout on sys.path (for drivers and tests.fakes)
 
 
 def send(port, size, fps, texture, bit_rate, times, totals, ready, done) -> None:

@@ -1,6 +1,6 @@
 """The network camera: H.264 over RTP on loopback, decoded by StreamCamera (real PyAV, no mocks).
 
-A PatternSender encodes frames with libx264 (zerolatency, ultrafast, GOP 15, 640 x 480 at
+A PatternSender (tests/fakes/camera.py) encodes frames with libx264 (zerolatency, ultrafast, GOP 15, 640 x 480 at
 30 fps) whose picture carries the frame number, and sends them as RTP to a free UDP port; a
 StreamCamera opened from a generated SDP file receives them.
 """
@@ -10,20 +10,17 @@ import numpy as np
 import pytest
 
 from drivers.robot.sim import SimulatedRobot
-from drivers.video.network import (
+from drivers.video.network import StreamCamera, go1_sdp, open_camera, write_sdp
+from drivers.video.simcam import SimulatedCamera
+from drivers.video.source import VideoSource
+from tests.fakes.camera import (
     PatternSender,
-    free_rtp_port,
-    StreamCamera,
     draw_pattern,
-    go1_sdp,
-    open_camera,
+    free_rtp_port,
     pattern_colours,
     read_pattern,
     write_pattern_video,
-    write_sdp,
 )
-from drivers.video.simcam import SimulatedCamera
-from drivers.video.source import VideoSource
 
 pytestmark = pytest.mark.timeout(60)
 
