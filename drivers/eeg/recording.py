@@ -339,6 +339,28 @@ def _parse_header(fd: int, path: Path) -> _Header:
 # ----------------------------------------------------------------------------- writer
 
 
+def _checked_channel_names(channel_names: Sequence[str]) -> list[str]:
+    """The channel names as a list; ValueError names the first that a BDF+ header cannot hold."""
+    names = list(channel_names)
+    if not names:
+        raise ValueError("a recording needs at least one channel")
+    for name in names:
+        if not name or name != name.strip() or not all(32 <= ord(c) < 127 for c in name):
+            raise ValueError(f"channel name {name!r} must be printable ASCII without outer spaces")
+        if len(name) > 16 or name == ANNOTATION_LABEL or any(c in ",;=" for c in name):
+            raise ValueError(f"channel name {name!r}: at most 16 characters, none of ',;='")
+    if len(set(names)) != len(names):
+        raise ValueError(f"channel names must be unique: {names}")
+    return names
+
+
+def _utc_whole_seconds(start: datetime) -> datetime:
+    """A timezone-aware start time in UTC without its fraction of a second."""
+    if start.tzinfo is None:
+        raise ValueError("start_time must be timezone-aware (UTC)")
+    return start.astimezone(timezone.utc).replace(microsecond=0)
+
+
 class RecordingWriter:
     """Writes a BDF+ recording incrementally; the file is valid after every record.
 
@@ -358,18 +380,25 @@ class RecordingWriter:
         physical_range_uv: float = unicorn.INPUT_RANGE_UV,
         annotation_bytes: int | None = None,
     ):
+        # every argument is checked before the file is created (a bad one leaves no file)
         self.path = Path(path)
-        self.channel_names = list(channel_names)
-        n_ch = len(self.channel_names)
-        if n_ch == 0:
-            raise ValueError("a recording needs at least one channel")
-        for name in self.channel_names:
-            if not name or name != name.strip() or not all(32 <= ord(c) < 127 for c in name):
-                raise ValueError(f"channel name {name!r} must be printable ASCII without outer spaces")
-            if len(name) > 16 or name == ANNOTATION_LABEL or any(c in ",;=" for c in name):
-                raise ValueError(f"channel name {name!r}: at most 16 characters, none of ',;='")
-        if len(set(self.channel_names)) != n_ch:
-            raise ValueError(f"channel names must be unique: {self.channel_names}")
+        self.channel_names = _checked_channel_names(channel_names)
+        self._n_ch = len(self.channel_names)
+        self._set_timing(sfreq, record_duration)
+        _check_ascii_token(subject_code, "subject code")
+        self.subject_code = subject_code
+        self.start_time = _utc_whole_seconds(start_time or datetime.now(timezone.utc))
+        self._set_physical_range(physical_range_uv)
+        self._set_gap_groups(gap_groups or {})
+        self._set_annotation_bytes(annotation_bytes)
+        self._record_bytes = self._n_ch * self.samples_per_record * 3 + self.annotation_bytes
+        self._header = self._build_header()
+        self._header_bytes = len(self._header)
+        self._init_state()
+        self._create_file()
+
+    # -- construction ---------------------------------------------------------
+    def _set_timing(self, sfreq: float, record_duration: float) -> None:
         spr = sfreq * record_duration
         if sfreq <= 0 or record_duration <= 0 or abs(spr - round(spr)) > 1e-9:
             raise ValueError(
@@ -378,27 +407,25 @@ class RecordingWriter:
         self.sfreq = float(sfreq)
         self.record_duration = float(record_duration)
         self.samples_per_record = int(round(spr))
-        _check_ascii_token(subject_code, "subject code")
-        self.subject_code = subject_code
-        start = start_time or datetime.now(timezone.utc)
-        if start.tzinfo is None:
-            raise ValueError("start_time must be timezone-aware (UTC)")
-        self.start_time = start.astimezone(timezone.utc).replace(microsecond=0)
+
+    def _set_physical_range(self, physical_range_uv: float) -> None:
         if not physical_range_uv > 0:
             raise ValueError(f"physical_range_uv must be positive; got {physical_range_uv}")
         self.physical_range_uv = float(physical_range_uv)
         self._pmin, self._pmax = -self.physical_range_uv, self.physical_range_uv
         self._gain = (self._pmax - self._pmin) / (DIGITAL_MAX - DIGITAL_MIN)
 
-        # gap groups: text -> channel indices
+    def _set_gap_groups(self, gap_groups: Mapping[str, Sequence[int | str]]) -> None:
+        """Gap groups (name -> channel indices), the gap kinds annotated (one per group, plus
+        ``BAD_gap`` for the channels in none) and record 0's TAL that names the members."""
         self.gap_groups: dict[str, list[int]] = {}
         used: set[int] = set()
-        for gname, members in (gap_groups or {}).items():
+        for gname, members in gap_groups.items():
             _check_ascii_token(gname, "gap group name", ",;=")
             idx = []
             for m in members:
                 i = self.channel_names.index(m) if isinstance(m, str) else int(m)
-                if not 0 <= i < n_ch:
+                if not 0 <= i < self._n_ch:
                     raise ValueError(f"gap group {gname!r}: channel index {i} out of range")
                 if i in used:
                     raise ValueError(f"channel {self.channel_names[i]!r} is in two gap groups")
@@ -407,7 +434,7 @@ class RecordingWriter:
             if not idx:
                 raise ValueError(f"gap group {gname!r} is empty")
             self.gap_groups[gname] = idx
-        ungrouped = [i for i in range(n_ch) if i not in used]
+        ungrouped = [i for i in range(self._n_ch) if i not in used]
         self._kinds: list[tuple[str, str, np.ndarray]] = [
             (g, f"{GAP_PREFIX}_{g}", np.array(ix)) for g, ix in self.gap_groups.items()
         ]
@@ -420,7 +447,8 @@ class RecordingWriter:
             )
             self._mapping_tal = _tal(0, 0, text)
 
-        # annotation capacity: time keeping + mapping + one TAL per gap kind and padding + markers
+    def _set_annotation_bytes(self, annotation_bytes: int | None) -> None:
+        """Annotation capacity: time keeping + mapping + one TAL per gap kind and padding + markers."""
         self._tal_max = {t: 4 + 2 * _NUM_CHARS + len(t) for _, t, _ in self._kinds}
         self._tal_max[PAD_TEXT] = 4 + 2 * _NUM_CHARS + len(PAD_TEXT)
         minimum = _TK_MAX + len(self._mapping_tal) + sum(self._tal_max.values())
@@ -430,11 +458,9 @@ class RecordingWriter:
             raise ValueError(f"annotation_bytes must be at least {minimum} for this montage")
         self.annotation_bytes = -(-int(annotation_bytes) // 3) * 3
 
-        self._n_ch = n_ch
-        self._record_bytes = n_ch * self.samples_per_record * 3 + self.annotation_bytes
-        self._header = self._build_header()
-        self._header_bytes = len(self._header)
-        self._buf = np.empty((self.samples_per_record, n_ch))
+    def _init_state(self) -> None:
+        """The writer's running state: the record being filled, counts, queued markers."""
+        self._buf = np.empty((self.samples_per_record, self._n_ch))
         self._nbuf = 0
         self._n_appended = 0
         self._records = 0
@@ -446,6 +472,9 @@ class RecordingWriter:
         self._summary: RecordingSummary | None = None
         self._lock = threading.RLock()
 
+    def _create_file(self) -> None:
+        """Create the file (never over an existing one) and write and fsync the header; a
+        failure leaves no file behind."""
         try:
             self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | _O_BINARY, 0o644)
         except FileExistsError:
@@ -848,15 +877,36 @@ def read_recording(path: str | os.PathLike) -> Recording:
     n_file = max((size - hdr.header_bytes) // rb, 0)
     n_rec = n_file if hdr.n_records < 0 else min(hdr.n_records, n_file)
     complete = hdr.n_records == n_file and size == hdr.header_bytes + n_file * rb
+    eeg_idx, spr = _eeg_signals(hdr, path)
+    sfreq = spr / hdr.record_duration
+    names = [hdr.labels[i] for i in eeg_idx]
+    data, tals = _read_records(path, hdr, n_rec, eeg_idx, spr)
+    groups = _gap_groups_of(tals)
+    gaps, pads, markers = _sort_annotations(tals, sfreq)
+    _blank_gaps(data, gaps, groups, names)
+    data, n_pad = _cut_padding(data, pads)
+    return Recording(
+        path=path, data=data, sfreq=sfreq, channel_names=names, annotations=markers,
+        start_time=hdr.start_time, n_padding=n_pad, gap_groups=groups, gaps=gaps,
+        n_records=n_rec, complete=complete,
+    )
+
+
+def _eeg_signals(hdr: _Header, path: Path) -> tuple[list[int], int]:
+    """The indices of the data signals (all but the annotation signals) and their samples per record."""
     ann_idx = hdr.annotation_index
     eeg_idx = [i for i in range(len(hdr.labels)) if i not in ann_idx]
     spr_set = {int(hdr.n_samps[i]) for i in eeg_idx}
     if len(spr_set) > 1:
         raise RecordingError(f"{path}: channels with different sampling rates are not supported")
-    spr = spr_set.pop() if spr_set else 0
-    sfreq = spr / hdr.record_duration
-    names = [hdr.labels[i] for i in eeg_idx]
+    return eeg_idx, (spr_set.pop() if spr_set else 0)
 
+
+def _read_records(path: Path, hdr: _Header, n_rec: int, eeg_idx: list[int],
+                  spr: int) -> tuple[np.ndarray, list[tuple[float, float, str]]]:
+    """The first ``n_rec`` records: the data signals in uV ``(n_rec * spr, channels)`` and the TALs."""
+    rb = hdr.record_bytes
+    ann_idx = hdr.annotation_index
     raw = np.fromfile(path, dtype=np.uint8, count=n_rec * rb, offset=hdr.header_bytes)
     raw = raw.reshape(n_rec, rb)
     offsets = np.concatenate(([0], np.cumsum(hdr.n_samps * 3)))
@@ -868,8 +918,11 @@ def read_recording(path: str | os.PathLike) -> Recording:
         data[:, j] = ((dig - hdr.dig_min[i]) * gain + hdr.phys_min[i]) * scale
     tal_bytes = (np.concatenate([raw[:, offsets[i]:offsets[i + 1]] for i in ann_idx], axis=1).tobytes()
                  if ann_idx else b"")
-    tals = _parse_tals(tal_bytes)
+    return data, _parse_tals(tal_bytes)
 
+
+def _gap_groups_of(tals: list[tuple[float, float, str]]) -> dict[str, list[str]]:
+    """The gap groups named by record 0's ``mi-teleop/gap_groups`` TAL (group -> channel names)."""
     groups: dict[str, list[str]] = {}
     for _, _, text in tals:
         if text.startswith(GROUPS_PREFIX):
@@ -877,8 +930,12 @@ def read_recording(path: str | os.PathLike) -> Recording:
                 g, _, members = item.partition("=")
                 groups[g] = [m for m in members.split(",") if m]
             break
-    grouped = {m for ms in groups.values() for m in ms}
-    ungrouped = [j for j, n in enumerate(names) if n not in grouped]
+    return groups
+
+
+def _sort_annotations(tals: list[tuple[float, float, str]], sfreq: float):
+    """Split the TALs into gaps (group -> merged (start, n) sample spans), padding spans
+    (start, n) and the markers (onset s, duration s, text), sorted by onset."""
     spans: dict[str, list[tuple[int, int]]] = {}
     pads: list[tuple[int, int]] = []
     markers = []
@@ -893,6 +950,15 @@ def read_recording(path: str | os.PathLike) -> Recording:
         elif not text.startswith(GROUPS_PREFIX):
             markers.append((onset, duration, text))
     gaps = {g: _merge_spans(v) for g, v in spans.items()}
+    markers.sort(key=lambda a: a[0])
+    return gaps, pads, markers
+
+
+def _blank_gaps(data: np.ndarray, gaps: dict[str, list[tuple[int, int]]], groups: dict[str, list[str]],
+                names: list[str]) -> None:
+    """Set the samples of each gap to NaN in its group's channels (in place)."""
+    grouped = {m for ms in groups.values() for m in ms}
+    ungrouped = [j for j, n in enumerate(names) if n not in grouped]
     for g, sp in gaps.items():
         if g == UNGROUPED:
             cols = ungrouped
@@ -902,17 +968,16 @@ def read_recording(path: str | os.PathLike) -> Recording:
             cols = list(range(len(names)))
         for s, n in sp:
             data[s:s + n, cols] = np.nan
+
+
+def _cut_padding(data: np.ndarray, pads: list[tuple[int, int]]) -> tuple[np.ndarray, int]:
+    """Drop the trailing padding; padding inside the data (not written by RecordingWriter)
+    becomes NaN. Returns the data and the number of samples dropped."""
     n_total = len(data)
     n_pad = 0
     pad_spans = _merge_spans(pads)
     if pad_spans and sum(pad_spans[-1]) >= n_total:
         n_pad = n_total - min(pad_spans.pop()[0], n_total)
-    for s, n in pad_spans:  # padding inside the data (not written by RecordingWriter)
+    for s, n in pad_spans:
         data[s:s + n] = np.nan
-    data = data[:n_total - n_pad]
-    markers.sort(key=lambda a: a[0])
-    return Recording(
-        path=path, data=data, sfreq=sfreq, channel_names=names, annotations=markers,
-        start_time=hdr.start_time, n_padding=n_pad, gap_groups=groups, gaps=gaps,
-        n_records=n_rec, complete=complete,
-    )
+    return data[:n_total - n_pad], n_pad
