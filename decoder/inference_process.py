@@ -76,7 +76,7 @@ _MAX_MESSAGE = 1000  # bytes of an error message
 
 
 class InferenceError(RuntimeError):
-    pass
+    """No probabilities for this window (the message says why): no decision, the robot stands."""
 
 
 def _serve(conn, shared, path: str, sha256: str | None, channel_names, n_times: int,
@@ -150,8 +150,26 @@ class InferenceProcess:
     """A model file served by a child process (see the module docstring). Thread-safe; the
     constructor, :attr:`ready` and :meth:`close` never wait for the child.
 
-    ``child_delays`` is a test hook: ``{request id: seconds}`` makes the child sleep that long
-    before reading that request's window (a late answer)."""
+    Parameters
+    ----------
+    path : path
+        The model file; the child loads it with :func:`decoder.model_files.load_model`.
+    expected_sha256 : str or None
+        The registered SHA-256 the file must have (None: not checked).
+    channel_names : sequence of str
+        The electrodes in window column order; the model file must have been trained on them.
+    n_times : int
+        The longest window in samples (the shared array's size and the warm-up window).
+    timeout : float
+        Seconds :meth:`probabilities` waits for its answer before giving up (no decision).
+    start_timeout : float
+        Seconds one start may take (spawn, import torch, load, warm up).
+    hung_s : float
+        A request unanswered for this long makes the child count as hung (restarted).
+    child_delays : dict of int to float, optional
+        Test hook: ``{request id: seconds}`` makes the child sleep that long before reading that
+        request's window (a late answer).
+    """
 
     def __init__(self, path, *, expected_sha256: str | None, channel_names, n_times: int = 1750,
                  timeout: float = 0.5, start_timeout: float = START_TIMEOUT, hung_s: float = HUNG_S,
@@ -213,8 +231,25 @@ class InferenceProcess:
 
     # ---- a window ----------------------------------------------------------------------------
     def probabilities(self, window: np.ndarray) -> np.ndarray:
-        """Class probabilities of one ``(samples, channels)`` window, computed by the child from
-        this window; raises InferenceError (no decision) within about ``timeout`` otherwise."""
+        """Class probabilities of one window, computed by the child from this window.
+
+        Parameters
+        ----------
+        window : numpy.ndarray
+            ``(samples, channels)`` µV, at most ``n_times`` samples, the columns in
+            ``channel_names`` order.
+
+        Returns
+        -------
+        numpy.ndarray
+            float32 probabilities in the model's class order.
+
+        Raises
+        ------
+        InferenceError
+            Within about ``timeout``: no child ready (loading, restarting, closed, the model
+            unloadable), no answer in time, the child gone, or the model failed (no decision).
+        """
         w = np.asarray(window, dtype=np.float32)
         if w.ndim != 2 or w.shape[1] != len(self.channel_names) or not 0 < len(w) <= self.n_times:
             raise InferenceError(f"a window of shape {w.shape}: the decoder process takes up to "

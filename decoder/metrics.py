@@ -21,7 +21,25 @@ from protocols.markers import CLASSES
 
 
 def confusion_matrix(y_true, y_pred, n_classes: int = 4) -> np.ndarray:
-    """Counts ``C[i, j]`` of windows of true class i decoded as class j."""
+    """Counts ``C[i, j]`` of windows of true class i decoded as class j.
+
+    Parameters
+    ----------
+    y_true, y_pred : array_like of int
+        True and decoded class indices, in ``0 .. n_classes - 1``, the same length.
+    n_classes : int
+        Number of classes.
+
+    Returns
+    -------
+    numpy.ndarray
+        int64 ``(n_classes, n_classes)``.
+
+    Raises
+    ------
+    ValueError
+        Different lengths, or a label outside the classes.
+    """
     y_true = np.asarray(y_true, dtype=np.int64).ravel()
     y_pred = np.asarray(y_pred, dtype=np.int64).ravel()
     if y_true.shape != y_pred.shape:
@@ -35,13 +53,27 @@ def confusion_matrix(y_true, y_pred, n_classes: int = 4) -> np.ndarray:
 
 
 def per_class_recall(cm: np.ndarray) -> np.ndarray:
+    """Recall of each class from a confusion matrix (rows: true class); NaN for an absent class."""
     support = cm.sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(support > 0, np.diag(cm) / np.maximum(support, 1), np.nan)
 
 
 def balanced_accuracy(y_true, y_pred, n_classes: int = 4) -> float:
-    """The paper's accuracy: mean per-class recall over the classes present."""
+    """The paper's accuracy: mean per-class recall over the classes present.
+
+    Parameters
+    ----------
+    y_true, y_pred : array_like of int
+        True and decoded class indices.
+    n_classes : int
+        Number of classes.
+
+    Returns
+    -------
+    float
+        In [0, 1]; NaN when there are no windows.
+    """
     rec = per_class_recall(confusion_matrix(y_true, y_pred, n_classes))
     if np.all(np.isnan(rec)):
         return float("nan")
@@ -49,6 +81,8 @@ def balanced_accuracy(y_true, y_pred, n_classes: int = 4) -> float:
 
 
 def cohen_kappa(y_true, y_pred, n_classes: int = 4) -> float:
+    """Cohen's kappa ``(p_o - p_e) / (1 - p_e)`` of true and decoded class indices (NaN without
+    windows; 1 or 0 when chance agreement is already 1)."""
     cm = confusion_matrix(y_true, y_pred, n_classes).astype(float)
     n = cm.sum()
     if n == 0:
@@ -70,6 +104,20 @@ def wolpaw_itr(accuracy: float, n_classes: int = 4, seconds_per_decision: float 
     so they are not independent and the figure overstates what a participant can convey;
     it is reported for comparison with the literature, not as a capacity.
     Accuracy at or below chance gives 0.
+
+    Parameters
+    ----------
+    accuracy : float
+        Accuracy in [0, 1].
+    n_classes : int
+        Number of classes N.
+    seconds_per_decision : float
+        Seconds between decisions.
+
+    Returns
+    -------
+    float
+        Bits per minute.
     """
     n, p = int(n_classes), float(accuracy)
     if n < 2 or not math.isfinite(p) or p <= 1.0 / n:
@@ -82,6 +130,8 @@ def wolpaw_itr(accuracy: float, n_classes: int = 4, seconds_per_decision: float 
 
 @dataclass
 class Evaluation:
+    """A decoder's scores on a set of windows (:func:`evaluate`)."""
+
     n_windows: int
     balanced_accuracy: float  #: the paper's accuracy
     kappa: float
@@ -103,6 +153,22 @@ class Evaluation:
 
 
 def evaluate(y_true, y_pred, classes: tuple[str, ...] = CLASSES, seconds_per_decision: float = 1.0) -> Evaluation:
+    """Every score of true vs decoded class indices.
+
+    Parameters
+    ----------
+    y_true, y_pred : array_like of int
+        True and decoded class indices into ``classes``.
+    classes : tuple of str
+        The class symbols, in index order.
+    seconds_per_decision : float
+        Seconds between decisions (for the ITR).
+
+    Returns
+    -------
+    Evaluation
+        Balanced accuracy, kappa, ITR, per-class recall and the confusion matrix.
+    """
     n = len(classes)
     cm = confusion_matrix(y_true, y_pred, n)
     rec = per_class_recall(cm)

@@ -39,6 +39,10 @@ def _architectures():
 
 @dataclass
 class ModelInfo:
+    """What a model file says about its model: the architecture and its constructor arguments,
+    the input (channel names in order, sampling rate, window length), the class order, free
+    metadata and the file's SHA-256."""
+
     arch: str
     hparams: dict
     channel_names: list[str]
@@ -50,12 +54,39 @@ class ModelInfo:
 
 
 def sha256_bytes(data: bytes) -> str:
+    """The hex SHA-256 of ``data``."""
     return hashlib.sha256(data).hexdigest()
 
 
 def save_model(path: str | os.PathLike, model: torch.nn.Module, *, channel_names, sfreq: float = 250.0,
                classes=CLASSES, meta: dict | None = None) -> str:
-    """Write ``model`` to ``path`` atomically; returns the file's SHA-256."""
+    """Write ``model`` to ``path`` atomically (temporary name, fsync, rename).
+
+    Parameters
+    ----------
+    path : path
+        The ``.pt`` file (its folder is created).
+    model : nn.Module
+        An ATCNet or EEGNet (its ``hparams`` rebuild it).
+    channel_names : sequence of str
+        The electrodes in input order.
+    sfreq : float
+        Sampling rate the model was trained at (Hz).
+    classes : sequence of str
+        The class of each output, in order.
+    meta : dict, optional
+        Free metadata (who and what it was trained on); torch-serialisable plain values.
+
+    Returns
+    -------
+    str
+        The file's SHA-256 (what the database registers).
+
+    Raises
+    ------
+    ModelFileError
+        Another architecture, or the file could not be written (no partial file is left).
+    """
     path = Path(path)
     arch = type(model).__name__
     if arch not in _architectures():
@@ -85,6 +116,26 @@ def save_model(path: str | os.PathLike, model: torch.nn.Module, *, channel_names
 
 
 def read_info(path: str | os.PathLike, expected_sha256: str | None = None) -> tuple[ModelInfo, dict]:
+    """Read a model file without building the model.
+
+    Parameters
+    ----------
+    path : path
+        The model file.
+    expected_sha256 : str, optional
+        The registered SHA-256 the file must have.
+
+    Returns
+    -------
+    info : ModelInfo
+    state_dict : dict
+        The weights (CPU tensors).
+
+    Raises
+    ------
+    ModelFileError
+        Missing or unreadable, another SHA-256, damaged, or not a mi-teleop model file.
+    """
     path = Path(path)
     try:
         data = path.read_bytes()
@@ -111,7 +162,32 @@ def read_info(path: str | os.PathLike, expected_sha256: str | None = None) -> tu
 
 def load_model(path: str | os.PathLike, *, expected_sha256: str | None = None, channel_names=None,
                sfreq: float | None = 250.0, classes=CLASSES) -> tuple[torch.nn.Module, ModelInfo]:
-    """The model in ``path`` in eval mode, after every check (see the module docstring)."""
+    """The model in ``path`` in eval mode, after every check (see the module docstring).
+
+    Parameters
+    ----------
+    path : path
+        The model file.
+    expected_sha256 : str, optional
+        The registered SHA-256 the file must have.
+    channel_names : sequence of str, optional
+        The montage the caller feeds, in order (None: not checked).
+    sfreq : float, optional
+        The caller's sampling rate (None: not checked).
+    classes : sequence of str, optional
+        The class order the caller expects (None: not checked).
+
+    Returns
+    -------
+    model : nn.Module
+        In eval mode, on the CPU.
+    info : ModelInfo
+
+    Raises
+    ------
+    ModelFileError
+        The message names the problem (see the module docstring).
+    """
     info, state = read_info(path, expected_sha256)
     if channel_names is not None and list(channel_names) != info.channel_names:
         want, have = list(channel_names), info.channel_names

@@ -97,10 +97,25 @@ class Decision:
 
 
 class OnlineDecoder:
-    """A trained model applied to single windows. ``model``: a torch module taking
-    ``(batch, channels, samples)`` float32 µV and returning logits over ``classes``, run in this
-    process; or a backend with ``probabilities(window)`` such as
-    :class:`decoder.inference_process.InferenceProcess` (the app's: the model in its own process)."""
+    """A trained model applied to single windows.
+
+    Parameters
+    ----------
+    model : nn.Module or backend
+        A torch module taking ``(batch, channels, samples)`` float32 µV and returning logits
+        over ``classes``, run in this process (put in eval mode, accelerated when it is an
+        ATCNet); or a backend with ``probabilities(window)`` such as
+        :class:`decoder.inference_process.InferenceProcess` (the app's: the model in its own
+        process).
+    classes : sequence of str
+        The class of each model output, in order (``protocols.markers.CLASSES``).
+    channel_names : sequence of str
+        The electrodes in window column order (named in the refusal reasons).
+    window : int
+        Samples a window must have (1750: 7 s at 250 Hz).
+    max_abs_uv : float
+        A sample beyond this (µV) refuses the window (:func:`window_problem`).
+    """
 
     def __init__(self, model, classes, channel_names, *, window: int = WINDOW,
                  max_abs_uv: float = MAX_ABS_UV):
@@ -122,7 +137,8 @@ class OnlineDecoder:
                 self.forward.invalidate()
 
     def probabilities(self, window: np.ndarray) -> np.ndarray:
-        """Class probabilities of one (samples, channels) window (no checks)."""
+        """Class probabilities of one ``(samples, channels)`` µV window, without the checks of
+        :meth:`decide`; ``(n_classes,)`` float32."""
         if self.backend is not None:
             return self.backend.probabilities(window)
         x = torch.from_numpy(np.ascontiguousarray(np.asarray(window, dtype=np.float32).T))[None]
@@ -131,9 +147,25 @@ class OnlineDecoder:
         return torch.softmax(logits.float(), dim=1)[0].numpy()
 
     def decide(self, window: np.ndarray, end: int, t_ready: float = math.nan) -> Decision:
-        """A :class:`Decision` for the window ending (exclusive) at sample ``end``. A refused
-        window gives ``cls = None``; an exception of the model propagates (the worker turns it
-        into a stand and a message)."""
+        """The :class:`Decision` for one window.
+
+        Parameters
+        ----------
+        window : numpy.ndarray
+            ``(samples, channels)`` µV of the high-passed signal.
+        end : int
+            Exclusive end index of the window on the merged sample grid.
+        t_ready : float
+            ``time.monotonic()`` when its last sample was in the buffer.
+
+        Returns
+        -------
+        Decision
+            ``cls = None`` with the reason for a refused window (:func:`window_problem`, or
+            the wrong length); otherwise the most probable class and the probabilities.
+            An exception of the model propagates (the worker turns it into a stand and a
+            message).
+        """
         problem = window_problem(window, self.channel_names, self.max_abs_uv)
         if problem is None and len(window) != self.window:
             problem = f"window of {len(window)} samples, not {self.window}"
@@ -147,7 +179,24 @@ class OnlineDecoder:
 
 @dataclass
 class CommandPolicy:
-    """Decision -> robot command through the protocol's class -> command mapping."""
+    """Decision -> robot command through the protocol's class -> command mapping.
+
+    Parameters
+    ----------
+    mapping : dict
+        Class -> command name or :class:`~protocols.commands.RobotCommand` (the paper's:
+        R -> yaw_left, L -> yaw_right, K -> forward, N -> stand); every class needs one.
+    classes : list of str
+        The class of each probability, in order.
+    smoothing : float
+        Weight of the past in the exponential smoothing of the probabilities, in [0, 1)
+        (0: off, as in the paper); a no-decision resets it.
+
+    Raises
+    ------
+    ValueError
+        ``smoothing`` outside [0, 1), a class without a command, or an unknown command.
+    """
 
     mapping: dict
     classes: list
@@ -163,10 +212,11 @@ class CommandPolicy:
         self.mapping = {k: RobotCommand(v) for k, v in self.mapping.items()}
 
     def reset(self) -> None:
+        """Forget the smoothed probabilities (a new run)."""
         self._avg = None
 
     def __call__(self, decision: Decision) -> tuple[RobotCommand, str | None]:
-        """The command and the class it follows (None: no decision -> stand)."""
+        """The command for ``decision`` and the class it follows (None: no decision -> stand)."""
         if decision.cls is None or decision.probs is None:
             self._avg = None
             return RobotCommand.STAND, None

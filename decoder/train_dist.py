@@ -43,8 +43,9 @@ import torch.distributed as dist
 from torch.nn.parallel import DistributedDataParallel as DDP
 from torch.utils.data import DistributedSampler
 
+from decoder.metrics import balanced_accuracy
 from decoder.training import (N_CLASSES, EpochStats, Progress, TrainConfig, TrainingError,
-                              _predict_logits, balanced_accuracy, build_model,
+                              _predict_logits, build_model,
                               check_training_data, forward_module, index_batches, make_optimizer, run_epoch,
                               MIN_PER_CLASS)
 

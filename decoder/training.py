@@ -35,6 +35,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from decoder.metrics import balanced_accuracy
+
 N_CLASSES = 4
 MIN_PER_CLASS = 5
 #: parameter-name prefixes that fine-tuning updates (everything else is frozen)
@@ -44,6 +46,27 @@ CHECKPOINT_VERSION = 1
 
 @dataclass
 class TrainConfig:
+    """How :func:`train` trains (the paper's values by default; :data:`PRETRAIN`, :data:`FINETUNE`).
+
+    Parameters
+    ----------
+    epochs : int
+        Passes over the training windows (paper: 500 for pre-training, 15 for fine-tuning).
+    lr : float
+        Adam's learning rate (1e-3).
+    weight_decay : float
+        Adam's L2 weight decay (5e-4).
+    batch_size : int
+        Windows per batch (32); a trailing batch of one window joins the one before.
+    seed : int
+        Seeds the initial torch state and the shuffling: two CPU runs with the same seed give
+        identical weights.
+    device : str, optional
+        Torch device (None: ``"cuda"`` when available, else ``"cpu"``).
+    num_threads : int, optional
+        ``torch.set_num_threads`` for the training (None: leave it).
+    """
+
     epochs: int = 500            # paper: pre-training 500 epochs
     lr: float = 1e-3
     weight_decay: float = 5e-4   # Adam(weight_decay=...) as in the paper
@@ -53,10 +76,12 @@ class TrainConfig:
     num_threads: int | None = None
 
     def to_dict(self) -> dict:
+        """The fields as a plain dict (what checkpoints and the database store)."""
         return asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
+        """A config from :meth:`to_dict`'s dict; unknown keys are ignored."""
         names = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in names})
 
@@ -92,6 +117,10 @@ class Progress:
 
 @dataclass
 class TrainResult:
+    """What :func:`train` returns: the trained ``model`` (eval mode, on the training device),
+    the per-epoch ``history``, whether it was ``cancelled``, ``epochs_done`` (resumed epochs
+    included) and the ``seconds`` this call took."""
+
     model: nn.Module
     history: list[Progress]
     cancelled: bool
@@ -358,18 +387,6 @@ def run_epoch(model: nn.Module, optimizer: torch.optim.Optimizer, X: torch.Tenso
     return EpochStats(float(loss_sum), n, correct.cpu().numpy(), total.cpu().numpy())
 
 
-def balanced_accuracy(y_true, y_pred, n_classes: int = N_CLASSES) -> float:
-    try:
-        from decoder.metrics import balanced_accuracy as _bacc
-    except ImportError:
-        _bacc = None
-    if _bacc is not None:
-        return float(_bacc(y_true, y_pred, n_classes=n_classes))
-    y_true, y_pred = np.asarray(y_true), np.asarray(y_pred)
-    recalls = [np.mean(y_pred[y_true == k] == k) for k in range(n_classes) if np.any(y_true == k)]
-    return float(np.mean(recalls)) if recalls else float("nan")
-
-
 @torch.no_grad()
 def _predict_logits(model: nn.Module, forward: nn.Module, X: np.ndarray, batch_size: int,
                     device: torch.device) -> torch.Tensor:
@@ -388,9 +405,25 @@ def _predict_logits(model: nn.Module, forward: nn.Module, X: np.ndarray, batch_s
 
 
 def predict_proba(model: nn.Module, X, batch_size: int = 256, device: str | None = None) -> np.ndarray:
-    """Class probabilities (n, n_outputs) float32: eval mode, no grad, softmax. ``device`` None
-    runs where the model's parameters are (a given device moves the model there). The model's
-    train/eval mode is restored afterwards."""
+    """Class probabilities: eval mode, no grad, softmax. The model's train/eval mode is
+    restored afterwards.
+
+    Parameters
+    ----------
+    model : nn.Module
+        A network returning logits ``(batch, n_outputs)``.
+    X : array_like
+        Windows ``(n, C, T)``, or one window ``(C, T)``.
+    batch_size : int
+        Windows per forward pass.
+    device : str, optional
+        None runs where the model's parameters are; a given device moves the model there.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n, n_outputs)`` float32.
+    """
     X = np.asarray(X)
     if X.ndim == 2:
         X = X[None]
@@ -488,13 +521,50 @@ def train(model: nn.Module, X, y, *, config: TrainConfig, X_val=None, y_val=None
     """Train ``model`` in place on ``X`` (n, C, T) float32 / ``y`` (n,) int64.
 
     Adam(lr, weight_decay) over the trainable parameters, cross-entropy, shuffled batches from a
-    seeded generator. ``trainable``: parameter names or prefixes to train (None: the parameters
-    that already require grad); BatchNorms outside them stay in eval mode. ``cancel`` (an Event
-    or a callable) is checked before every batch: on cancel the model is restored to the last
-    completed epoch and the result has ``cancelled=True``. ``checkpoint``: after every epoch the
-    full training state is written there atomically; when the file exists at the start with a
-    matching config, model and data, training resumes from it (otherwise TrainingError).
-    The returned model is in eval mode, on the training device.
+    seeded generator. The returned model is in eval mode, on the training device.
+
+    Parameters
+    ----------
+    model : nn.Module
+        The network to train (in place); an ``hparams`` dict (``n_chans``, ``n_times``,
+        ``n_outputs``) is checked against the data.
+    X, y : array_like
+        Training windows ``(n, C, T)`` and labels ``(n,)`` in ``[0, n_classes)``; checked by
+        :func:`check_training_data` (at least ``min_per_class`` windows of every class).
+    config : TrainConfig
+        Epochs, optimiser, batch size, seed, device and threads.
+    X_val, y_val : array_like, optional
+        Validation windows and labels (both or neither): their balanced accuracy, in eval mode
+        after every epoch, is :attr:`Progress.val_accuracy`.
+    progress : callable, optional
+        Called with a :class:`Progress` after every epoch (in the training thread).
+    cancel : threading.Event or callable, optional
+        Checked before every batch: on cancel the model is restored to the last completed
+        epoch and the result has ``cancelled=True``.
+    checkpoint : path, optional
+        After every epoch the full training state is written there atomically; when the file
+        exists at the start with a matching config, model and data, training resumes from it
+        (otherwise :class:`CheckpointMismatch`).
+    trainable : iterable of str, optional
+        Parameter names or prefixes to train (None: the parameters that already require
+        grad); BatchNorms outside them stay in eval mode.
+    phase : str
+        ``"pretrain"`` or ``"finetune"``: labels the progress and the checkpoint.
+    n_classes : int, optional
+        Number of classes (default: the model's ``hparams["n_outputs"]``, else 4).
+    min_per_class : int
+        Fewest training windows per class.
+
+    Returns
+    -------
+    TrainResult
+        The model, the per-epoch history, whether it was cancelled, the epochs done and the
+        seconds taken.
+
+    Raises
+    ------
+    TrainingError
+        The data, the model or the config cannot be trained (the message names the problem).
     """
     t0 = time.perf_counter()
     X = np.asarray(X)
@@ -502,21 +572,8 @@ def train(model: nn.Module, X, y, *, config: TrainConfig, X_val=None, y_val=None
     if n_classes is None:
         hp = getattr(model, "hparams", None)
         n_classes = int(hp["n_outputs"]) if isinstance(hp, dict) and "n_outputs" in hp else N_CLASSES
-    check_training_data(X, y, n_classes=n_classes, min_per_class=min_per_class)
-    has_val = X_val is not None or y_val is not None
-    if has_val:
-        if X_val is None or y_val is None:
-            raise TrainingError("validation needs both X_val and y_val")
-        X_val, y_val = np.asarray(X_val), np.asarray(y_val)
-        check_training_data(X_val, y_val, n_classes=n_classes, min_per_class=1, what="validation")
-        if X_val.shape[1:] != X.shape[1:]:
-            raise TrainingError(f"validation windows are {X_val.shape[1:]} but training windows are "
-                                f"{X.shape[1:]} (channels, samples)")
-        y_val = y_val.astype(np.int64)
-    _check_model_fits(model, X, n_classes)
-    if config.epochs < 0 or config.batch_size < 1:
-        raise TrainingError(f"epochs must be >= 0 and batch_size >= 1; got {config.epochs}, "
-                            f"{config.batch_size}")
+    X_val, y_val = _checked_data(model, X, y, X_val, y_val, config, n_classes, min_per_class)
+    has_val = X_val is not None
     if config.num_threads:
         torch.set_num_threads(int(config.num_threads))
     device = resolve_device(config.device)
@@ -534,8 +591,6 @@ def train(model: nn.Module, X, y, *, config: TrainConfig, X_val=None, y_val=None
     optimizer = make_optimizer(params, config)
 
     history: list[Progress] = []
-    start_epoch = 0
-    elapsed_before = 0.0
     ck_path = Path(checkpoint) if checkpoint is not None else None
     data_fp = None
     if ck_path is not None:
@@ -544,18 +599,10 @@ def train(model: nn.Module, X, y, *, config: TrainConfig, X_val=None, y_val=None
     if ck_path is not None and ck_path.exists():
         ck = _load_checkpoint(ck_path, config=config, model=model, phase=phase, data=data_fp,
                               trainable=trainable_names)
-        model.load_state_dict(ck["model"])
-        optimizer.load_state_dict(ck["optimizer"])
-        torch.set_rng_state(ck["torch_rng"])
-        if device.type == "cuda" and ck.get("cuda_rng") is not None:
-            try:
-                torch.cuda.set_rng_state(ck["cuda_rng"], device)
-            except Exception:  # noqa: BLE001 - another GPU: dropout draws differ, weights are exact
-                pass
-        gen.set_state(ck["shuffle_rng"])
-        history = [Progress(**h) for h in ck["history"]]
-        start_epoch = int(ck["epoch"])
-        elapsed_before = history[-1].elapsed_s if history else 0.0
+        history, start_epoch = _resume(ck, model, optimizer, gen, device)
+    else:
+        start_epoch = 0
+    elapsed_before = history[-1].elapsed_s if history else 0.0
 
     forward = forward_module(model)
     loss_fn = nn.CrossEntropyLoss()
@@ -583,16 +630,8 @@ def train(model: nn.Module, X, y, *, config: TrainConfig, X_val=None, y_val=None
                      eta_s=float(np.mean(epoch_times)) * (config.epochs - done), phase=phase)
         history.append(p)
         if ck_path is not None:
-            _save_atomic({
-                "version": CHECKPOINT_VERSION, "config": config.to_dict(), "phase": phase,
-                "epoch": done, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                "torch_rng": torch.get_rng_state(),
-                "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
-                "shuffle_rng": gen.get_state(), "history": [h.to_dict() for h in history],
-                "model_shape": _model_shape(model), "trainable": trainable_names,
-                "hparams": _plain(model.hparams) if isinstance(getattr(model, "hparams", None), dict) else None,
-                "data": data_fp,
-            }, ck_path)
+            _save_atomic(_checkpoint_state(model, optimizer, gen, device, config=config, phase=phase, epoch=done,
+                                           history=history, trainable=trainable_names, data=data_fp), ck_path)
         if progress is not None:
             progress(p)
     model.eval()
@@ -601,9 +640,78 @@ def train(model: nn.Module, X, y, *, config: TrainConfig, X_val=None, y_val=None
                        seconds=time.perf_counter() - t0)
 
 
+def _checked_data(model: nn.Module, X: np.ndarray, y: np.ndarray, X_val, y_val, config: TrainConfig,
+                  n_classes: int, min_per_class: int):
+    """Check what :func:`train` was given (before it changes anything); returns the validation
+    windows and int64 labels, or ``(None, None)`` without validation."""
+    check_training_data(X, y, n_classes=n_classes, min_per_class=min_per_class)
+    if X_val is not None or y_val is not None:
+        if X_val is None or y_val is None:
+            raise TrainingError("validation needs both X_val and y_val")
+        X_val, y_val = np.asarray(X_val), np.asarray(y_val)
+        check_training_data(X_val, y_val, n_classes=n_classes, min_per_class=1, what="validation")
+        if X_val.shape[1:] != X.shape[1:]:
+            raise TrainingError(f"validation windows are {X_val.shape[1:]} but training windows are "
+                                f"{X.shape[1:]} (channels, samples)")
+        y_val = y_val.astype(np.int64)
+    _check_model_fits(model, X, n_classes)
+    if config.epochs < 0 or config.batch_size < 1:
+        raise TrainingError(f"epochs must be >= 0 and batch_size >= 1; got {config.epochs}, "
+                            f"{config.batch_size}")
+    return X_val, y_val
+
+
+def _resume(ck: dict, model: nn.Module, optimizer: torch.optim.Optimizer, gen: torch.Generator,
+            device: torch.device) -> tuple[list[Progress], int]:
+    """Restore the weights, the optimiser and the random streams of a checked checkpoint;
+    returns its history (one :class:`Progress` per epoch) and the epochs it completed."""
+    model.load_state_dict(ck["model"])
+    optimizer.load_state_dict(ck["optimizer"])
+    torch.set_rng_state(ck["torch_rng"])
+    if device.type == "cuda" and ck.get("cuda_rng") is not None:
+        try:
+            torch.cuda.set_rng_state(ck["cuda_rng"], device)
+        except Exception:  # noqa: BLE001 - another GPU: dropout draws differ, weights are exact
+            pass
+    gen.set_state(ck["shuffle_rng"])
+    return [Progress(**h) for h in ck["history"]], int(ck["epoch"])
+
+
+def _checkpoint_state(model: nn.Module, optimizer: torch.optim.Optimizer, gen: torch.Generator,
+                      device: torch.device, *, config: TrainConfig, phase: str, epoch: int,
+                      history: list[Progress], trainable: list[str], data: str | None) -> dict:
+    """Everything :func:`train` needs to resume after ``epoch`` completed epochs."""
+    return {
+        "version": CHECKPOINT_VERSION, "config": config.to_dict(), "phase": phase,
+        "epoch": epoch, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+        "torch_rng": torch.get_rng_state(),
+        "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
+        "shuffle_rng": gen.get_state(), "history": [h.to_dict() for h in history],
+        "model_shape": _model_shape(model), "trainable": trainable,
+        "hparams": _plain(model.hparams) if isinstance(getattr(model, "hparams", None), dict) else None,
+        "data": data,
+    }
+
+
 def build_model(n_chans: int, n_times: int, n_outputs: int = N_CLASSES, seed: int = 0,
                 **hparams) -> nn.Module:
-    """A seeded ATCNet sized to the data."""
+    """A seeded ATCNet sized to the data.
+
+    Parameters
+    ----------
+    n_chans, n_times : int
+        Channels and samples of the windows.
+    n_outputs : int
+        Classes.
+    seed : int
+        ``torch.manual_seed`` before the layers are initialised.
+    **hparams
+        Further :class:`~decoder.models.atcnet.ATCNet` arguments.
+
+    Returns
+    -------
+    ATCNet
+    """
     from decoder.models.atcnet import ATCNet
     torch.manual_seed(seed)
     return ATCNet(n_chans=n_chans, n_outputs=n_outputs, n_times=n_times, **hparams)
@@ -611,9 +719,33 @@ def build_model(n_chans: int, n_times: int, n_outputs: int = N_CLASSES, seed: in
 
 def pretrain(X, y, *, config: TrainConfig = PRETRAIN, model: nn.Module | None = None,
              hparams: dict | None = None, **kw) -> TrainResult:
-    """Pre-train (paper: 500 epochs on the windows of two participants). Builds a seeded
-    ``ATCNet(n_chans=X.shape[1], n_times=X.shape[2], **hparams)`` when ``model`` is None;
-    ``**kw`` goes to :func:`train`."""
+    """Pre-train (paper: 500 epochs on the windows of two participants).
+
+    Parameters
+    ----------
+    X, y : array_like
+        Training windows ``(n, C, T)`` and labels ``(n,)``.
+    config : TrainConfig
+        Default :data:`PRETRAIN` (500 epochs, the paper's optimiser).
+    model : nn.Module, optional
+        The network to train in place; None builds a seeded
+        ``ATCNet(n_chans=X.shape[1], n_times=X.shape[2], **hparams)`` (:func:`build_model`,
+        seeded with ``config.seed``).
+    hparams : dict, optional
+        ATCNet arguments for the new model (not together with ``model``).
+    **kw
+        Passed to :func:`train` (``X_val``, ``y_val``, ``progress``, ``cancel``, ``checkpoint``,
+        ``n_classes``, ...); ``phase`` defaults to ``"pretrain"``.
+
+    Returns
+    -------
+    TrainResult
+
+    Raises
+    ------
+    TrainingError
+        Bad windows, or both ``model`` and ``hparams``.
+    """
     if model is None:
         X = np.asarray(X)
         if X.ndim != 3:
@@ -630,7 +762,25 @@ def pretrain(X, y, *, config: TrainConfig = PRETRAIN, model: nn.Module | None = 
 def finetune(model: nn.Module, X, y, *, config: TrainConfig = FINETUNE, **kw) -> TrainResult:
     """Fine-tune a copy of ``model`` (paper: 15 epochs per participant and day): only
     ``conv_block.*`` and ``max_norm_linears.*`` are trained, every BatchNorm outside
-    ``conv_block`` stays in eval mode (running statistics frozen). ``model`` is not modified."""
+    ``conv_block`` stays in eval mode (running statistics frozen). ``model`` is not modified.
+
+    Parameters
+    ----------
+    model : nn.Module
+        The pre-trained network (deep-copied first).
+    X, y : array_like
+        The day's training windows ``(n, C, T)`` and labels ``(n,)``.
+    config : TrainConfig
+        Default :data:`FINETUNE` (15 epochs, the paper's optimiser).
+    **kw
+        Passed to :func:`train`; ``phase`` defaults to ``"finetune"`` and ``trainable`` to
+        :data:`FINETUNE_TRAINABLE`.
+
+    Returns
+    -------
+    TrainResult
+        Its ``model`` is the fine-tuned copy.
+    """
     model = copy.deepcopy(model)
     kw.setdefault("phase", "finetune")
     kw.setdefault("trainable", FINETUNE_TRAINABLE)

@@ -40,6 +40,8 @@ class WindowError(ValueError):
 
 @dataclass(frozen=True)
 class Cue:
+    """One cue span of a recording: samples ``start`` .. ``stop - 1`` showed class ``cls``."""
+
     start: int  #: first sample of the cue
     stop: int  #: one past its last sample
     cls: str
@@ -50,6 +52,20 @@ def cues_from_annotations(annotations, sfreq: float, n_samples: int) -> list[Cue
 
     ``cue/X`` opens a cue; ``cue/end``, the next ``cue/X``, ``rest``, ``run/end`` or
     ``run/abort`` closes it; an unclosed cue ends with the recording.
+
+    Parameters
+    ----------
+    annotations : iterable of (float, float, str)
+        ``(onset s, duration s, text)`` from the start of the recording; other texts are ignored.
+    sfreq : float
+        Sampling rate (Hz) that turns onsets into sample indices.
+    n_samples : int
+        Length of the recording: cues are cut there.
+
+    Returns
+    -------
+    list of Cue
+        In time order.
     """
     closers = {mk.CUE_END, mk.REST, mk.RUN_END, "run/abort"}
     # at one sample a closer comes before an opener (``cue/end`` then ``cue/R``)
@@ -71,6 +87,8 @@ def cues_from_annotations(annotations, sfreq: float, n_samples: int) -> list[Cue
 
 @dataclass
 class ExtractReport:
+    """What :func:`extract` found and left out (window counts)."""
+
     n_cues: int = 0
     n_windows: int = 0
     excluded_first: int = 0
@@ -79,7 +97,24 @@ class ExtractReport:
 
 
 def window_ends(cues: list[Cue], n_samples: int, length: int = WINDOW, step: int = STEP):
-    """(ends, cue_index) of every grid window whose last sample lies in a cue."""
+    """Every grid window whose last sample lies in a cue (the grid is anchored at the first cue).
+
+    Parameters
+    ----------
+    cues : list of Cue
+        The recording's cues (:func:`cues_from_annotations`).
+    n_samples : int
+        Length of the recording.
+    length : int
+        Window length in samples (not used by the grid itself).
+    step : int
+        Samples between consecutive window ends.
+
+    Returns
+    -------
+    ends, cue_index : numpy.ndarray
+        int64: the last sample of each window and the index of its cue in ``cues``.
+    """
     if not cues:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     anchor = cues[0].start
@@ -96,9 +131,37 @@ def window_ends(cues: list[Cue], n_samples: int, length: int = WINDOW, step: int
 
 def extract(filtered: np.ndarray, annotations, sfreq: float = SFREQ, *, length: int = WINDOW,
             step: int = STEP, exclude_first: bool = True):
-    """Labelled windows of one recording's high-passed ``(n_samples, n_channels)`` signal.
+    """Labelled windows of one recording's high-passed signal.
 
-    Returns ``(X, y, ends, cue_index, report)`` with X float32 ``(n, n_channels, length)``.
+    Parameters
+    ----------
+    filtered : numpy.ndarray
+        ``(n_samples, n_channels)``, NaN where samples are missing.
+    annotations : iterable of (float, float, str)
+        The recording's markers (onset s, duration s, text).
+    sfreq : float
+        Sampling rate (Hz).
+    length, step : int
+        Window length and the samples between window ends (1750, 250).
+    exclude_first : bool
+        Leave out the first window of every cue (the delayed response; True for training and
+        validation).
+
+    Returns
+    -------
+    X : numpy.ndarray
+        float32 ``(n, n_channels, length)``.
+    y : numpy.ndarray
+        int64 class indices into ``protocols.markers.CLASSES``.
+    ends, cue_index : numpy.ndarray
+        The last sample of each window and the index of its cue.
+    report : ExtractReport
+        The windows left out and why.
+
+    Raises
+    ------
+    WindowError
+        A signal that is not 2-d, or a recording without cue markers.
     """
     filtered = np.asarray(filtered)
     if filtered.ndim != 2:
@@ -151,9 +214,11 @@ class WindowSet:
         return len(self.y)
 
     def counts(self) -> dict[str, int]:
+        """Windows per class symbol."""
         return {c: int((self.y == i).sum()) for i, c in enumerate(mk.CLASSES)}
 
     def select(self, mask) -> "WindowSet":
+        """The windows picked by a boolean mask or an index array."""
         idx = np.flatnonzero(mask) if np.asarray(mask).dtype == bool else np.asarray(mask)
         return WindowSet(self.X[idx], self.y[idx], {k: v[idx] for k, v in self.groups.items()},
                          None if self.ends is None else self.ends[idx], self.channel_names)
@@ -167,6 +232,7 @@ class WindowSet:
 
     @staticmethod
     def concat(sets: list["WindowSet"]) -> "WindowSet":
+        """One set of the windows of ``sets`` (the groups they all carry); WindowError if empty."""
         sets = [s for s in sets if len(s)]
         if not sets:
             raise WindowError("no windows")
@@ -178,7 +244,22 @@ class WindowSet:
 
 
 def balance_indices(y: np.ndarray, groups: np.ndarray | None, seed: int = 0) -> np.ndarray:
-    """Indices keeping, within each group, the rarest present class's count of every class."""
+    """Indices keeping, within each group, the rarest present class's count of every class.
+
+    Parameters
+    ----------
+    y : numpy.ndarray
+        Class of each window.
+    groups : numpy.ndarray or None
+        Group of each window (run, dataset, ...); None: one group.
+    seed : int
+        Seeds the choice of the windows kept.
+
+    Returns
+    -------
+    numpy.ndarray
+        Sorted indices into ``y``.
+    """
     rng = np.random.default_rng(seed)
     y = np.asarray(y)
     groups = np.zeros(len(y), np.int64) if groups is None else np.asarray(groups)
@@ -193,6 +274,7 @@ def balance_indices(y: np.ndarray, groups: np.ndarray | None, seed: int = 0) -> 
 
 
 def balance(ws: WindowSet, by: str | None = "run", seed: int = 0) -> WindowSet:
+    """``ws`` balanced within each ``by`` group (None: over all windows); see :func:`balance_indices`."""
     return ws.select(balance_indices(ws.y, ws.groups.get(by) if by else None, seed))
 
 

@@ -46,9 +46,9 @@ import torch
 from torch import nn
 import torch.nn.functional as F
 
-# "same" padding of the even 266-tap kernel is what the network specifies; torch's note that it
-# pads a copy of the input is not a problem for the user to act on
-warnings.filterwarnings("ignore", message="Using padding='same' with even kernel lengths", category=UserWarning)
+#: torch's note on "same" padding with an even kernel (the 266- and 16-tap convolutions): it pads a
+#: copy of the input, which is what the network specifies and nothing for the user to act on
+_EVEN_SAME_PADDING = "Using padding='same' with even kernel lengths"
 
 __all__ = ["ATCNet", "MaxNormLinear", "CausalConv1d", "TCNResidualBlock", "TemporalConvNet",
            "AttentionBlock", "ConvBlock"]
@@ -157,12 +157,14 @@ class ConvBlock(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         # x: (B, C, T)
-        x = x.transpose(1, 2).unsqueeze(1)                # (B, 1, T, C)
-        x = self.bn1(self.temporal_conv(x))               # (B, F1, T, C)
-        x = F.elu(self.bn2(self.spatial_conv(x)))         # (B, F2, T, 1)
-        x = self.drop1(self.pool1(x))                     # (B, F2, T//P1, 1)
-        x = F.elu(self.bn3(self.conv3(x)))                # (B, F2, T//P1, 1)
-        x = self.drop2(self.pool2(x))                     # (B, F2, Tc, 1)
+        with warnings.catch_warnings():  # scoped: importing or using the model changes no global filter
+            warnings.filterwarnings("ignore", message=_EVEN_SAME_PADDING, category=UserWarning)
+            x = x.transpose(1, 2).unsqueeze(1)                # (B, 1, T, C)
+            x = self.bn1(self.temporal_conv(x))               # (B, F1, T, C)
+            x = F.elu(self.bn2(self.spatial_conv(x)))         # (B, F2, T, 1)
+            x = self.drop1(self.pool1(x))                     # (B, F2, T//P1, 1)
+            x = F.elu(self.bn3(self.conv3(x)))                # (B, F2, T//P1, 1)
+            x = self.drop2(self.pool2(x))                     # (B, F2, Tc, 1)
         return x
 
 
@@ -171,7 +173,61 @@ class ATCNet(nn.Module):
 
     Input ``(batch, n_chans, n_times)``; output logits ``(batch, n_outputs)``.
     ``self.hparams`` holds the constructor arguments, so ``ATCNet(**m.hparams)`` rebuilds the
-    architecture for ``load_state_dict``.
+    architecture for ``load_state_dict``. The defaults are this project's paper's variant
+    (SPEC.md "Network"); :meth:`original` gives Altaheri et al.'s BCI IV-2a configuration.
+
+    Parameters
+    ----------
+    n_chans : int
+        EEG channels C (16: the two Unicorn headsets).
+    n_outputs : int
+        Classes (4: R, L, K, N).
+    n_times : int
+        Samples per window T (1750: 7 s at 250 Hz). ``n_times // conv_block_pool_size_1 //
+        conv_block_pool_size_2`` gives Tc (31), which must be at least ``n_windows``.
+    sfreq : float
+        Sampling rate in Hz (250). Recorded in ``hparams`` for whoever rebuilds the model; the
+        layers do not depend on it.
+    conv_block_n_filters : int
+        F1, the temporal filters of the CV block (8).
+    conv_block_kernel_length_1 : int
+        KC, taps of the CV block's first temporal convolution ("same" padding; 266).
+    conv_block_kernel_length_2 : int
+        Taps of the CV block's second temporal convolution (16).
+    conv_block_pool_size_1 : int
+        The CV block's first average pooling P1 (8).
+    conv_block_pool_size_2 : int
+        The CV block's second average pooling P2 (7).
+    conv_block_depth_mult : int
+        D, the depthwise spatial convolution's depth multiplier; F2 = F1 * D features (2, so 16).
+    conv_block_dropout : float
+        Dropout after each pooling of the CV block (0.3).
+    n_windows : int
+        n, the sliding windows over the Tc steps, each Tw = Tc - n + 1 steps long (15, Tw = 17).
+    att_head_dim : int
+        Size of each attention head (8).
+    att_num_heads : int
+        Attention heads per window (2).
+    att_dropout : float
+        Dropout on the attention block's output before the residual add (0.5).
+    att_layer_norm : bool
+        LayerNorm before the attention (False: the paper drops the original's layer norm).
+    tcn_depth : int
+        L, residual blocks of each window's TCN, dilations 1, 2, 4, ... (3).
+    tcn_kernel_size : int
+        KT, taps of the TCN's causal convolutions (3).
+    tcn_n_filters : int
+        Filters of the TCN (12); also the input size of each window's dense head.
+    tcn_dropout : float
+        Dropout after each TCN convolution (0.3).
+    max_norm_const : float
+        Largest L2 norm of each output unit's weight row in the dense heads, enforced by
+        :meth:`apply_constraints` (0.25).
+
+    Raises
+    ------
+    ValueError
+        When ``n_times`` pools to fewer time steps than ``n_windows``.
     """
 
     def __init__(self, n_chans: int = 16, n_outputs: int = 4, n_times: int = 1750, sfreq: float = 250,
@@ -224,7 +280,20 @@ class ATCNet(nn.Module):
 
     @classmethod
     def original(cls, n_chans: int = 22, n_outputs: int = 4, n_times: int = 1125, **kwargs) -> "ATCNet":
-        """Altaheri et al. 2022's configuration (BCI IV-2a): 113,732 parameters at the defaults."""
+        """Altaheri et al. 2022's configuration (BCI IV-2a): 113,732 parameters at the defaults.
+
+        Parameters
+        ----------
+        n_chans, n_outputs, n_times : int
+            Signal size (22 channels, 4 classes, 4.5 s at 250 Hz).
+        **kwargs
+            Constructor arguments that override the original's (e.g. ``att_layer_norm=False``).
+
+        Returns
+        -------
+        ATCNet
+            F1 = 16, KC = 64, 5 windows, layer norm, TCN depth 2 with 4 taps and 32 filters.
+        """
         cfg = dict(conv_block_n_filters=16, conv_block_kernel_length_1=64, conv_block_kernel_length_2=16,
                    conv_block_pool_size_1=8, conv_block_pool_size_2=7, conv_block_depth_mult=2,
                    conv_block_dropout=0.3, n_windows=5, att_head_dim=8, att_num_heads=2, att_dropout=0.5,
