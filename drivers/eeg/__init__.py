@@ -1,7 +1,7 @@
 """EEG devices: the Unicorn pair over LSL, the simulated participant, replay, recordings.
 
 Importing the package changes nothing in the process: the entry points that use LSL (the
-``mi-teleop`` command, ``python -m drivers.eeg.simulator.cli``, the test suite) call
+``mi-teleop`` command, ``python -m drivers.eeg.simulator``, the test suite, the benchmarks) call
 :func:`quiet_liblsl` first.
 """
 import os
