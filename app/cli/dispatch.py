@@ -117,13 +117,10 @@ def build_parser() -> argparse.ArgumentParser:
     protocol_check.add_arguments(pc)
 
     from app.cli import decoder_cmds as decoder_cli
-    from app.results import bids_export, report
-    from app.windows import browser_window
+    from app.cli import results_cmds
 
     decoder_cli.add_parsers(sub)
-    report.add_parser(sub)
-    bids_export.add_parser(sub)
-    browser_window.add_parser(sub)
+    results_cmds.add_parsers(sub)
 
     p = sub.add_parser("record", help="record the two headsets to a crash-safe file",
                        description="Records the merged 16-channel raw signal (BDF+, 24 bit, volts in "
@@ -184,18 +181,10 @@ def _dispatch(parser, args) -> int:
         return cmd_study(args)
     if args.command == "demo":
         return cmd_demo(args)
-    if args.command == "report":
-        from app.results import report
+    if args.command in ("report", "export-bids", "browse"):
+        from app.cli import results_cmds
 
-        return report.run(args)
-    if args.command == "export-bids":
-        from app.results import bids_export
-
-        return bids_export.run(args)
-    if args.command == "browse":
-        from app.windows import browser_window
-
-        return browser_window.run(args)
+        return results_cmds.run(args)
     if args.command in ("train", "finetune", "evaluate", "models", "import", "simulate", "replay-decisions"):
         from app.cli import decoder_cmds as decoder_cli
 

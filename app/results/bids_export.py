@@ -30,11 +30,10 @@ Nothing in the data folder is changed, and nothing is made there: the database i
 read-only (no writer lock, so an export also runs while a study goes on, and on a read-only copy;
 one of an older schema from a migrated copy in a temporary folder), and the dataset is written
 to a temporary folder beside ``--out`` that takes its place only when it is complete.
-No Qt here.
+No Qt here; the command line (its options, messages and exit codes) is in :mod:`app.cli.results_cmds`.
 """
 from __future__ import annotations
 
-import argparse
 import contextlib
 import csv
 import importlib.util
@@ -43,7 +42,6 @@ import os
 import re
 import shutil
 import sqlite3
-import sys
 import tempfile
 import warnings
 from dataclasses import dataclass, field
@@ -52,11 +50,9 @@ from pathlib import Path
 from drivers.eeg.recording import RecordingError, file_sha256, read_recording
 
 from app import __version__
-from app.paths import DB_NAME, add_data_dir_argument, read_data_dir, stored_path
+from app.paths import DB_NAME, stored_path
 from app.storage.db import SCHEMA_VERSION, Database, DatabaseError, sqlite_failure
 from app.storage.readonly import connect_readonly, open_readonly
-
-EXIT_OK, EXIT_PROBLEMS, EXIT_USAGE = 0, 1, 2
 
 #: phase kind (runs.phase_kind) -> BIDS task label
 TASKS = {"practice": "practice", "calibration": "calibration", "validation": "validation",
@@ -666,37 +662,3 @@ Channel status (channels.tsv): the verdict of the signal check at the run's star
 To be completed by the lab: authors, licence, ethics approval, how to acknowledge, the
 reference and ground electrodes and the power-line frequency of the recording site.
 """, encoding="utf-8")
-
-
-# ----------------------------------------------------------------------------- command
-
-
-def add_parser(subparsers) -> argparse.ArgumentParser:
-    p = subparsers.add_parser(
-        "export-bids", help="export the study as a BIDS-EEG dataset (MNE-BIDS)",
-        description="Writes the study in the data folder as a BIDS-EEG dataset: one subject per participant, "
-        "one session per day, one task per phase, the complete runs' recordings (copied byte for byte) "
-        "with their cue events and the channel status from the signal check at each run's start. "
-        "Nothing in the data folder is changed.")
-    add_data_dir_argument(p)
-    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="folder of the BIDS dataset to write")
-    p.add_argument("--participant", default=None, metavar="CODE", help="export only this participant")
-    p.add_argument("--overwrite", action="store_true", help="replace an earlier export in --out")
-    return p
-
-
-def run(args) -> int:
-    """Exit 0: exported, nothing amiss; 1: problems (a run left out for a missing or changed file,
-    a session still running, an unreadable database, nothing to export); 2: usage."""
-    data_dir = read_data_dir(args.data_dir)
-    try:
-        report = export_bids(data_dir, args.out, participant=args.participant,
-                             overwrite=getattr(args, "overwrite", False))
-    except UsageError as e:
-        print(f"export-bids: {e}", file=sys.stderr)
-        return EXIT_USAGE
-    except (ExportError, DatabaseError) as e:
-        print(f"export-bids: {e}", file=sys.stderr)
-        return EXIT_PROBLEMS
-    print(report.summary())
-    return EXIT_OK if report.ok else EXIT_PROBLEMS

@@ -1,17 +1,17 @@
-"""The study browser window and its command, ``mi-teleop browse --data-dir DIR``: a read-only look at
-a study's participants, days, sessions, runs, models and notes (it never writes the database)."""
+"""The study browser window (``mi-teleop browse --data-dir DIR``, whose options are in
+:mod:`app.cli.results_cmds`): a read-only look at a study's participants, days, sessions, runs,
+models and notes (it never writes the database)."""
 from __future__ import annotations
 
-import argparse
 import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from widgets.study_browser import StudyBrowser
 
-from app.paths import add_data_dir_argument, read_data_dir
 from app.results.browser_model import StudyBrowserError, StudyCatalog
 
 
@@ -44,42 +44,29 @@ class BrowserWindow(QtWidgets.QMainWindow):
         self.browser.load(self.catalog)
 
 
-def add_parser(subparsers) -> argparse.ArgumentParser:
-    p = subparsers.add_parser(
-        "browse", help="browse a study read-only: participants, days, sessions, runs, models, notes",
-        description="Opens the study browser on a data folder. It only reads: the database, its "
-        "recordings and models are left exactly as they are, even for a finished study.")
-    add_data_dir_argument(p)
-    p.add_argument("--session", type=int, default=None, metavar="ID", help="select this session first")
-    p.add_argument("--quit-after", type=float, default=None, metavar="S", help=argparse.SUPPRESS)
-    p.add_argument("--screenshot", type=Path, default=None, metavar="PNG", help=argparse.SUPPRESS)
-    return p
-
-
-def run(args) -> int:
-    data_dir = read_data_dir(args.data_dir)
-    try:
-        catalog = StudyCatalog(data_dir)
-    except StudyBrowserError as e:
-        print(f"browse: {e}", file=sys.stderr)
-        return 1
+def show_browser(catalog: StudyCatalog, session: int | None = None, quit_after: float | None = None,
+                 screenshot: Path | None = None, warn: Callable[[str], None] | None = None) -> int:
+    """Open the browser window on ``catalog`` and run Qt's event loop until it is closed (its exit
+    code). ``session``: select this session first (when there is none, ``warn`` gets the message and
+    the window opens anyway); ``quit_after`` seconds: close by itself, first saving the window to the
+    ``screenshot`` PNG when given; SIGINT and SIGTERM close it."""
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
     app.setApplicationName("mi-teleop")
     win = BrowserWindow(catalog)
-    session = getattr(args, "session", None)
     if session is not None:
         try:
             win.browser.select_session(session)
         except KeyError as e:
-            print(f"browse: {e.args[0]}", file=sys.stderr)
+            if warn is not None:
+                warn(e.args[0])
     win.show()
-    if getattr(args, "quit_after", None):
+    if quit_after:
         def finish():
-            if args.screenshot:
-                args.screenshot.parent.mkdir(parents=True, exist_ok=True)
-                win.grab().save(str(args.screenshot))
+            if screenshot:
+                screenshot.parent.mkdir(parents=True, exist_ok=True)
+                win.grab().save(str(screenshot))
             win.close()
-        QtCore.QTimer.singleShot(int(args.quit_after * 1000), finish)
+        QtCore.QTimer.singleShot(int(quit_after * 1000), finish)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: win.close())
     tick = QtCore.QTimer()  # let Python see signals while Qt's event loop runs

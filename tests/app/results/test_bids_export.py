@@ -17,6 +17,7 @@ import mne_bids
 import numpy as np
 import pytest
 
+from app.cli import results_cmds
 from app.results import bids_export
 from app.storage.db import SCHEMA_VERSION
 from drivers.eeg import unicorn
@@ -57,8 +58,8 @@ def _db_rows(data: Path, sql: str, args=()) -> list[dict]:
 
 def _cli(*argv) -> int:
     parser = argparse.ArgumentParser(prog="mi-teleop")
-    bids_export.add_parser(parser.add_subparsers(dest="command"))
-    return bids_export.run(parser.parse_args(["export-bids", *argv]))
+    results_cmds.add_export_bids_parser(parser.add_subparsers(dest="command"))
+    return results_cmds.run_export_bids(parser.parse_args(["export-bids", *argv]))
 
 
 def _copy_study(src: Path, dst: Path) -> Path:

@@ -1,4 +1,5 @@
-"""``mi-teleop report``: the paper's tables and figures from the study database (app/results/report.py).
+"""``mi-teleop report``: the paper's tables and figures from the study database (app/results/report/;
+the command in app/cli/results_cmds.py).
 
 The numbers are recomputed here independently, with plain numpy on the decision rows read with
 sqlite3, never through app.results.report or decoder.live_scores."""
@@ -16,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from app.cli import results_cmds
 from app.results import report as R
 from app.paths import DB_NAME
 from app.storage.db import Database, DatabaseError, SchemaTooNewError
@@ -93,8 +95,8 @@ def build(data: Path, out: Path, participant=None):
 
 def cli(argv) -> int:
     p = argparse.ArgumentParser()
-    R.add_parser(p.add_subparsers(dest="command"))
-    return R.run(p.parse_args(["report", *argv]))
+    results_cmds.add_report_parser(p.add_subparsers(dest="command"))
+    return results_cmds.run_report(p.parse_args(["report", *argv]))
 
 
 # ----------------------------------------------------------------------------- the autopilot study

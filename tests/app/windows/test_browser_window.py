@@ -9,7 +9,7 @@ import sqlite3
 import pytest
 from PySide6 import QtCore, QtGui, QtWidgets
 
-from app.windows import browser_window
+from app.cli import results_cmds
 from app.windows.browser_window import BrowserWindow
 from app.paths import DB_NAME
 from app.storage.db import SCHEMA_VERSION, Database
@@ -237,7 +237,7 @@ def test_a_database_from_a_newer_app_gives_a_clear_message(qtbot, autopilot_stud
     assert "999" in msg and "newer mi-teleop" in msg and f"up to {SCHEMA_VERSION}" in msg and str(data) in msg
     with pytest.raises(StudyBrowserError, match="newer mi-teleop"):
         BrowserWindow(data)
-    assert browser_window.run(argparse.Namespace(data_dir=str(data))) == 1
+    assert results_cmds.run_browse(argparse.Namespace(data_dir=str(data))) == 1
     assert "newer mi-teleop" in capsys.readouterr().err
     assert _state(data) == before
 
@@ -247,14 +247,14 @@ def test_a_missing_database_gives_a_clear_message(tmp_path, capsys):
     with pytest.raises(StudyBrowserError) as e:
         StudyCatalog(missing)
     assert str(missing / DB_NAME) in str(e.value) and "no study database" in str(e.value)
-    assert browser_window.run(argparse.Namespace(data_dir=str(missing))) == 1
+    assert results_cmds.run_browse(argparse.Namespace(data_dir=str(missing))) == 1
     assert "no study database" in capsys.readouterr().err
     assert not missing.exists()  # browsing creates no folder either
 
 
 def test_the_browse_command_parses():
     parser = argparse.ArgumentParser()
-    browser_window.add_parser(parser.add_subparsers(dest="command"))
+    results_cmds.add_browse_parser(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["browse", "--data-dir", "/x", "--session", "3"])
     assert (args.command, args.data_dir, args.session) == ("browse", "/x", 3)
 
