@@ -35,14 +35,12 @@ No Qt here.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import csv
 import importlib.util
 import json
 import os
 import re
 import shutil
-import sqlite3
 import sys
 import tempfile
 import warnings
@@ -53,8 +51,9 @@ from drivers.eeg.recording import RecordingError, file_sha256, read_recording
 
 from app import __version__
 from app.paths import DB_NAME, add_data_dir_argument, read_data_dir, stored_path
-from app.storage.db import SCHEMA_VERSION, Database, DatabaseError, sqlite_failure
-from app.storage.readonly import connect_readonly, open_readonly
+from app.storage import queries
+from app.storage.db import Database, DatabaseError
+from app.storage.readonly import open_current
 
 EXIT_OK, EXIT_PROBLEMS, EXIT_USAGE = 0, 1, 2
 
@@ -193,36 +192,17 @@ def _inside(a: Path, b: Path) -> bool:
 def _read_db(db_path: Path, tmp: Path) -> Database:
     """The database, read-only (:func:`app.storage.readonly.open_readonly`: no lock, no migration,
     no file made in the data folder). One of an older schema is read from a migrated copy in
-    ``tmp`` instead (outside the data folder), so an old study can be exported as it is."""
+    ``tmp`` instead (outside the data folder), so an old study can be exported as it is
+    (:func:`app.storage.readonly.open_current`)."""
     if not db_path.is_file():
         raise UsageError(f"no mi-teleop database at {db_path} (is --data-dir the app's data folder?)")
-    db = open_readonly(db_path, "export it")  # DatabaseError: unreadable, damaged, foreign, newer
-    if db.schema_version() >= SCHEMA_VERSION:
-        return db
-    db.close()
-    copy = tmp / DB_NAME
-    try:
-        with contextlib.closing(connect_readonly(db_path)) as src, contextlib.closing(sqlite3.connect(copy)) as dst:
-            src.backup(dst)  # a consistent copy, also of what is still in the -wal
-    except sqlite3.Error as e:
-        raise sqlite_failure(db_path, e, writing=False) from None
-    try:
-        return Database(copy)  # runs the missing migrations on the copy
-    except DatabaseError as e:
-        raise DatabaseError(str(e).replace(str(copy), str(db_path))) from None
-
-
-def _rows(db: Database, sql: str, args=()) -> list[dict]:
-    cur = db.db.execute(sql, list(args))
-    cols = [d[0] for d in cur.description]
-    return [dict(zip(cols, r)) for r in cur.fetchall()]
+    return open_current(db_path, tmp, "export it")
 
 
 def _quality(db: Database, recording_id: int) -> dict[str, dict]:
     """channel -> row of the signal check done at the run's start (the first check linked to
     the recording)."""
-    rows = _rows(db, "select channel, verdict, peak_uv, rms_uv, accepted, checked_at from quality_checks "
-                     "where recording_id = ? order by checked_at, id", [recording_id])
+    rows = queries.quality_checks(db, recording_id)
     if not rows:
         return {}
     first = rows[0]["checked_at"]
@@ -343,22 +323,22 @@ def export_bids(data_dir, out_dir, participant: str | None = None, overwrite: bo
     with tempfile.TemporaryDirectory(prefix="mi-teleop-export-") as tmp:
         db = _read_db(data_dir / DB_NAME, Path(tmp))
         try:
-            db.db.execute("BEGIN")  # one snapshot, even while a study writes; ended by close
-            plan = _plan(db, data_dir, participant, report)
-            if not plan:
-                if not report.problems:
-                    report.problems.append("no complete run to export")
-                return report
-            out_dir.parent.mkdir(parents=True, exist_ok=True)
-            stage = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=out_dir.parent))
-            try:
-                _write(db, data_dir, stage, plan, report)
-                if out_dir.exists():
-                    shutil.rmtree(out_dir) if out_dir.is_dir() else out_dir.unlink()
-                os.replace(stage, out_dir)
-            except BaseException:
-                shutil.rmtree(stage, ignore_errors=True)
-                raise
+            with db.snapshot():  # one consistent read, even while a study writes
+                plan = _plan(db, data_dir, participant, report)
+                if not plan:
+                    if not report.problems:
+                        report.problems.append("no complete run to export")
+                    return report
+                out_dir.parent.mkdir(parents=True, exist_ok=True)
+                stage = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.partial-", dir=out_dir.parent))
+                try:
+                    _write(db, data_dir, stage, plan, report)
+                    if out_dir.exists():
+                        shutil.rmtree(out_dir) if out_dir.is_dir() else out_dir.unlink()
+                    os.replace(stage, out_dir)
+                except BaseException:
+                    shutil.rmtree(stage, ignore_errors=True)
+                    raise
         finally:
             db.close()
     report.written = True
@@ -378,7 +358,7 @@ class _Planned:
 
 
 def _plan(db: Database, data_dir: Path, participant: str | None, report: ExportReport) -> list[_Planned]:
-    sessions = _rows(db, "select * from sessions order by day_index, started_at, id")
+    sessions = queries.sessions_by_day(db)
     codes = sorted({s["participant"] for s in sessions} | {p["code"] for p in db.participants()})
     if participant is not None:
         want = participant.strip()
@@ -402,9 +382,7 @@ def _plan(db: Database, data_dir: Path, participant: str | None, report: ExportR
     for s in sessions:
         if s["participant"] not in labels:
             continue
-        runs = _rows(db, "select r.*, rec.path as rec_path, rec.status as rec_status, rec.sha256 as rec_sha256, "
-                         "rec.message as rec_message from runs r left join recordings rec on rec.id = r.recording_id "
-                         "where r.session_id = ? order by r.id", [s["id"]])
+        runs = queries.runs_with_recordings(db, s["id"])
         live = s["status"] == "open" and (s["state"] or "") in LIVE_STATES
         if live and runs:
             report.problems.append(
@@ -473,9 +451,8 @@ def _write(db: Database, data_dir: Path, root: Path, plan: list[_Planned], repor
                                            r["status"], f"MNE reads {p.path} differently from the app "
                                            "(channels or sampling rate)", True))
             continue
-        markers = [(m["sample_index"], m["value"]) for m in _rows(
-            db, "select sample_index, value from events where recording_id = ? and kind = 'marker' "
-                "and sample_index is not null order by sample_index, id", [r["recording_id"]])]
+        markers = [(m["sample_index"], m["value"]) for m in db.events(r["recording_id"], kind="marker")
+                   if m["sample_index"] is not None]
         if not markers:  # e.g. an imported recording: the file's own markers
             markers = [(int(round(on * rec.sfreq)), text) for on, _d, text in rec.annotations]
         onsets, durations, descs, n_cues = _annotations(markers, rec, rec.sfreq)

@@ -1,7 +1,8 @@
 """A read-only look into a study's database: participants, days, sessions, runs, models, notes.
 
 :class:`StudyCatalog` never writes, not even the migrations that :class:`~app.storage.db.Database`
-runs on open: every query opens its own connection with ``mode=ro`` and ``PRAGMA query_only=ON``.
+runs on open: every query opens its own connection with ``mode=ro`` and ``PRAGMA query_only=ON``
+(:func:`app.storage.readonly.reading`; the queries are :mod:`app.storage.queries`').
 The study database is in WAL mode, and SQLite's read-only connections to a WAL database create
 ``-wal``/``-shm`` files beside it when none are there; so a database that no app has open (no
 ``-wal`` file, or an empty one: it was closed cleanly and is fully checkpointed) is opened
@@ -14,13 +15,13 @@ Everything comes back as plain dicts and lists (no Qt here); the browser window 
 from __future__ import annotations
 
 import contextlib
-import sqlite3
 from collections import Counter, defaultdict
 from pathlib import Path
 
 from app.paths import DB_NAME
-from app.storage.db import DatabaseError, sqlite_failure
-from app.storage.readonly import connect_readonly, json_field as _json, schema_version
+from app.storage import queries
+from app.storage.db import DatabaseError
+from app.storage.readonly import checked_version, json_field as _json, reading
 
 #: event kinds that are data, not notes (markers and gaps are in the recordings' annotations)
 DATA_EVENT_KINDS = ("marker", "gap")
@@ -41,33 +42,29 @@ class StudyCatalog:
         if not self.db_path.is_file():
             raise StudyBrowserError(
                 f"no study database at {self.db_path}: is {self.data_dir} the study's data folder (--data-dir)?")
-        with self._connect() as conn:
-            self._tables = {r[0] for r in conn.execute("select name from sqlite_master where type = 'table'")}
+        with self._connect() as db:
+            self._tables = queries.tables(db)
             try:
-                self.schema_version = schema_version(conn, self.db_path, "browse it")
+                self.schema_version = checked_version(db, "browse it")
             except DatabaseError as e:  # no schema version, or written by a newer app
                 raise StudyBrowserError(str(e).replace("mi-teleop database", "mi-teleop study database")) from None
-            self._columns = {t: {r[1] for r in conn.execute(f"pragma table_info({t})")} for t in self._tables}
+            self._columns = {t: queries.columns(db, t) for t in self._tables}
 
     # ---- connection (app.storage.readonly: never writes the file) ------------------------
     @contextlib.contextmanager
     def _connect(self):
         try:
-            conn = connect_readonly(self.db_path)
-        except DatabaseError as e:
-            raise StudyBrowserError(str(e)) from None
-        try:
-            yield conn
-        except sqlite3.Error as e:
-            raise StudyBrowserError(str(sqlite_failure(self.db_path, e, writing=False))) from e
-        finally:
-            conn.close()
+            with reading(self.db_path) as db:
+                yield db
+        except DatabaseError as e:  # cannot be opened, or a query failed: said as it is
+            raise StudyBrowserError(str(e)) from e
 
-    def _rows(self, sql: str, args=(), table: str | None = None) -> list[dict]:
+    def _rows(self, query, *args, table: str | None = None) -> list[dict]:
+        """``query(db, *args)`` (one of :mod:`app.storage.queries`) on a fresh read-only connection."""
         if table is not None and table not in self._tables:
             return []  # an older schema without this table
-        with self._connect() as conn:
-            return [dict(r) for r in conn.execute(sql, list(args))]
+        with self._connect() as db:
+            return query(db, *args)
 
     def _has(self, table: str, column: str) -> bool:
         return column in self._columns.get(table, ())
@@ -77,7 +74,7 @@ class StudyCatalog:
         """``code``, ``created_at``, ``n_days``, ``n_sessions``, ``in_progress``."""
         sessions = self.sessions()
         out = []
-        for r in self._rows("select code, created_at from participants order by code", table="participants"):
+        for r in self._rows(queries.participant_rows, table="participants"):
             mine = [s for s in sessions if s["participant"] == r["code"]]
             out.append({"code": r["code"], "created_at": r["created_at"], "n_days": len({s["day_index"] for s in mine}),
                         "n_sessions": len(mine), "in_progress": any(s["in_progress"] for s in mine)})
@@ -89,9 +86,7 @@ class StudyCatalog:
         ``started_at``, ``ended_at``, ``notes``."""
         cols = ["id", "participant", "day_index", "date", "protocol", "started_at", "ended_at", "status"]
         cols += [c for c in ("seed", "state", "notes") if self._has("sessions", c)]
-        where, args = ("where participant = ?", [code]) if code is not None else ("", [])
-        rows = self._rows(f"select {', '.join(cols)} from sessions {where} order by participant, day_index, id",
-                          args, table="sessions")
+        rows = self._rows(queries.session_rows, cols, code, table="sessions")
         out = []
         for r in rows:
             r = {"seed": None, "state": None, "notes": None, **r}
@@ -122,12 +117,9 @@ class StudyCatalog:
         if "runs" not in self._tables:
             return []
         extra = [c for c in ("robot_accuracy", "model_id") if self._has("runs", c)]
-        cols = ", ".join(f"r.{c}" for c in ["id", "phase_index", "phase_kind", "block", "run", "attempt", "status",
-                                            "quality", "note", "started_at", "ended_at", "recording_id", *extra])
-        rows = self._rows(
-            f"select {cols}, rec.path as recording_path, rec.status as recording_status, rec.n_samples, rec.sfreq, "
-            "rec.n_gaps from runs r left join recordings rec on rec.id = r.recording_id "
-            "where r.session_id = ? order by r.phase_index, r.block, r.run, r.attempt, r.id", [session_id])
+        cols = ["id", "phase_index", "phase_kind", "block", "run", "attempt", "status", "quality", "note",
+                "started_at", "ended_at", "recording_id", *extra]
+        rows = self._rows(queries.run_rows, session_id, cols)
         out = []
         for r in rows:
             r = {"robot_accuracy": None, "model_id": None, **r}
@@ -151,7 +143,7 @@ class StudyCatalog:
         ``n_windows``, ``validation_accuracy`` (balanced, 0-1 or None), ``kappa``, ``created_at``,
         ``session_id`` (trained in), ``status``, ``note``, ``hyperparameters``, ``metrics``."""
         out = []
-        for r in self._rows("select * from models order by id", table="models"):
+        for r in self._rows(queries.model_rows, table="models"):
             parts = _json(r.get("participants"), [])
             if code is not None and code not in parts:
                 continue
@@ -177,9 +169,7 @@ class StudyCatalog:
         s = self.session(session_id)
         if s.get("notes"):
             out.append({"time": s["started_at"], "kind": "session", "text": s["notes"]})
-        marks = ", ".join("?" * len(DATA_EVENT_KINDS))
-        for r in self._rows(f"select kind, value, wall_time from events where session_id = ? and kind not in ({marks}) "
-                            "order by wall_time, id", [session_id, *DATA_EVENT_KINDS], table="events"):
+        for r in self._rows(queries.note_rows, session_id, DATA_EVENT_KINDS, table="events"):
             out.append({"time": r["wall_time"], "kind": r["kind"], "text": r["value"] or ""})
         return out
 

@@ -38,12 +38,9 @@ class ReplayError(RuntimeError):
 
 def replay_run(db: Database, data_dir: str | Path, run_id: int, model_id: int) -> dict:
     """``{"rows": [...], "accuracy": float | None, "n_scored", "n_correct", "n_none", "model_id", "run_id"}``."""
-    with db._lock:
-        run = db.db.execute("select * from runs where id = ?", [run_id]).fetchone()
-        cols = [c[0] for c in db.db.execute("select * from runs limit 0").description]
+    run = db.run(run_id)
     if run is None:
         raise ReplayError(f"no run {run_id} in {db.path}")
-    run = dict(zip(cols, run))
     if run["phase_kind"] != "robot":
         raise ReplayError(f"run {run_id} is a {run['phase_kind']} run, not a robot run")
     if not run["recording_id"]:

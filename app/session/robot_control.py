@@ -126,8 +126,7 @@ class RobotControl(QtCore.QObject):
         """Arm the decoder for a robot run whose schedule starts at LSL time ``t0``."""
         acq = self.live.acq
         cues = planned.schedule.cues
-        with acq._lock:
-            anchor = int(round(acq.aligner.time_to_slot(t0 + cues[0].onset)))
+        anchor = acq.slot_at(t0 + cues[0].onset)
         sf = acq.sfreq
         spans = [CueSpan(anchor + int(round((c.onset - cues[0].onset) * sf)),
                          anchor + int(round((c.onset - cues[0].onset + c.duration) * sf)), c.cls) for c in cues]
@@ -177,9 +176,8 @@ class RobotControl(QtCore.QObject):
         out = {**{k: v for k, v in ctx.items() if k not in ("recording", "score")}, "accuracy": acc, "n_scored": n_scored,
                "n_correct": n_correct, "n_none": n_none, "completed": completed}
         if ctx["run_id"] is not None:
-            with self.live.db._lock:
-                self.live.db.db["runs"].update(ctx["run_id"], {
-                    "robot_accuracy": acc, "model_id": self.model_row["id"] if self.model_row else None})
+            self.live.db.update_run(ctx["run_id"], robot_accuracy=acc,
+                                    model_id=self.model_row["id"] if self.model_row else None)
         if completed:
             self.run_scored.emit(out)
         return out

@@ -19,6 +19,11 @@ wait long for the database (the recorder's writer thread) opens its own
 Only a writer (holding the data folder's lock, :mod:`app.storage.lock`) opens it so;
 commands that only read get the same queries on a read-only connection
 (:func:`app.storage.readonly.open_readonly`).
+
+The storage is sealed: the rest of the app calls the methods here (writes, and the rows of one
+table), the read-only result queries of :mod:`app.storage.queries` (joins across tables), and
+:meth:`Database.transaction` / :meth:`Database.snapshot`; nothing outside ``app/storage`` takes the
+lock, reaches the connection or holds SQL (``tests/app/storage/test_sealed.py`` checks it).
 """
 from __future__ import annotations
 
@@ -52,39 +57,36 @@ class SchemaTooNewError(DatabaseError):
 DEFAULT_TIMEOUT_S = 10.0
 
 
-def describe_error(path: Path, exc: BaseException) -> str:
-    """A researcher-readable reason why a write to the database at ``path`` failed."""
+def describe_error(path: str | Path, exc: BaseException, writing: bool = True) -> str:
+    """A researcher-readable reason why reading (``writing`` False) or writing the database at
+    ``path`` failed: a damaged or foreign file as such, a permission problem as a permission
+    problem, a locked (busy) or full one as such. The one wording of every database failure
+    (:func:`sqlite_failure` raises it)."""
+    path = Path(path)
+    name = getattr(exc, "sqlite_errorname", "") or ""
     text = str(exc) or type(exc).__name__
     low = text.lower()
-    if "locked" in low or "busy" in low:
-        return f"the database {path} is locked by another program or connection ({text})"
-    if "full" in low:
-        return f"the disk holding the database {path} is full ({text})"
-    return f"cannot write the database {path} ({type(exc).__name__}: {text})"
-
-
-def sqlite_failure(path: str | Path, e: sqlite3.Error, writing: bool = True) -> DatabaseError:
-    """A DatabaseError that says what went wrong with ``path``: a permission problem as a
-    permission problem, a damaged or foreign file as such, a busy or full one as such."""
-    path = Path(path)
-    name = getattr(e, "sqlite_errorname", "") or ""
-    text = str(e).lower()
     verb = "write" if writing else "read"
-    if name.startswith(("SQLITE_NOTADB", "SQLITE_CORRUPT")) or "not a database" in text or "malformed" in text:
-        return DatabaseError(f"{path} is not a mi-teleop database (or is damaged): {e}")
+    if name.startswith(("SQLITE_NOTADB", "SQLITE_CORRUPT")) or "not a database" in low or "malformed" in low:
+        return f"{path} is not a mi-teleop database (or is damaged): {text}"
     if name.startswith(("SQLITE_CANTOPEN", "SQLITE_READONLY", "SQLITE_PERM", "SQLITE_AUTH", "SQLITE_IOERR")) \
-            or "unable to open" in text or "readonly" in text:
+            or "unable to open" in low or "readonly" in low:
         folder = path.parent
         mode = os.R_OK | (os.W_OK if writing else 0)
         if (path.exists() and not os.access(path, mode)) or not os.access(folder, mode | os.X_OK) \
-                or name.startswith(("SQLITE_READONLY", "SQLITE_PERM")) or "readonly" in text:
-            return DatabaseError(f"cannot {verb} {path}: permission denied ({e})")
-        return DatabaseError(f"cannot {verb} {path}: {e}")
-    if name.startswith(("SQLITE_BUSY", "SQLITE_LOCKED")) or "locked" in text:
-        return DatabaseError(f"{path} is busy (another program holds it locked); try again: {e}")
-    if name.startswith("SQLITE_FULL") or "disk is full" in text:
-        return DatabaseError(f"cannot write {path}: the disk is full")
-    return DatabaseError(f"cannot {verb} {path}: {e}")
+                or name.startswith(("SQLITE_READONLY", "SQLITE_PERM")) or "readonly" in low:
+            return f"cannot {verb} {path}: permission denied ({text})"
+        return f"cannot {verb} {path}: {text}"
+    if name.startswith(("SQLITE_BUSY", "SQLITE_LOCKED")) or "locked" in low or "busy" in low:
+        return f"the database {path} is locked by another program or connection ({text})"
+    if name.startswith("SQLITE_FULL") or "full" in low:
+        return f"the disk holding the database {path} is full ({text})"
+    return f"cannot {verb} the database {path} ({type(exc).__name__}: {text})"
+
+
+def sqlite_failure(path: str | Path, e: BaseException, writing: bool = True) -> DatabaseError:
+    """The :class:`DatabaseError` to raise for ``e``, worded by :func:`describe_error`."""
+    return DatabaseError(describe_error(path, e, writing))
 
 
 def now_iso() -> str:
@@ -285,6 +287,32 @@ class Database:
                     conn.execute("ROLLBACK")
                 raise
 
+    @contextlib.contextmanager
+    def snapshot(self):
+        """One consistent read (``BEGIN`` ... ``COMMIT``) holding the connection's lock: every query
+        inside sees the database as it was at the first one, even while another connection (a study
+        going on) writes."""
+        with self._lock:
+            conn = self.db.conn
+            if conn.in_transaction:
+                raise DatabaseError("a transaction is already open on this connection")
+            conn.execute("BEGIN")
+            try:
+                yield self
+            except BaseException:
+                if conn.in_transaction:
+                    conn.execute("ROLLBACK")
+                raise
+            if conn.in_transaction:
+                conn.execute("COMMIT")
+
+    @_locked
+    def _rows(self, sql: str, args=()) -> list[dict]:
+        """The rows of one query as dicts (for :mod:`app.storage.queries`)."""
+        cur = self.db.execute(sql, list(args))
+        cols = [d[0] for d in cur.description]
+        return [dict(zip(cols, r)) for r in cur.fetchall()]
+
     def another_connection(self, timeout: float) -> "Database":
         """A second connection to this database with its own lock and busy ``timeout``, for a
         thread that must not wait for (or behind) the shared connection."""
@@ -371,6 +399,24 @@ class Database:
         if status:
             return list(self.db["recordings"].rows_where("status = ?", [status], order_by="id"))
         return list(self.db["recordings"].rows_where(order_by="id"))
+
+    # ---- runs (the study's own rows are written by app.storage.study_store) ----------------
+    @_locked
+    def add_run(self, **fields) -> int:
+        """A ``runs`` row (e.g. an imported or simulated run, written complete); returns its id."""
+        return self.db["runs"].insert(fields).last_pk
+
+    @_locked
+    def update_run(self, run_id: int, **fields) -> None:
+        self.db["runs"].update(run_id, fields)
+
+    @_locked
+    def run(self, run_id: int) -> dict | None:
+        """The ``runs`` row, or None when there is none."""
+        try:
+            return self.db["runs"].get(run_id)
+        except sqlite_utils.db.NotFoundError:
+            return None
 
     # ---- quality and events -----------------------------------------------------------
     @_locked

@@ -14,13 +14,16 @@ shows its latest committed rows; if that open fails (a ``-wal`` without its ``-s
 may not write), the file is read as it is. :func:`open_readonly` wraps such a connection in the
 :class:`~app.storage.db.Database` queries (one set of queries for reading and writing), after
 checking the schema version: a newer one is refused, an older one is read when it has what the
-command needs and otherwise gets a message that says how to update it.
+command needs and otherwise gets a message that says how to update it. :func:`reading` is one
+such look that ends with its ``with`` block (the study browser opens one per query, so it follows a
+session that goes on); :func:`open_current` reads an older schema from a migrated copy elsewhere.
 
 What cannot be read is said as it is: a permission problem as "cannot read X: permission
 denied", a file that is not SQLite or is damaged as such (:func:`app.storage.db.sqlite_failure`).
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import sqlite3
 import urllib.parse
@@ -99,6 +102,48 @@ def open_readonly(db_path: str | Path, what: str = "read it", needs: int = 1) ->
         raise
     conn.row_factory = None  # sqlite-utils builds its own rows
     return Database.over_connection(db_path, conn)
+
+
+@contextlib.contextmanager
+def reading(db_path: str | Path):
+    """One read-only look at the database (a :class:`~app.storage.db.Database` over
+    :func:`connect_readonly`, its schema not checked: see :func:`checked_version`), closed at the
+    end of the ``with`` block. An SQLite error inside it becomes a :class:`DatabaseError` that
+    says what went wrong (:func:`app.storage.db.sqlite_failure`)."""
+    conn = connect_readonly(db_path)
+    try:
+        conn.row_factory = None
+        yield Database.over_connection(db_path, conn)
+    except sqlite3.Error as e:
+        raise sqlite_failure(db_path, e, writing=False) from e
+    finally:
+        conn.close()
+
+
+def checked_version(db: Database, what: str = "read it", needs: int = 0) -> int:
+    """:func:`schema_version` of a database that :func:`reading` opened."""
+    return schema_version(db.db.conn, db.path, what, needs=needs)
+
+
+def open_current(db_path: str | Path, tmp: str | Path, what: str = "read it") -> Database:
+    """The database at this app's schema, read-only: :func:`open_readonly` when it has that
+    schema; one of an older schema is copied into the folder ``tmp`` (outside the data folder:
+    the study's own file is never changed) and the copy migrated."""
+    db_path, tmp = Path(db_path), Path(tmp)
+    db = open_readonly(db_path, what)  # DatabaseError: unreadable, damaged, foreign, newer
+    if db.schema_version() >= SCHEMA_VERSION:
+        return db
+    db.close()
+    copy = tmp / db_path.name
+    try:
+        with contextlib.closing(connect_readonly(db_path)) as src, contextlib.closing(sqlite3.connect(copy)) as dst:
+            src.backup(dst)  # a consistent copy, also of what is still in the -wal
+    except sqlite3.Error as e:
+        raise sqlite_failure(db_path, e, writing=False) from None
+    try:
+        return Database(copy)  # runs the missing migrations on the copy
+    except DatabaseError as e:
+        raise DatabaseError(str(e).replace(str(copy), str(db_path))) from None
 
 
 def json_field(text, default):

@@ -36,6 +36,7 @@ from drivers.eeg import unicorn
 from drivers.eeg.recording import RecordingError, read_recording
 
 from app.paths import stored_path
+from app.storage import queries
 from app.storage.db import Database
 
 log = logging.getLogger(__name__)
@@ -73,25 +74,9 @@ def choose_model(db: Database, participant: str, day_index: int, session_id: int
 
 def select_runs(db: Database, participant: str, *, day_index: int | None = None,
                 phase_kind: str = "calibration", session_id: int | None = None) -> list[dict]:
-    """Done runs of one participant (optionally one day or session), with session and path."""
-    sql = ("select runs.id as run_id, runs.session_id, runs.phase_index, runs.phase_kind, runs.block, "
-           "runs.run, runs.attempt, runs.recording_id, sessions.day_index, sessions.participant, "
-           "recordings.path as path, recordings.sha256 as sha256 "
-           "from runs join sessions on runs.session_id = sessions.id "
-           "left join recordings on runs.recording_id = recordings.id "
-           "where sessions.participant = ? and runs.phase_kind = ? and runs.status = 'complete'")
-    args: list = [participant, phase_kind]
-    if day_index is not None:
-        sql += " and sessions.day_index = ?"
-        args.append(int(day_index))
-    if session_id is not None:
-        sql += " and runs.session_id = ?"
-        args.append(int(session_id))
-    sql += " order by runs.session_id, runs.phase_index, runs.block, runs.run, runs.attempt"
-    with db._lock:
-        cur = db.db.execute(sql, args)
-        cols = [c[0] for c in cur.description]
-        return [dict(zip(cols, row)) for row in cur.fetchall()]
+    """Done runs of one participant (optionally one day or session), with session and path
+    (:func:`app.storage.queries.done_runs`)."""
+    return queries.done_runs(db, participant, day_index=day_index, phase_kind=phase_kind, session_id=session_id)
 
 
 @dataclass

@@ -35,10 +35,8 @@ def write_run(db: Database, data_dir: Path, session_id: int, code: str, data: np
                            channel_names=unicorn.CHANNEL_NAMES, sfreq=sfreq)
     db.update_recording(rid, status="complete", sha256=summ.sha256, n_samples=summ.n_samples,
                         ended_at=datetime.now(timezone.utc).isoformat(), message=note)
-    with db._lock:
-        db.db["runs"].insert({"session_id": session_id, "phase_index": phase_index, "phase_kind": phase_kind,
-                              "block": block, "run": run, "attempt": 0, "status": "complete", "seed": seed,
-                              "schedule": "[]", "recording_id": rid, "note": note})
+    db.add_run(session_id=session_id, phase_index=phase_index, phase_kind=phase_kind, block=block, run=run,
+               attempt=0, status="complete", seed=seed, schedule="[]", recording_id=rid, note=note)
     return rid, summ
 
 

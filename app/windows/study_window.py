@@ -11,6 +11,7 @@ from widgets.study_panel import BLOCK_NAMES, PHASE_NAMES, StudyPanel
 from widgets.robot_panel import RobotPanel
 from widgets.training_view import TrainingView
 
+from app.storage import queries
 from app.windows.main_window import ResearcherWindow
 
 
@@ -91,17 +92,12 @@ class StudyWindow(ResearcherWindow):
     def refresh_accuracy_curve(self) -> None:
         """Robot-control accuracy per run of every day of this participant (Figs. 2-3)."""
         c = self.controller
-        db = c.live.db
-        with db._lock:
-            rows = db.db.execute(
-                "select s.day_index, r.phase_index, r.block, r.run, r.robot_accuracy from runs r "
-                "join sessions s on r.session_id = s.id where s.participant = ? and r.phase_kind = 'robot' "
-                "and r.status = 'complete' order by s.day_index, r.block, r.run, r.attempt", [c.code]).fetchall()
         days: dict[int, dict] = {}
         ph = next((p for p in c.protocol.phases if p.kind == "robot"), None)
         per = ph.runs_per_block if ph is not None else 6
-        for day, _pi, block, run, acc in rows:
-            days.setdefault(day, {})[block * per + run + 1] = None if acc is None else acc * 100
+        for r in queries.robot_accuracies(c.live.db, c.code):
+            acc = r["robot_accuracy"]
+            days.setdefault(r["day_index"], {})[r["block"] * per + r["run"] + 1] = None if acc is None else acc * 100
         curve = self.robot_panel.curve
         for day, runs in sorted(days.items()):
             curve.set_runs(f"day {day}", sorted(runs.items()))

@@ -326,6 +326,13 @@ class Acquisition:
         """Absolute index one past the newest merged sample."""
         return self.buffer.end
 
+    def slot_at(self, lsl_time: float) -> int:
+        """The absolute merged-sample index that LSL time ``lsl_time`` falls on (clock-corrected, as
+        markers are placed), read under the acquisition's lock so that it never sees the aligner
+        half-updated. Raises ValueError before the first sample (no clock to map it with)."""
+        with self._lock:
+            return int(round(self.aligner.time_to_slot(lsl_time)))
+
     def wait_for_samples(self, n: int, timeout: float = 10.0) -> bool:
         """Block until at least ``n`` merged samples have been acquired."""
         return self.buffer.wait_for(n - 1, timeout)

@@ -123,8 +123,17 @@ def test_marker_maps_to_the_sample_it_was_sent_with(serials, headsets):
         mo.push_sample(["cue/R"], t_mark)
         assert wait_until(lambda: got, 3)
         expected = acq.aligner.time_to_slot(t_mark)
+        anchored = acq.slot_at(t_mark)  # what a robot run anchors its cues with
     index, text = got[0]
     assert text == "cue/R"
     assert abs(index - expected) <= 1
+    assert isinstance(anchored, int) and abs(anchored - index) <= 1
     # and that slot holds the sample pushed at t_mark (within the 4 ms grid)
     assert abs(acq.aligner.slot_to_time(index) - t_mark) < 0.006
+
+
+def test_slot_at_refuses_a_time_before_the_first_sample(serials):
+    """No sample yet, no clock to place a time on: an error, never a made-up index."""
+    acq = Acquisition(serials)
+    with pytest.raises(ValueError):
+        acq.slot_at(pylsl.local_clock())
