@@ -11,6 +11,8 @@ import ast
 import re
 from pathlib import Path
 
+import pytest
+
 from tests import REPO
 
 #: modules outside app/storage that may still hold SQL, each with the reason (keep it short)
@@ -136,3 +138,40 @@ def f(db, acq, self, t, cols, conn):
     found = violations(src)
     assert sorted({int(v.split(":")[1]) for v in found}) == want, found
     assert len(want) == 15
+
+
+def test_a_snapshot_reads_one_moment_while_another_connection_writes(tmp_path):
+    from app.storage.db import Database
+
+    db, other = Database(tmp_path / "s.sqlite"), Database(tmp_path / "s.sqlite")
+    try:
+        db.add_participant("P01")
+        with db.snapshot():
+            assert [p["code"] for p in db.participants()] == ["P01"]
+            other.add_participant("P02")  # committed meanwhile (WAL: a reader does not block it)
+            assert [p["code"] for p in db.participants()] == ["P01"]
+        assert [p["code"] for p in db.participants()] == ["P01", "P02"]
+        with pytest.raises(KeyError):
+            with db.snapshot():
+                raise KeyError("x")
+        db.add_participant("P03")  # the snapshot ended with the error: the connection writes again
+        assert [p["code"] for p in other.participants()] == ["P01", "P02", "P03"]
+    finally:
+        db.close()
+        other.close()
+
+
+def test_database_failures_have_one_wording(tmp_path):
+    import sqlite3
+
+    from app.storage.db import DatabaseError, describe_error, sqlite_failure
+
+    p = tmp_path / "s.sqlite"
+    locked = sqlite3.OperationalError("database is locked")
+    assert describe_error(p, locked) == f"the database {p} is locked by another program or connection " \
+                                        "(database is locked)"
+    err = sqlite_failure(p, sqlite3.DatabaseError("file is not a database"), writing=False)
+    assert isinstance(err, DatabaseError) and str(err) == f"{p} is not a mi-teleop database (or is damaged): " \
+                                                          "file is not a database"
+    assert describe_error(p, sqlite3.OperationalError("database or disk is full")).startswith(
+        f"the disk holding the database {p} is full")
