@@ -37,6 +37,28 @@ class ResearcherWindow(QtWidgets.QMainWindow):
         self.headmap = HeadMap(resources.montage())
         self.scope = ScopeWidget(unicorn.CHANNEL_NAMES, unicorn.SFREQ, seconds=10.0)
 
+        self._build_layout(self._build_recording_box())
+        self.statusBar().showMessage(f"data folder: {session.data_dir}")
+        for row in session.recovered:
+            self.statusBar().showMessage(f"{row['path']}: {row['message']}", 15000)
+
+        self.participant = ParticipantScreen()
+        self._participant_screen_index = participant_screen
+        self._build_view_menu(participant_screen)
+        self._build_results_menu()
+
+        self.scope_timer = QtCore.QTimer(self)
+        self.scope_timer.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
+        self.scope_timer.timeout.connect(self.refresh_scope)
+        self.scope_timer.start(int(1000 / scope_fps))
+        self.status_timer = QtCore.QTimer(self)
+        self.status_timer.timeout.connect(self.refresh_status)
+        self.status_timer.start(250)
+        self.last_quality = []
+
+    # ---- building ----------------------------------------------------------------------
+    def _build_recording_box(self) -> QtWidgets.QGroupBox:
+        """The participant code, Record and Stop (a manual recording, outside a study)."""
         self.code_edit = QtWidgets.QLineEdit()
         self.code_edit.setPlaceholderText("pseudonymous code, e.g. P07")
         self.code_edit.setMaxLength(16)
@@ -59,7 +81,10 @@ class ResearcherWindow(QtWidgets.QMainWindow):
         buttons.addWidget(self.stop_button)
         form.addRow(buttons)
         form.addRow(self.rec_label)
+        return rec_box
 
+    def _build_layout(self, rec_box: QtWidgets.QGroupBox) -> None:
+        """Headset status, signal quality and recording on the left; the scope fills the rest."""
         quality_box = QtWidgets.QGroupBox("Signal quality (last 2 s, high-passed)")
         ql = QtWidgets.QVBoxLayout(quality_box)
         ql.addWidget(self.headmap)
@@ -76,12 +101,9 @@ class ResearcherWindow(QtWidgets.QMainWindow):
         central.addWidget(self.scope)
         central.setStretchFactor(1, 1)
         self.setCentralWidget(central)
-        self.statusBar().showMessage(f"data folder: {session.data_dir}")
-        for row in session.recovered:
-            self.statusBar().showMessage(f"{row['path']}: {row['message']}", 15000)
 
-        self.participant = ParticipantScreen()
-        self._participant_screen_index = participant_screen
+    def _build_view_menu(self, participant_screen: int | None) -> None:
+        """View: show the participant screen, and on which monitor."""
         view = self.menuBar().addMenu("&View")
         self.show_participant_action = view.addAction("Participant screen")
         self.show_participant_action.setCheckable(True)
@@ -99,6 +121,8 @@ class ResearcherWindow(QtWidgets.QMainWindow):
             act.triggered.connect(lambda _=False, i=index: self.set_participant_monitor(i))
             group.addAction(act)
 
+    def _build_results_menu(self) -> None:
+        """Results: the read-only study browser and the report."""
         results = self.menuBar().addMenu("&Results")
         self.browse_action = results.addAction("Browse studies (read-only)…")
         self.browse_action.setShortcut(QtGui.QKeySequence("Ctrl+Shift+B"))
@@ -107,15 +131,6 @@ class ResearcherWindow(QtWidgets.QMainWindow):
         self.report_action.triggered.connect(lambda: self.write_report())
         self.report_done.connect(self._report_done)
         self.browser_window = None
-
-        self.scope_timer = QtCore.QTimer(self)
-        self.scope_timer.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
-        self.scope_timer.timeout.connect(self.refresh_scope)
-        self.scope_timer.start(int(1000 / scope_fps))
-        self.status_timer = QtCore.QTimer(self)
-        self.status_timer.timeout.connect(self.refresh_status)
-        self.status_timer.start(250)
-        self.last_quality = []
 
     # ---- polling ------------------------------------------------------------------------
     def refresh_scope(self) -> None:
