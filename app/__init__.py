@@ -1,4 +1,5 @@
 """mi-teleop: motor-imagery BCI experiment runner for multi-day robot teleoperation studies."""
+
 from importlib.metadata import PackageNotFoundError, version
 
 try:

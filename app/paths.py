@@ -7,6 +7,7 @@ replay-decisions, export-bids) get the database from :func:`locate_database`, wh
 creates anything. Both raise :class:`DataDirError` (exit code 2) with a message that names the
 path, e.g. for a ``--data-dir`` that names a file.
 """
+
 from __future__ import annotations
 
 import os
@@ -39,8 +40,9 @@ def resolve_data_dir(arg: str | os.PathLike | None) -> Path:
     d = Path(arg).expanduser() if arg else default_data_dir()
     try:
         if d.exists() and not d.is_dir():
-            raise DataDirError(f"the data folder {d} is a file, not a folder: name a folder with --data-dir "
-                               "(it is created if need be)")
+            raise DataDirError(
+                f"the data folder {d} is a file, not a folder: name a folder with --data-dir (it is created if need be)"
+            )
         d.mkdir(parents=True, exist_ok=True)
     except DataDirError:
         raise

@@ -1,4 +1,5 @@
 """Helpers shared by the benchmarks: a separate process that publishes two Unicorn-like streams."""
+
 from __future__ import annotations
 
 import os
@@ -10,7 +11,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 
-PUBLISHER = r'''
+PUBLISHER = r"""
 import sys, time, numpy as np, pylsl
 sys.path.insert(0, sys.argv[3])
 from drivers.eeg import quiet_liblsl
@@ -37,14 +38,15 @@ while True:
     for o in outs:
         o.push_chunk(rows, stamps)
     n += due
-'''
+"""
 
 
 def start_publisher(mode: str = "chunks") -> tuple[subprocess.Popen, tuple[str, str]]:
     tag = uuid.uuid4().hex[:6]
     serials = (f"UN-BENCH{tag}.1", f"UN-BENCH{tag}.2")
-    p = subprocess.Popen([sys.executable, "-c", PUBLISHER, ",".join(serials), mode, str(REPO)],
-                         stdout=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [sys.executable, "-c", PUBLISHER, ",".join(serials), mode, str(REPO)], stdout=subprocess.PIPE, text=True
+    )
     assert p.stdout.readline().strip() == "up"
     return p, serials
 

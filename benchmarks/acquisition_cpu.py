@@ -6,6 +6,7 @@ filter, ring buffer and recorder add on this shared machine.
 
     python benchmarks/acquisition_cpu.py [--seconds 30]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -67,10 +68,14 @@ def main():
     finally:
         _common.stop(pub)
     print(f"two bare pylsl inlets:                      {floor:5.2f} % of one core")
-    print(f"acquisition + merge + filter + ring + record: {pct:5.2f} % of one core "
-          f"(budget 5 %; {pct / max(floor, 1e-9):.1f} x the bare inlets)")
-    print(f"recorded {res.n_samples} samples ({res.n_samples / 250:.1f} s), gaps {len(res.gaps)}, "
-          f"rates {[round(s.rate_hz, 1) for s in st]} Hz")
+    print(
+        f"acquisition + merge + filter + ring + record: {pct:5.2f} % of one core "
+        f"(budget 5 %; {pct / max(floor, 1e-9):.1f} x the bare inlets)"
+    )
+    print(
+        f"recorded {res.n_samples} samples ({res.n_samples / 250:.1f} s), gaps {len(res.gaps)}, "
+        f"rates {[round(s.rate_hz, 1) for s in st]} Hz"
+    )
 
 
 if __name__ == "__main__":

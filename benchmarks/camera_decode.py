@@ -39,6 +39,7 @@ median 106 ms with a frame age of 1.6 ms. That is FFmpeg's H.264 parser holding 
 until the next one begins (see ``drivers/video/network.py``); only a depacketizer that ends
 pictures at the RTP marker bit would remove it.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -64,8 +65,9 @@ def send(port, size, fps, texture, bit_rate, times, totals, ready, done) -> None
         if i < n_max:
             times[i] = t
 
-    sender = PatternSender(f"rtp://127.0.0.1:{port}", size=size, fps=fps, texture=texture, bit_rate=bit_rate,
-                           on_send=on_send)
+    sender = PatternSender(
+        f"rtp://127.0.0.1:{port}", size=size, fps=fps, texture=texture, bit_rate=bit_rate, on_send=on_send
+    )
     sender.start()
     ready.set()
     done.wait()
@@ -101,8 +103,9 @@ def main() -> None:
     cam = StreamCamera.from_sdp(sdp, size=size, fps=args.fps, decoder_threads=args.threads, on_frame=on_frame)
     cam.start()
     bit_rate = int(args.mbit * 1e6) if args.mbit > 0 else None
-    proc = ctx.Process(target=send, args=(port, size, args.fps, not args.flat, bit_rate, times, totals, ready, done),
-                       daemon=True)
+    proc = ctx.Process(
+        target=send, args=(port, size, args.fps, not args.flat, bit_rate, times, totals, ready, done), daemon=True
+    )
     proc.start()
     try:
         if not ready.wait(30):
@@ -133,19 +136,29 @@ def main() -> None:
     e2e = np.array([t - times[n] for t, _, n in rec if n is not None and n < len(times) and times[n] > 0]) * 1e3
     mbit = totals[1] * 8 / 1e6 / max(totals[0] / args.fps, 1e-9)
 
-    print(f"stream: {size[0]}x{size[1]} H.264 at {args.fps:g} fps over RTP on loopback, "
-          f"{'flat' if args.flat else 'textured'} ({mbit:.1f} Mbit/s), {args.threads} decoder thread(s), "
-          f"{wall:.1f} s measured")
-    print(f"decoded {len(rec) / wall:.1f} fps ({len(rec)} frames; {lost} lost, {unreadable} unreadable, "
-          f"{cam.decode_errors} decode errors in all)")
-    print(f"CPU % of one core: decode + RGB {100 * (d1 - d0) / wall:.1f} %, decoding thread "
-          f"{100 * (th1 - th0) / wall:.1f} %, receiving process {100 * (p1 - p0) / wall:.1f} %  (target: decode < 30 %)")
+    print(
+        f"stream: {size[0]}x{size[1]} H.264 at {args.fps:g} fps over RTP on loopback, "
+        f"{'flat' if args.flat else 'textured'} ({mbit:.1f} Mbit/s), {args.threads} decoder thread(s), "
+        f"{wall:.1f} s measured"
+    )
+    print(
+        f"decoded {len(rec) / wall:.1f} fps ({len(rec)} frames; {lost} lost, {unreadable} unreadable, "
+        f"{cam.decode_errors} decode errors in all)"
+    )
+    print(
+        f"CPU % of one core: decode + RGB {100 * (d1 - d0) / wall:.1f} %, decoding thread "
+        f"{100 * (th1 - th0) / wall:.1f} %, receiving process {100 * (p1 - p0) / wall:.1f} %  (target: decode < 30 %)"
+    )
     if age.size:
-        print(f"frame age (demux -> RGB frame): median {np.median(age):.1f} ms, p99 {np.percentile(age, 99):.1f} ms"
-              f"  (target < 50 ms)")
+        print(
+            f"frame age (demux -> RGB frame): median {np.median(age):.1f} ms, p99 {np.percentile(age, 99):.1f} ms"
+            f"  (target < 50 ms)"
+        )
     if e2e.size:
-        print(f"end to end (encode start -> RGB frame): median {np.median(e2e):.1f} ms, "
-              f"p99 {np.percentile(e2e, 99):.1f} ms")
+        print(
+            f"end to end (encode start -> RGB frame): median {np.median(e2e):.1f} ms, "
+            f"p99 {np.percentile(e2e, 99):.1f} ms"
+        )
 
 
 if __name__ == "__main__":

@@ -76,6 +76,7 @@ rest (N, 30 of the 53 test epochs) a task more often than the classical peers do
 
 Benchmark-only dependencies: scikit-learn and pyriemann (imported here, never by the decoder).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -115,20 +116,21 @@ SHORT = {"atcnet-ft": M_ATC_FT, "atcnet": M_ATC, "eegnet": M_EEGNET, "csp": M_CS
 @dataclass
 class Settings:
     """Defaults chosen on ``--dev`` (see the module docstring)."""
+
     epoch_s: float = 4.0
-    crop_s: float = 4.0        # = epoch_s: no crops
+    crop_s: float = 4.0  # = epoch_s: no crops
     crop_step_s: float = 0.5
-    epochs: int = 150          # subject-only networks (ATCNet, EEGNet)
+    epochs: int = 150  # subject-only networks (ATCNet, EEGNet)
     pretrain_epochs: int = 40
     finetune_epochs: int = 60  # paper: 15 on ten times more data
-    lr: float = 1e-3           # paper
+    lr: float = 1e-3  # paper
     weight_decay: float = 5e-4  # paper
-    batch_size: int = 32       # paper
+    batch_size: int = 32  # paper
     seed: int = 0
     threads: int | None = None
-    align: bool = False        # Euclidean alignment of the networks' input (not in the app)
-    net_band: bool = False     # feed the networks the peers' 8-30 Hz band too (not in the app)
-    ensemble: int = 5          # networks per method (seeds seed..seed+k-1), probabilities averaged
+    align: bool = False  # Euclidean alignment of the networks' input (not in the app)
+    net_band: bool = False  # feed the networks the peers' 8-30 Hz band too (not in the app)
+    ensemble: int = 5  # networks per method (seeds seed..seed+k-1), probabilities averaged
 
     @property
     def epoch_len(self) -> int:
@@ -184,7 +186,7 @@ def epochs(runs: dict[int, RunData], which, length: int, band: bool = False):
         sig = band_of(rd) if band else rd.hp
         for start, _stop, cls in rd.cues:
             if start + length <= len(sig):
-                X.append(sig[start:start + length].T)
+                X.append(sig[start : start + length].T)
                 y.append(CLASS_INDEX[cls])
                 r.append(run)
     return np.asarray(X, np.float32), np.asarray(y, np.int64), np.asarray(r)
@@ -214,8 +216,9 @@ def balanced_indices(y: np.ndarray, seed: int) -> np.ndarray:
 
 def crops(X: np.ndarray, starts, length: int) -> np.ndarray:
     """(n, C, T) -> (n * len(starts), C, length), crops of an epoch adjacent."""
-    return np.ascontiguousarray(np.stack([X[:, :, s:s + length] for s in starts], axis=1)
-                                .reshape(-1, X.shape[1], length))
+    return np.ascontiguousarray(
+        np.stack([X[:, :, s : s + length] for s in starts], axis=1).reshape(-1, X.shape[1], length)
+    )
 
 
 # ----------------------------------------------------------------------------- methods
@@ -231,14 +234,22 @@ def atcnet_hparams(n_times: int) -> dict:
 def _config(s: Settings, epochs: int, seed_offset: int = 0):
     from decoder.training import TrainConfig
 
-    return TrainConfig(epochs=epochs, lr=s.lr, weight_decay=s.weight_decay, batch_size=s.batch_size,
-                       seed=s.seed + seed_offset, device="cpu", num_threads=s.threads)
+    return TrainConfig(
+        epochs=epochs,
+        lr=s.lr,
+        weight_decay=s.weight_decay,
+        batch_size=s.batch_size,
+        seed=s.seed + seed_offset,
+        device="cpu",
+        num_threads=s.threads,
+    )
 
 
 def _progress(tag: str, every: int):
     def cb(p):
         if p.epoch % every == 0 or p.epoch == p.epochs:
             print(f"    {tag}: {p.line()}", flush=True)
+
     return cb
 
 
@@ -250,10 +261,19 @@ def train_net(kind: str, X, y, s: Settings, epochs: int, tag: str, verbose: bool
     from decoder.training import train
 
     torch.manual_seed(seed)
-    model = ATCNet(**atcnet_hparams(X.shape[2])) if kind == "atcnet" else EEGNet(n_chans=16, n_outputs=4,
-                                                                                  n_times=X.shape[2])
-    res = train(model, X, y, config=_config(s, epochs, seed - s.seed), phase=tag,
-                progress=_progress(tag, max(1, epochs // 5)) if verbose else None)
+    model = (
+        ATCNet(**atcnet_hparams(X.shape[2]))
+        if kind == "atcnet"
+        else EEGNet(n_chans=16, n_outputs=4, n_times=X.shape[2])
+    )
+    res = train(
+        model,
+        X,
+        y,
+        config=_config(s, epochs, seed - s.seed),
+        phase=tag,
+        progress=_progress(tag, max(1, epochs // 5)) if verbose else None,
+    )
     return res.model
 
 
@@ -272,8 +292,10 @@ def csp_lda(Xtr, ytr, Xte):
     from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
     from sklearn.pipeline import make_pipeline
 
-    clf = make_pipeline(CSP(n_components=8, reg=None, log=True, norm_trace=False),
-                        LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto"))
+    clf = make_pipeline(
+        CSP(n_components=8, reg=None, log=True, norm_trace=False),
+        LinearDiscriminantAnalysis(solver="lsqr", shrinkage="auto"),
+    )
     clf.fit(Xtr.astype(np.float64), ytr)
     return clf.predict(Xte.astype(np.float64))
 
@@ -284,8 +306,7 @@ def riemann_ts_lr(Xtr, ytr, Xte):
     from sklearn.linear_model import LogisticRegression
     from sklearn.pipeline import make_pipeline
 
-    clf = make_pipeline(Covariances("oas"), TangentSpace(metric="riemann"),
-                        LogisticRegression(C=1.0, max_iter=2000))
+    clf = make_pipeline(Covariances("oas"), TangentSpace(metric="riemann"), LogisticRegression(C=1.0, max_iter=2000))
     clf.fit(Xtr.astype(np.float64), ytr)
     return clf.predict(Xte.astype(np.float64))
 
@@ -302,12 +323,13 @@ def have_pyriemann() -> bool:
 def score(y_true, y_pred) -> dict:
     from decoder.metrics import balanced_accuracy, cohen_kappa
 
-    return {"balanced_accuracy": balanced_accuracy(y_true, y_pred, n_classes=4),
-            "kappa": cohen_kappa(y_true, y_pred, n_classes=4)}
+    return {
+        "balanced_accuracy": balanced_accuracy(y_true, y_pred, n_classes=4),
+        "kappa": cohen_kappa(y_true, y_pred, n_classes=4),
+    }
 
 
-def pretrained_base(sub: str, subjects, data, used_runs, s: Settings, cache: Path | None, verbose: bool,
-                    seed: int):
+def pretrained_base(sub: str, subjects, data, used_runs, s: Settings, cache: Path | None, verbose: bool, seed: int):
     """ATCNet pre-trained on every subject but ``sub`` (their runs ``used_runs``, balanced per subject)."""
     import hashlib
 
@@ -318,10 +340,24 @@ def pretrained_base(sub: str, subjects, data, used_runs, s: Settings, cache: Pat
 
     others = [o for o in subjects if o != sub]
     hp = atcnet_hparams(s.crop_len)
-    key = hashlib.sha1(repr((others, used_runs, hp, s.epoch_len, s.crop_starts, s.pretrain_epochs, s.lr,
-                             s.weight_decay, s.batch_size, seed) + ((s.align,) if s.align else ())
-                            + (("band",) if s.net_band else ())
-                            ).encode()).hexdigest()[:16]
+    key = hashlib.sha1(
+        repr(
+            (
+                others,
+                used_runs,
+                hp,
+                s.epoch_len,
+                s.crop_starts,
+                s.pretrain_epochs,
+                s.lr,
+                s.weight_decay,
+                s.batch_size,
+                seed,
+            )
+            + ((s.align,) if s.align else ())
+            + (("band",) if s.net_band else ())
+        ).encode()
+    ).hexdigest()[:16]
     path = cache / f"pretrain-{'-'.join(others)}-{key}.pt" if cache is not None else None
     if path is not None and path.exists():
         base = ATCNet(**hp)
@@ -339,8 +375,13 @@ def pretrained_base(sub: str, subjects, data, used_runs, s: Settings, cache: Pat
     Xo, yo = np.concatenate(Xo), np.concatenate(yo)
     torch.manual_seed(seed)
     tag = f"{sub} pretrain on {'+'.join(others)}"
-    base = pretrain(Xo, yo, config=_config(s, s.pretrain_epochs, seed - s.seed), model=ATCNet(**hp),
-                    progress=_progress(tag, max(1, s.pretrain_epochs // 5)) if verbose else None).model
+    base = pretrain(
+        Xo,
+        yo,
+        config=_config(s, s.pretrain_epochs, seed - s.seed),
+        model=ATCNet(**hp),
+        progress=_progress(tag, max(1, s.pretrain_epochs // 5)) if verbose else None,
+    ).model
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         torch.save(base.state_dict(), path)
@@ -372,20 +413,23 @@ def run(args) -> dict:
 
     L, W = s.epoch_len, s.crop_len
     if W < L:
-        crop = (f"network crops {W / SFREQ:g} s ({W} samples) every {s.crop_step_s:g} s: "
-                f"{len(s.crop_starts)} per epoch")
+        crop = f"network crops {W / SFREQ:g} s ({W} samples) every {s.crop_step_s:g} s: {len(s.crop_starts)} per epoch"
     else:
         crop = "networks see the whole epoch (no crops)"
     print(f"epochs: {s.epoch_s:g} s ({L} samples at 250 Hz) from each cue onset; {crop}")
     hp = atcnet_hparams(W)
     tc = W // 56
-    print(f"ATCNet n_times={W}: Tc={tc}, n_windows={hp['n_windows']}, Tw={tc - hp['n_windows'] + 1} "
-          f"(paper: 1750 samples, Tc=31, 15 windows, Tw=17)")
+    print(
+        f"ATCNet n_times={W}: Tc={tc}, n_windows={hp['n_windows']}, Tw={tc - hp['n_windows'] + 1} "
+        f"(paper: 1750 samples, Tc=31, 15 windows, Tw=17)"
+    )
     split = " and ".join(f"train runs {tr} -> test runs {te}" for tr, te in folds)
-    print(f"{split}{' (--dev: validation folds, runs 12 and 14 unread)' if args.dev else ''}; "
-          f"epochs {s.epochs} (subject-only nets), pre-train {s.pretrain_epochs}, fine-tune {s.finetune_epochs}, "
-          f"ensembles of {s.ensemble}{', Euclidean alignment' if s.align else ''}"
-          f"{', 8-30 Hz band for the networks' if s.net_band else ''}")
+    print(
+        f"{split}{' (--dev: validation folds, runs 12 and 14 unread)' if args.dev else ''}; "
+        f"epochs {s.epochs} (subject-only nets), pre-train {s.pretrain_epochs}, fine-tune {s.finetune_epochs}, "
+        f"ensembles of {s.ensemble}{', Euclidean alignment' if s.align else ''}"
+        f"{', 8-30 Hz band for the networks' if s.net_band else ''}"
+    )
 
     results: dict[str, dict[str, dict]] = {}
     timings: dict[str, float] = {m: 0.0 for m in methods}
@@ -404,8 +448,11 @@ def run(args) -> dict:
             truth.append(yte)
             counts_tr = dict(zip(CLASSES, np.bincount(ytr, minlength=4).tolist()))
             counts_te = dict(zip(CLASSES, np.bincount(yte, minlength=4).tolist()))
-            print(f"  train runs {train_runs}: {len(ytr)} epochs {counts_tr}; test runs {test_runs}: "
-                  f"{len(yte)} epochs {counts_te}", flush=True)
+            print(
+                f"  train runs {train_runs}: {len(ytr)} epochs {counts_tr}; test runs {test_runs}: "
+                f"{len(yte)} epochs {counts_te}",
+                flush=True,
+            )
             Xtr_c = crops(align(Xtr, A), s.crop_starts, W)
             ytr_c = np.repeat(ytr, len(s.crop_starts))
             for m in methods:
@@ -416,33 +463,49 @@ def run(args) -> dict:
                     pred = (csp_lda if m == M_CSP else riemann_ts_lr)(Xb_tr[keep], yb_tr[keep], Xb_te)
                 elif m in (M_ATC, M_EEGNET):
                     kind = "atcnet" if m == M_ATC else "eegnet"
-                    models = [train_net(kind, Xtr_c, ytr_c, s, s.epochs, f"{sub} {kind}", args.verbose, s.seed + k)
-                              for k in range(s.ensemble)]
+                    models = [
+                        train_net(kind, Xtr_c, ytr_c, s, s.epochs, f"{sub} {kind}", args.verbose, s.seed + k)
+                        for k in range(s.ensemble)
+                    ]
                     pred = predict_epochs(models, align(Xte, A), s)
                 else:  # pre-trained on the others + fine-tuned (the paper's recipe)
                     from decoder.training import finetune
 
                     if bases is None:  # depend on the other subjects only: shared by the folds
-                        bases = [pretrained_base(sub, subjects, data, used_runs, s, cache, args.verbose, s.seed + k)
-                                 for k in range(s.ensemble)]
+                        bases = [
+                            pretrained_base(sub, subjects, data, used_runs, s, cache, args.verbose, s.seed + k)
+                            for k in range(s.ensemble)
+                        ]
                     tag = f"{sub} finetune"
-                    models = [finetune(base, Xtr_c, ytr_c, config=_config(s, s.finetune_epochs, k),
-                                       progress=_progress(tag, max(1, s.finetune_epochs // 3)) if args.verbose
-                                       else None).model for k, base in enumerate(bases)]
+                    models = [
+                        finetune(
+                            base,
+                            Xtr_c,
+                            ytr_c,
+                            config=_config(s, s.finetune_epochs, k),
+                            progress=_progress(tag, max(1, s.finetune_epochs // 3)) if args.verbose else None,
+                        ).model
+                        for k, base in enumerate(bases)
+                    ]
                     pred = predict_epochs(models, align(Xte, A), s)
                 preds[m].append(pred)
                 dt = time.perf_counter() - tm
                 timings[m] += dt
                 if args.verbose or len(folds) > 1:
                     r = score(yte, pred)
-                    print(f"    {m:34s} bacc {r['balanced_accuracy']:.3f}  kappa {r['kappa']:+.3f}  ({dt:.0f} s)",
-                          flush=True)
+                    print(
+                        f"    {m:34s} bacc {r['balanced_accuracy']:.3f}  kappa {r['kappa']:+.3f}  ({dt:.0f} s)",
+                        flush=True,
+                    )
         results[sub] = {}
         y_all = np.concatenate(truth)
         for m in methods:
             results[sub][m] = r = score(y_all, np.concatenate(preds[m]))
-            print(f"  {m:34s} bacc {r['balanced_accuracy']:.3f}  kappa {r['kappa']:+.3f}"
-                  + ("  (both folds pooled)" if len(folds) > 1 else ""), flush=True)
+            print(
+                f"  {m:34s} bacc {r['balanced_accuracy']:.3f}  kappa {r['kappa']:+.3f}"
+                + ("  (both folds pooled)" if len(folds) > 1 else ""),
+                flush=True,
+            )
 
     print_table(results, methods)
     print("\ntime per method (all subjects): " + ", ".join(f"{m} {t:.0f} s" for m, t in timings.items()))
@@ -467,19 +530,23 @@ def print_table(results: dict, methods) -> None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--data", required=True, help="eegmmidb-layout folder (<DIR>/S001/S001R04.edf)")
     ap.add_argument("--subjects", nargs="+", required=True, help="e.g. S001 S002 S003 S004")
     ap.add_argument("--json", help="write {subject: {method: {balanced_accuracy, kappa}}} here")
     d = Settings()
-    ap.add_argument("--epochs", type=int, help=f"training epochs of the subject-only networks (default {d.epochs}; "
-                    "--quick 8)")
+    ap.add_argument(
+        "--epochs", type=int, help=f"training epochs of the subject-only networks (default {d.epochs}; --quick 8)"
+    )
     ap.add_argument("--pretrain-epochs", type=int, help=f"pre-training epochs (default {d.pretrain_epochs}; --quick 8)")
-    ap.add_argument("--finetune-epochs", type=int, help=f"fine-tuning epochs (default {d.finetune_epochs}, "
-                    "paper 15; --quick 8)")
-    ap.add_argument("--ensemble", type=int, help=f"networks per method, probabilities averaged (default "
-                    f"{d.ensemble}; --quick 1)")
+    ap.add_argument(
+        "--finetune-epochs", type=int, help=f"fine-tuning epochs (default {d.finetune_epochs}, paper 15; --quick 8)"
+    )
+    ap.add_argument(
+        "--ensemble", type=int, help=f"networks per method, probabilities averaged (default {d.ensemble}; --quick 1)"
+    )
     ap.add_argument("--epoch-s", type=float, default=d.epoch_s, help="epoch length from the cue onset (s)")
     ap.add_argument("--crop-s", type=float, help="network input length (s; default: the epoch, no crops)")
     ap.add_argument("--crop-step-s", type=float, default=d.crop_step_s, help="crop spacing (s)")
@@ -490,21 +557,30 @@ def main(argv=None) -> int:
     ap.add_argument("--align", action="store_true", help="Euclidean alignment of the networks' input")
     ap.add_argument("--net-band", action="store_true", help="8-30 Hz band-pass for the networks too")
     ap.add_argument("--quick", action="store_true", help="few epochs, for a smoke test (minutes)")
-    ap.add_argument("--dev", action="store_true", help="validation mode: folds 4,6 -> 8,10 and 8,10 -> 4,6 "
-                    "(runs 12, 14 never read)")
+    ap.add_argument(
+        "--dev", action="store_true", help="validation mode: folds 4,6 -> 8,10 and 8,10 -> 4,6 (runs 12, 14 never read)"
+    )
     ap.add_argument("--cache", help="folder to keep pre-trained models in (reused when settings match)")
     ap.add_argument("--verbose", "-v", action="store_true", help="print training progress")
     args = ap.parse_args(argv)
+
     def pick(value, default, quick):
         return value if value is not None else (quick if args.quick else default)
 
     args.settings = Settings(
-        epoch_s=args.epoch_s, crop_s=args.crop_s if args.crop_s is not None else args.epoch_s,
-        crop_step_s=args.crop_step_s, epochs=pick(args.epochs, d.epochs, 8),
+        epoch_s=args.epoch_s,
+        crop_s=args.crop_s if args.crop_s is not None else args.epoch_s,
+        crop_step_s=args.crop_step_s,
+        epochs=pick(args.epochs, d.epochs, 8),
         pretrain_epochs=pick(args.pretrain_epochs, d.pretrain_epochs, 8),
-        finetune_epochs=pick(args.finetune_epochs, d.finetune_epochs, 8), lr=args.lr, seed=args.seed,
-        threads=args.threads, align=args.align, net_band=args.net_band,
-        ensemble=pick(args.ensemble, d.ensemble, 1))
+        finetune_epochs=pick(args.finetune_epochs, d.finetune_epochs, 8),
+        lr=args.lr,
+        seed=args.seed,
+        threads=args.threads,
+        align=args.align,
+        net_band=args.net_band,
+        ensemble=pick(args.ensemble, d.ensemble, 1),
+    )
     results = run(args)
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))

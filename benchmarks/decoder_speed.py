@@ -14,6 +14,7 @@ Measured on random data of the right shape (16 channels x 1750 samples, 4 classe
   * pre-training throughput: train mode, all parameters, batch 32, Adam, windows/s;
   * the largest |difference| between the two paths' eval-mode logits.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -93,7 +94,7 @@ def setup_finetune(model):
     for name, p in model.named_parameters():
         p.requires_grad_(name.startswith(("conv_block.", "max_norm_linears.")))
     model.train()
-    model.attention_blocks.eval()      # frozen parts: BN uses running stats, no dropout
+    model.attention_blocks.eval()  # frozen parts: BN uses running stats, no dropout
     model.temporal_conv_nets.eval()
     return torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-3)
 
@@ -113,7 +114,7 @@ def finetune_time(model, net, data, labels, n_epochs: int, max_batches: int | No
     for _ in range(n_epochs):
         order = torch.randperm(len(data), generator=gen)
         for i in range(0, len(data), BATCH):
-            idx = order[i:i + BATCH]
+            idx = order[i : i + BATCH]
             loss = loss_fn(net(data[idx]), labels[idx])
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -130,12 +131,31 @@ def braindecode_model():
         from braindecode.models import ATCNet as BDATCNet  # noqa: N811
     except Exception:  # noqa: BLE001 - any import failure means "not available"
         return None, "not installed"
-    wanted = dict(n_chans=N_CHANS, n_outputs=N_CLASSES, n_times=N_TIMES, sfreq=250,
-                  input_window_seconds=N_TIMES / 250, conv_block_n_filters=8, conv_block_kernel_length_1=266,
-                  conv_block_kernel_length_2=16, conv_block_pool_size_1=8, conv_block_pool_size_2=7,
-                  conv_block_depth_mult=2, conv_block_dropout=0.3, n_windows=15, att_head_dim=8, att_num_heads=2,
-                  att_dropout=0.5, att_drop_prob=0.5, tcn_depth=3, tcn_kernel_size=3, tcn_n_filters=12,
-                  tcn_dropout=0.3, tcn_drop_prob=0.3, max_norm_const=0.25)
+    wanted = dict(
+        n_chans=N_CHANS,
+        n_outputs=N_CLASSES,
+        n_times=N_TIMES,
+        sfreq=250,
+        input_window_seconds=N_TIMES / 250,
+        conv_block_n_filters=8,
+        conv_block_kernel_length_1=266,
+        conv_block_kernel_length_2=16,
+        conv_block_pool_size_1=8,
+        conv_block_pool_size_2=7,
+        conv_block_depth_mult=2,
+        conv_block_dropout=0.3,
+        n_windows=15,
+        att_head_dim=8,
+        att_num_heads=2,
+        att_dropout=0.5,
+        att_drop_prob=0.5,
+        tcn_depth=3,
+        tcn_kernel_size=3,
+        tcn_n_filters=12,
+        tcn_dropout=0.3,
+        tcn_drop_prob=0.3,
+        max_norm_const=0.25,
+    )
     accepted = inspect.signature(BDATCNet).parameters
     try:
         return BDATCNet(**{k: v for k, v in wanted.items() if k in accepted}), "installed"
@@ -154,9 +174,11 @@ def main(argv=None) -> int:
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     load = os.getloadavg()
-    print(f"torch {torch.__version__}, {threads} thread(s), {os.cpu_count()} CPUs, "
-          f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}"
-          + ("  (other processes are busy: timings are noisy)" if load[0] >= 0.5 else ""))
+    print(
+        f"torch {torch.__version__}, {threads} thread(s), {os.cpu_count()} CPUs, "
+        f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}"
+        + ("  (other processes are busy: timings are noisy)" if load[0] >= 0.5 else "")
+    )
 
     n_lat = 100 if args.quick else 300
     n_lat_direct = 50 if args.quick else 300
@@ -230,16 +252,38 @@ def main(argv=None) -> int:
     bdp = res.get("pretrain_braindecode_wps")
     yes = {True: "yes", False: "NO"}
     rows = [
-        ("inference latency median (ms)", f"{ld[0]:.2f}", f"{lf[0]:.2f}", f"{bdl[0]:.2f}" if bdl else bd_status,
-         f"{ld[0] / lf[0]:.1f}x", f"<= {TARGETS['latency_median_ms']:g}: {yes[met['latency_median_ms']]}"),
-        ("inference latency p99 (ms)", f"{ld[1]:.2f}", f"{lf[1]:.2f}", f"{bdl[1]:.2f}" if bdl else "",
-         f"{ld[1] / lf[1]:.1f}x", f"<= {TARGETS['latency_p99_ms']:g}: {yes[met['latency_p99_ms']]}"),
-        ("fine-tune 1296 x 15 ep (s)", f"{res['finetune_direct_s']:.1f}*", f"{res['finetune_fast_s']:.1f}"
-         + ("*" if args.quick else ""), "", f"{res['finetune_direct_s'] / res['finetune_fast_s']:.1f}x",
-         f"<= {TARGETS['finetune_s']:g}: {yes[met['finetune_s']]}"),
-        ("pre-training (windows/s)", f"{res['pretrain_direct_wps']:.1f}", f"{res['pretrain_fast_wps']:.1f}",
-         f"{bdp:.1f}" if bdp else "", f"{ratio_pre:.1f}x",
-         f">= {TARGETS['pretrain_ratio']:g}x: {yes[met['pretrain_ratio']]}"),
+        (
+            "inference latency median (ms)",
+            f"{ld[0]:.2f}",
+            f"{lf[0]:.2f}",
+            f"{bdl[0]:.2f}" if bdl else bd_status,
+            f"{ld[0] / lf[0]:.1f}x",
+            f"<= {TARGETS['latency_median_ms']:g}: {yes[met['latency_median_ms']]}",
+        ),
+        (
+            "inference latency p99 (ms)",
+            f"{ld[1]:.2f}",
+            f"{lf[1]:.2f}",
+            f"{bdl[1]:.2f}" if bdl else "",
+            f"{ld[1] / lf[1]:.1f}x",
+            f"<= {TARGETS['latency_p99_ms']:g}: {yes[met['latency_p99_ms']]}",
+        ),
+        (
+            "fine-tune 1296 x 15 ep (s)",
+            f"{res['finetune_direct_s']:.1f}*",
+            f"{res['finetune_fast_s']:.1f}" + ("*" if args.quick else ""),
+            "",
+            f"{res['finetune_direct_s'] / res['finetune_fast_s']:.1f}x",
+            f"<= {TARGETS['finetune_s']:g}: {yes[met['finetune_s']]}",
+        ),
+        (
+            "pre-training (windows/s)",
+            f"{res['pretrain_direct_wps']:.1f}",
+            f"{res['pretrain_fast_wps']:.1f}",
+            f"{bdp:.1f}" if bdp else "",
+            f"{ratio_pre:.1f}x",
+            f">= {TARGETS['pretrain_ratio']:g}x: {yes[met['pretrain_ratio']]}",
+        ),
     ]
     head = ("", "direct", "accelerated", "braindecode", "ratio", "target met")
     widths = [max(len(str(r[i])) for r in rows + [head]) for i in range(len(head))]
@@ -251,8 +295,10 @@ def main(argv=None) -> int:
         print("  ".join(str(c).ljust(w) for c, w in zip(r, widths)))
     print(line)
     print(f"* direct fine-tuning: {res['finetune_direct_note']}; accelerated: {res['finetune_fast_note']}.")
-    print(f"eval logits agree to {res['max_abs_diff_eval']:.1e} (target 1e-5: {yes[met['max_abs_diff_eval']]}); "
-          f"{threads} thread(s); Adam as torch.optim.Adam defaults (same for both paths).")
+    print(
+        f"eval logits agree to {res['max_abs_diff_eval']:.1e} (target 1e-5: {yes[met['max_abs_diff_eval']]}); "
+        f"{threads} thread(s); Adam as torch.optim.Adam defaults (same for both paths)."
+    )
     if args.json:
         args.json.write_text(json.dumps(res, indent=2, default=float))
         print(f"wrote {args.json}")

@@ -8,6 +8,7 @@ LSL itself sets on this machine).
 
     python benchmarks/lsl_latency.py [--seconds 30]
 """
+
 from __future__ import annotations
 
 import argparse

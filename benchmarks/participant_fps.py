@@ -9,6 +9,7 @@ camera frame.
 
     QT_QPA_PLATFORM=offscreen python benchmarks/participant_fps.py [--frames 600] [--size 1920x1080]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,8 +28,11 @@ class SmoothEveryPaint(ParticipantScreen):
     def paintEvent(self, ev):
         self._scaled = None  # force a smooth rescale on every paint
         if self.frame is not None:
-            self._scaled = self.frame.scaled(self.rect().size(), QtCore.Qt.AspectRatioMode.KeepAspectRatioByExpanding,
-                                             QtCore.Qt.TransformationMode.SmoothTransformation)
+            self._scaled = self.frame.scaled(
+                self.rect().size(),
+                QtCore.Qt.AspectRatioMode.KeepAspectRatioByExpanding,
+                QtCore.Qt.TransformationMode.SmoothTransformation,
+            )
             self._scaled_key = (self.width(), self.height())
         super().paintEvent(ev)
 
@@ -76,9 +80,13 @@ def main():
     ours = run(ParticipantScreen, args.frames, size)
     smooth = run(SmoothEveryPaint, args.frames, size)
     for name, x in (("scaled once per camera frame (ours)", ours), ("smooth rescale every paint", smooth)):
-        print(f"{name:36s} paint p50 {np.percentile(x, 50):5.2f} ms  p99 {np.percentile(x, 99):5.2f} ms  "
-              f"-> {1000 / np.percentile(x, 99):5.0f} frames/s at p99")
-    print(f"p99 ratio smooth / ours: {np.percentile(smooth, 99) / np.percentile(ours, 99):.1f} (budget: >= 60 frames/s)")
+        print(
+            f"{name:36s} paint p50 {np.percentile(x, 50):5.2f} ms  p99 {np.percentile(x, 99):5.2f} ms  "
+            f"-> {1000 / np.percentile(x, 99):5.0f} frames/s at p99"
+        )
+    print(
+        f"p99 ratio smooth / ours: {np.percentile(smooth, 99) / np.percentile(ours, 99):.1f} (budget: >= 60 frames/s)"
+    )
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ same lanes drawn the textbook pyqtgraph way (one PlotDataItem per channel), for 
 
     QT_QPA_PLATFORM=offscreen python benchmarks/scope_fps.py [--frames 600] [--size 1000x700]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -28,14 +29,16 @@ class PlainScope(ScopeWidget):
         item = self.plot.getPlotItem()
         for c in self.curves:
             item.removeItem(c)
-        self.items = [item.plot(pen=pg.mkPen(pg.intColor(j, 16), width=1), connect="finite")
-                      for j in range(len(self.channel_names))]
+        self.items = [
+            item.plot(pen=pg.mkPen(pg.intColor(j, 16), width=1), connect="finite")
+            for j in range(len(self.channel_names))
+        ]
 
     def set_data(self, data):
         n = min(len(data), self.n)
-        lanes = np.clip(data[len(data) - n:], -50, 50) + self._offsets
+        lanes = np.clip(data[len(data) - n :], -50, 50) + self._offsets
         for j, it in enumerate(self.items):
-            it.setData(self._t[self.n - n:], lanes[:, j])
+            it.setData(self._t[self.n - n :], lanes[:, j])
 
 
 def run(widget_cls, frames, size):
@@ -71,10 +74,14 @@ def main():
     ours = run(ScopeWidget, args.frames, size)
     plain = run(PlainScope, args.frames, size)
     for name, x in (("scope (ours)", ours), ("plain pyqtgraph", plain)):
-        print(f"{name:16s} frame p50 {np.percentile(x, 50):5.2f} ms  p99 {np.percentile(x, 99):5.2f} ms  "
-              f"max {x.max():6.2f} ms  -> {1000 / x.mean():5.0f} frames/s possible")
-    print(f"p99 ratio plain / ours: {np.percentile(plain, 99) / np.percentile(ours, 99):.2f} "
-          f"(budget: >= 60 frames/s, p99 < 16 ms)")
+        print(
+            f"{name:16s} frame p50 {np.percentile(x, 50):5.2f} ms  p99 {np.percentile(x, 99):5.2f} ms  "
+            f"max {x.max():6.2f} ms  -> {1000 / x.mean():5.0f} frames/s possible"
+        )
+    print(
+        f"p99 ratio plain / ours: {np.percentile(plain, 99) / np.percentile(ours, 99):.2f} "
+        f"(budget: >= 60 frames/s, p99 < 16 ms)"
+    )
     del app
 
 

@@ -29,13 +29,14 @@ The PhysioNet EEG Motor Movement/Imagery dataset (eegmmidb) is supported by
 :func:`eegmmidb_event_map` (its T0/T1/T2 codes per run) and :func:`eegmmidb_runs` (its folder
 layout ``<folder>/S001/S001R04.edf``).
 """
+
 from __future__ import annotations
 
 import re
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import numpy as np
 from scipy import signal
@@ -80,7 +81,7 @@ class ImportedRun:
         out = []
         for onset, dur, text in self.annotations:
             if text.startswith(CUE_PREFIX) and text != CUE_END:
-                out.append((onset, dur, text[len(CUE_PREFIX):]))
+                out.append((onset, dur, text[len(CUE_PREFIX) :]))
         return out
 
 
@@ -135,8 +136,7 @@ def _check_header(path: Path) -> str:
         with open(path, "rb") as fh:
             fixed = fh.read(256)
             if len(fixed) < 256:
-                raise EdfImportError(
-                    f"{path}: not an EDF/BDF file (only {size} bytes; the fixed header alone is 256)")
+                raise EdfImportError(f"{path}: not an EDF/BDF file (only {size} bytes; the fixed header alone is 256)")
             if fixed[:8] == b"\xffBIOSEMI":
                 kind, bytes_per_sample = "bdf", 3
             elif fixed[:8] == b"0       ":
@@ -151,13 +151,14 @@ def _check_header(path: Path) -> str:
                 raise EdfImportError(f"{path}: corrupt EDF/BDF header ({exc})") from None
             if n_signals <= 0 or header_bytes != 256 * (n_signals + 1):
                 raise EdfImportError(
-                    f"{path}: corrupt EDF/BDF header ({n_signals} signals but {header_bytes} header bytes)")
+                    f"{path}: corrupt EDF/BDF header ({n_signals} signals but {header_bytes} header bytes)"
+                )
             rest = fh.read(256 * n_signals)
         if len(rest) < 256 * n_signals:
             raise EdfImportError(f"{path}: truncated EDF/BDF header ({size} bytes, header needs {header_bytes})")
         off = 216 * n_signals  # samples-per-record fields follow label..prefiltering (216 bytes/signal)
         try:
-            spr = [int(rest[off + 8 * i: off + 8 * i + 8].decode("ascii").strip()) for i in range(n_signals)]
+            spr = [int(rest[off + 8 * i : off + 8 * i + 8].decode("ascii").strip()) for i in range(n_signals)]
         except ValueError as exc:
             raise EdfImportError(f"{path}: corrupt EDF/BDF header (samples per record: {exc})") from None
     except OSError as exc:
@@ -183,7 +184,8 @@ def _resample(x: np.ndarray, sfreq_in: float, sfreq_out: float, notes: list[str]
     if abs(float(ratio) * sfreq_in - sfreq_out) > 1e-6 * sfreq_out:
         notes.append(
             f"resampled {sfreq_in:g} -> {sfreq_out:g} Hz by the nearest ratio {ratio} "
-            f"({float(ratio) * sfreq_in:.4f} Hz)")
+            f"({float(ratio) * sfreq_in:.4f} Hz)"
+        )
     else:
         notes.append(f"resampled {sfreq_in:g} -> {sfreq_out:g} Hz (up {ratio.numerator}, down {ratio.denominator})")
     return signal.resample_poly(x, ratio.numerator, ratio.denominator, axis=0, padtype="line")
@@ -192,7 +194,7 @@ def _resample(x: np.ndarray, sfreq_in: float, sfreq_out: float, notes: list[str]
 def _cue_text(value: str, key: str) -> str:
     v = value.strip()
     if v.startswith(CUE_PREFIX):
-        v = v[len(CUE_PREFIX):]
+        v = v[len(CUE_PREFIX) :]
     if v not in CLASSES:
         raise ValueError(f"event_map[{key!r}] = {value!r}: not one of the classes {', '.join(CLASSES)}")
     return cue_marker(v)
@@ -250,7 +252,7 @@ def read_labelled_edf(
             notes.append(f"{text} at {onset:.3f} s lies outside the recording: dropped")
             continue
         if dur <= 0:
-            nxt = [e[0] for e in events[k + 1:] if e[0] > onset]
+            nxt = [e[0] for e in events[k + 1 :] if e[0] > onset]
             dur = (nxt[0] if nxt else duration) - onset
         end = onset + dur
         if end > duration:
@@ -265,7 +267,7 @@ def read_labelled_edf(
     present = {t for _o, _d, t in events}
     for key in cue_of:
         if key not in present:
-            notes.append(f"{key} (mapped to {cue_of[key][len(CUE_PREFIX):]}) does not occur in {name}")
+            notes.append(f"{key} (mapped to {cue_of[key][len(CUE_PREFIX) :]}) does not occur in {name}")
     return ImportedRun(
         data=x,
         annotations=annotations,
@@ -287,8 +289,11 @@ def _no_cues(path: Path, event_map: Mapping[str, str], events: list[tuple[float,
         has = "the file has no events (annotations) at all"
     else:
         shown = sorted(counts.items())[:30]
-        has = "the file's events are " + ", ".join(f"{t!r} ({n}x)" for t, n in shown) + \
-            (f" and {len(counts) - 30} more" if len(counts) > 30 else "")
+        has = (
+            "the file's events are "
+            + ", ".join(f"{t!r} ({n}x)" for t, n in shown)
+            + (f" and {len(counts) - 30} more" if len(counts) > 30 else "")
+        )
         if any(t in event_map for t in counts):
             has += " (the mapped ones all lie outside the recording)"
     return f"{path}: the event mapping {mapping} gives no cue in this file; {has}"
@@ -298,13 +303,22 @@ def _no_cues(path: Path, event_map: Mapping[str, str], events: list[tuple[float,
 
 #: imagery runs of eegmmidb -> what T1 / T2 mean there
 EEGMMIDB_IMAGERY_RUNS = {
-    4: ("left fist", "right fist"), 8: ("left fist", "right fist"), 12: ("left fist", "right fist"),
-    6: ("both fists", "both feet"), 10: ("both fists", "both feet"), 14: ("both fists", "both feet"),
+    4: ("left fist", "right fist"),
+    8: ("left fist", "right fist"),
+    12: ("left fist", "right fist"),
+    6: ("both fists", "both feet"),
+    10: ("both fists", "both feet"),
+    14: ("both fists", "both feet"),
 }
 _EEGMMIDB_TASK = {
-    1: "baseline, eyes open", 2: "baseline, eyes closed",
-    3: "executed left/right fist", 7: "executed left/right fist", 11: "executed left/right fist",
-    5: "executed both fists/feet", 9: "executed both fists/feet", 13: "executed both fists/feet",
+    1: "baseline, eyes open",
+    2: "baseline, eyes closed",
+    3: "executed left/right fist",
+    7: "executed left/right fist",
+    11: "executed left/right fist",
+    5: "executed both fists/feet",
+    9: "executed both fists/feet",
+    13: "executed both fists/feet",
 }
 
 

@@ -48,6 +48,7 @@ A child that cannot load the model (its message, e.g. a file changed since the a
 checks) is not restarted: :attr:`error` holds the message and every window raises it. A child
 that dies or hangs while starting is tried :data:`START_ATTEMPTS` times in a row.
 """
+
 from __future__ import annotations
 
 import logging
@@ -79,8 +80,9 @@ class InferenceError(RuntimeError):
     """No probabilities for this window (the message says why): no decision, the robot stands."""
 
 
-def _serve(conn, shared, path: str, sha256: str | None, channel_names, n_times: int,
-           delays: dict | None) -> None:  # pragma: no cover - runs in the child
+def _serve(
+    conn, shared, path: str, sha256: str | None, channel_names, n_times: int, delays: dict | None
+) -> None:  # pragma: no cover - runs in the child
     try:
         import torch
 
@@ -171,9 +173,18 @@ class InferenceProcess:
         request's window (a late answer).
     """
 
-    def __init__(self, path, *, expected_sha256: str | None, channel_names, n_times: int = 1750,
-                 timeout: float = 0.5, start_timeout: float = START_TIMEOUT, hung_s: float = HUNG_S,
-                 child_delays: dict[int, float] | None = None):
+    def __init__(
+        self,
+        path,
+        *,
+        expected_sha256: str | None,
+        channel_names,
+        n_times: int = 1750,
+        timeout: float = 0.5,
+        start_timeout: float = START_TIMEOUT,
+        hung_s: float = HUNG_S,
+        child_delays: dict[int, float] | None = None,
+    ):
         self.path = str(path)
         self.timeout = float(timeout)
         self.start_timeout = float(start_timeout)
@@ -191,8 +202,7 @@ class InferenceProcess:
         self.error: str | None = None  #: the model could not be loaded (permanent; no restart)
         self.restarts = 0  #: children replaced after a fault
         self.discarded = 0  #: late answers (for earlier requests) read and thrown away
-        self._supervisor = threading.Thread(target=self._supervise, name="mi-teleop-decoder-supervisor",
-                                            daemon=True)
+        self._supervisor = threading.Thread(target=self._supervise, name="mi-teleop-decoder-supervisor", daemon=True)
         self._supervisor.start()
 
     # ---- state (any thread, never waits) ---------------------------------------------------
@@ -252,8 +262,10 @@ class InferenceProcess:
         """
         w = np.asarray(window, dtype=np.float32)
         if w.ndim != 2 or w.shape[1] != len(self.channel_names) or not 0 < len(w) <= self.n_times:
-            raise InferenceError(f"a window of shape {w.shape}: the decoder process takes up to "
-                                 f"({self.n_times}, {len(self.channel_names)})")
+            raise InferenceError(
+                f"a window of shape {w.shape}: the decoder process takes up to "
+                f"({self.n_times}, {len(self.channel_names)})"
+            )
         with self._lock:
             child = self._child
             if child is None or self._closed.is_set():
@@ -279,7 +291,7 @@ class InferenceProcess:
                 code = child.proc.exitcode
                 self._retire(child, f"the decoder process is gone (exit code {code}: {type(e).__name__})")
                 raise InferenceError(self._not_ready()) from None
-        body = msg[_ANSWER.size:]
+        body = msg[_ANSWER.size :]
         if kind == b"P":
             return np.frombuffer(body, np.float32).copy()
         raise InferenceError(f"the decoder process failed: {body.decode(errors='replace')}")
@@ -368,8 +380,12 @@ class InferenceProcess:
         n_ch = len(self.channel_names)
         shared = ctx.RawArray("f", self.n_times * n_ch)
         conn, child_end = ctx.Pipe()
-        proc = ctx.Process(target=_serve, args=(child_end, shared, self.path, self._sha256, self.channel_names,
-                                                self.n_times, self._delays), name="mi-teleop-decoder", daemon=True)
+        proc = ctx.Process(
+            target=_serve,
+            args=(child_end, shared, self.path, self._sha256, self.channel_names, self.n_times, self._delays),
+            name="mi-teleop-decoder",
+            daemon=True,
+        )
         try:
             proc.start()
         except Exception as e:
@@ -377,8 +393,7 @@ class InferenceProcess:
             child_end.close()
             return None, f"{type(e).__name__}: {e}", False
         child_end.close()
-        child = _Child(proc, conn, np.frombuffer(shared, dtype=np.float32).reshape(self.n_times, n_ch),
-                       self._next_id)
+        child = _Child(proc, conn, np.frombuffer(shared, dtype=np.float32).reshape(self.n_times, n_ch), self._next_id)
         t_end = time.monotonic() + self.start_timeout
         msg = None
         try:

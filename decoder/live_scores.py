@@ -6,6 +6,7 @@ each cue does not). The accuracy is the paper's: mean per-class recall over the 
 that have scored decisions (see :func:`decoder.metrics.balanced_accuracy`). A no-decision is
 never the cued class, so it counts as wrong.
 """
+
 from __future__ import annotations
 
 from collections.abc import Iterable
@@ -62,5 +63,4 @@ def accuracy_text(result: tuple[float | None, int, int, int]) -> str:
     if acc is None:
         return "run accuracy — (no scored decisions yet)"
     none = f", {n_none} no decision" if n_none else ""
-    return (f"run accuracy {acc * 100:.0f} % ({n_correct} of {n_scored} scored decisions correct{none})"
-            " · chance 25 %")
+    return f"run accuracy {acc * 100:.0f} % ({n_correct} of {n_scored} scored decisions correct{none}) · chance 25 %"

@@ -10,6 +10,7 @@
 Classes whose true count is zero are left out of the mean recall (and reported as NaN),
 so a validation set without, say, K windows is not silently scored as if K were missed.
 """
+
 from __future__ import annotations
 
 import math
@@ -88,7 +89,7 @@ def cohen_kappa(y_true, y_pred, n_classes: int = 4) -> float:
     if n == 0:
         return float("nan")
     p_o = np.trace(cm) / n
-    p_e = float((cm.sum(0) * cm.sum(1)).sum()) / n ** 2
+    p_e = float((cm.sum(0) * cm.sum(1)).sum()) / n**2
     if p_e >= 1.0:
         return 1.0 if p_o >= 1.0 else 0.0
     return float((p_o - p_e) / (1.0 - p_e))
@@ -148,8 +149,10 @@ class Evaluation:
 
     def summary(self) -> str:
         rec = ", ".join(f"{k} {v:.0%}" if not math.isnan(v) else f"{k} -" for k, v in self.recall.items())
-        return (f"accuracy {self.balanced_accuracy:.1%} (mean per-class recall; {rec}), "
-                f"kappa {self.kappa:.2f}, ITR {self.itr_bits_per_min:.1f} bits/min, {self.n_windows} windows")
+        return (
+            f"accuracy {self.balanced_accuracy:.1%} (mean per-class recall; {rec}), "
+            f"kappa {self.kappa:.2f}, ITR {self.itr_bits_per_min:.1f} bits/min, {self.n_windows} windows"
+        )
 
 
 def evaluate(y_true, y_pred, classes: tuple[str, ...] = CLASSES, seconds_per_decision: float = 1.0) -> Evaluation:
@@ -174,6 +177,11 @@ def evaluate(y_true, y_pred, classes: tuple[str, ...] = CLASSES, seconds_per_dec
     rec = per_class_recall(cm)
     acc = float(np.nanmean(rec)) if not np.all(np.isnan(rec)) else float("nan")
     return Evaluation(
-        n_windows=int(cm.sum()), balanced_accuracy=acc, kappa=cohen_kappa(y_true, y_pred, n),
+        n_windows=int(cm.sum()),
+        balanced_accuracy=acc,
+        kappa=cohen_kappa(y_true, y_pred, n),
         itr_bits_per_min=wolpaw_itr(acc, n, seconds_per_decision),
-        recall={c: float(r) for c, r in zip(classes, rec)}, confusion=cm.tolist(), classes=tuple(classes))
+        recall={c: float(r) for c, r in zip(classes, rec)},
+        confusion=cm.tolist(),
+        classes=tuple(classes),
+    )

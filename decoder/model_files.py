@@ -11,6 +11,7 @@ whose SHA-256 differs from the registered one (changed or corrupted since traini
 that is not a model file, another montage or channel order, another sampling rate, or
 weights that do not fit the architecture.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -58,8 +59,15 @@ def sha256_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def save_model(path: str | os.PathLike, model: torch.nn.Module, *, channel_names, sfreq: float = 250.0,
-               classes=CLASSES, meta: dict | None = None) -> str:
+def save_model(
+    path: str | os.PathLike,
+    model: torch.nn.Module,
+    *,
+    channel_names,
+    sfreq: float = 250.0,
+    classes=CLASSES,
+    meta: dict | None = None,
+) -> str:
     """Write ``model`` to ``path`` atomically (temporary name, fsync, rename).
 
     Parameters
@@ -93,10 +101,15 @@ def save_model(path: str | os.PathLike, model: torch.nn.Module, *, channel_names
         raise ModelFileError(f"cannot save a {arch}: only {', '.join(_architectures())} models are supported")
     hp = dict(model.hparams)
     payload = {
-        "format": FORMAT, "arch": arch, "hparams": hp,
+        "format": FORMAT,
+        "arch": arch,
+        "hparams": hp,
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
-        "channel_names": list(channel_names), "sfreq": float(sfreq), "n_times": int(hp.get("n_times", 0)),
-        "classes": list(classes), "meta": dict(meta or {}),
+        "channel_names": list(channel_names),
+        "sfreq": float(sfreq),
+        "n_times": int(hp.get("n_times", 0)),
+        "classes": list(classes),
+        "meta": dict(meta or {}),
     }
     buf = io.BytesIO()
     torch.save(payload, buf)
@@ -147,21 +160,37 @@ def read_info(path: str | os.PathLike, expected_sha256: str | None = None) -> tu
     if expected_sha256 and digest != expected_sha256:
         raise ModelFileError(
             f"the model file {path} has changed or is corrupted since it was registered "
-            f"(SHA-256 {digest[:12]}..., registered {expected_sha256[:12]}...); retrain or restore it")
+            f"(SHA-256 {digest[:12]}..., registered {expected_sha256[:12]}...); retrain or restore it"
+        )
     try:
         payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - torch raises many kinds for a damaged file
-        raise ModelFileError(f"the model file {path} is damaged or not a model file ({type(e).__name__}: {e})") from None
+        raise ModelFileError(
+            f"the model file {path} is damaged or not a model file ({type(e).__name__}: {e})"
+        ) from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise ModelFileError(f"{path} is not a mi-teleop model file (format {FORMAT})")
-    info = ModelInfo(payload["arch"], dict(payload["hparams"]), list(payload["channel_names"]),
-                     float(payload["sfreq"]), int(payload["n_times"]), list(payload["classes"]),
-                     dict(payload.get("meta", {})), digest)
+    info = ModelInfo(
+        payload["arch"],
+        dict(payload["hparams"]),
+        list(payload["channel_names"]),
+        float(payload["sfreq"]),
+        int(payload["n_times"]),
+        list(payload["classes"]),
+        dict(payload.get("meta", {})),
+        digest,
+    )
     return info, payload["state_dict"]
 
 
-def load_model(path: str | os.PathLike, *, expected_sha256: str | None = None, channel_names=None,
-               sfreq: float | None = 250.0, classes=CLASSES) -> tuple[torch.nn.Module, ModelInfo]:
+def load_model(
+    path: str | os.PathLike,
+    *,
+    expected_sha256: str | None = None,
+    channel_names=None,
+    sfreq: float | None = 250.0,
+    classes=CLASSES,
+) -> tuple[torch.nn.Module, ModelInfo]:
     """The model in ``path`` in eval mode, after every check (see the module docstring).
 
     Parameters
@@ -196,10 +225,15 @@ def load_model(path: str | os.PathLike, *, expected_sha256: str | None = None, c
         else:
             missing = [c for c in want if c not in have]
             extra = [c for c in have if c not in want]
-            problem = "; ".join(p for p in (
-                f"it lacks {', '.join(missing)}" if missing else "",
-                f"it has {', '.join(extra)} instead" if extra else "",
-                f"{len(have)} channels, not {len(want)}" if len(have) != len(want) else "") if p)
+            problem = "; ".join(
+                p
+                for p in (
+                    f"it lacks {', '.join(missing)}" if missing else "",
+                    f"it has {', '.join(extra)} instead" if extra else "",
+                    f"{len(have)} channels, not {len(want)}" if len(have) != len(want) else "",
+                )
+                if p
+            )
         raise ModelFileError(f"the model {path} was trained on another montage: {problem}")
     if sfreq is not None and abs(info.sfreq - sfreq) > 1e-6:
         raise ModelFileError(f"the model {path} expects {info.sfreq:g} Hz, not {sfreq:g} Hz")

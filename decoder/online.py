@@ -29,6 +29,7 @@ R -> yaw_left, L -> yaw_right, K -> forward, N -> stand). Optional exponential s
 probabilities (``smoothing`` = weight of the past, 0 = off, as in the paper); a no-decision
 resets it. Speeds are not the policy's: they are the robot's :class:`~drivers.robot.base.RobotLimits`.
 """
+
 from __future__ import annotations
 
 import math
@@ -58,7 +59,8 @@ def window_problem(window: np.ndarray, channel_names, max_abs_uv: float = MAX_AB
         cols = np.flatnonzero(nan.any(axis=0))
         n = int(nan.any(axis=1).sum())
         return f"{n} missing samples (gap) in {', '.join(channel_names[c] for c in cols[:4])}" + (
-            f" and {len(cols) - 4} more" if len(cols) > 4 else "")
+            f" and {len(cols) - 4} more" if len(cols) > 4 else ""
+        )
     ptp = w.max(axis=0) - w.min(axis=0)
     flat = np.flatnonzero(ptp < FLAT_UV)
     if len(flat):
@@ -67,8 +69,10 @@ def window_problem(window: np.ndarray, channel_names, max_abs_uv: float = MAX_AB
     wild = np.flatnonzero(peak > max_abs_uv)
     if len(wild):
         c = wild[int(np.argmax(peak[wild]))]
-        return (f"electrode {', '.join(channel_names[c] for c in wild)} beyond ±{max_abs_uv:g} µV "
-                f"({channel_names[c]} {peak[c]:.0f} µV)")
+        return (
+            f"electrode {', '.join(channel_names[c] for c in wild)} beyond ±{max_abs_uv:g} µV "
+            f"({channel_names[c]} {peak[c]:.0f} µV)"
+        )
     return None
 
 
@@ -117,8 +121,7 @@ class OnlineDecoder:
         A sample beyond this (µV) refuses the window (:func:`window_problem`).
     """
 
-    def __init__(self, model, classes, channel_names, *, window: int = WINDOW,
-                 max_abs_uv: float = MAX_ABS_UV):
+    def __init__(self, model, classes, channel_names, *, window: int = WINDOW, max_abs_uv: float = MAX_ABS_UV):
         self.classes = list(classes)
         self.channel_names = list(channel_names)
         self.window = int(window)
@@ -173,8 +176,9 @@ class OnlineDecoder:
             return Decision(end, None, None, problem, t_ready, time.monotonic())
         t_inference = time.monotonic()
         p = self.probabilities(window)
-        return Decision(end, self.classes[int(np.argmax(p))], tuple(float(v) for v in p), "", t_ready,
-                        time.monotonic(), t_inference)
+        return Decision(
+            end, self.classes[int(np.argmax(p))], tuple(float(v) for v in p), "", t_ready, time.monotonic(), t_inference
+        )
 
 
 @dataclass

@@ -27,6 +27,7 @@ optionally ``X_val`` / ``y_val``.
   channel names, sampling rate; history, config and world size in its metadata), loadable
   with :func:`decoder.model_files.load_model`.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -44,18 +45,33 @@ from torch.nn.parallel import DistributedDataParallel as DDP
 from torch.utils.data import DistributedSampler
 
 from decoder.metrics import balanced_accuracy
-from decoder.training import (N_CLASSES, EpochStats, Progress, TrainConfig, TrainingError,
-                              _predict_logits, build_model,
-                              check_training_data, forward_module, index_batches, make_optimizer, run_epoch,
-                              MIN_PER_CLASS)
+from decoder.training import (
+    MIN_PER_CLASS,
+    N_CLASSES,
+    EpochStats,
+    Progress,
+    TrainConfig,
+    TrainingError,
+    _predict_logits,
+    build_model,
+    check_training_data,
+    forward_module,
+    index_batches,
+    make_optimizer,
+    run_epoch,
+)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="python -m decoder.train_dist", description=__doc__.split("\n")[0])
     ap.add_argument("--windows", required=True, help=".npz with X (n,C,T) float32, y (n,) int64 [, X_val, y_val]")
     ap.add_argument("--out", required=True, help="output model file (.pt)")
-    ap.add_argument("--channel-names", default=None, metavar="A,B,...",
-                    help="input channel names in order (default: the 16-channel montage for 16 channels)")
+    ap.add_argument(
+        "--channel-names",
+        default=None,
+        metavar="A,B,...",
+        help="input channel names in order (default: the 16-channel montage for 16 channels)",
+    )
     ap.add_argument("--epochs", type=int, default=500)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--batch-size", type=int, default=32, help="global batch over all processes (default 32)")
@@ -77,8 +93,9 @@ def _free_port() -> int:
 
 def _init(device_arg: str | None) -> tuple[int, int, int, torch.device]:
     if "RANK" not in os.environ:  # not started by torchrun: a world of one
-        os.environ.update(RANK="0", WORLD_SIZE="1", LOCAL_RANK="0", MASTER_ADDR="127.0.0.1",
-                          MASTER_PORT=str(_free_port()))
+        os.environ.update(
+            RANK="0", WORLD_SIZE="1", LOCAL_RANK="0", MASTER_ADDR="127.0.0.1", MASTER_PORT=str(_free_port())
+        )
     rank, world = int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])
     local = int(os.environ.get("LOCAL_RANK", rank))
     use_cuda = (device_arg or ("cuda" if torch.cuda.is_available() else "cpu")).startswith("cuda")
@@ -128,20 +145,30 @@ def main(argv=None) -> int:
 
 def _train(args, hparams, X, y, X_val, y_val, rank, world, device) -> int:
     n_classes = args.n_classes
-    config = TrainConfig(epochs=args.epochs, lr=args.lr, weight_decay=args.weight_decay,
-                         batch_size=args.batch_size, seed=args.seed, device=str(device),
-                         num_threads=args.num_threads)
+    config = TrainConfig(
+        epochs=args.epochs,
+        lr=args.lr,
+        weight_decay=args.weight_decay,
+        batch_size=args.batch_size,
+        seed=args.seed,
+        device=str(device),
+        num_threads=args.num_threads,
+    )
     Xt = torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32))
     yt = torch.from_numpy(np.ascontiguousarray(y, dtype=np.int64))
     model = build_model(X.shape[1], X.shape[2], n_classes, seed=args.seed, **hparams).to(device)
     torch.manual_seed(args.seed + 1_000_003 * (rank + 1))  # dropout differs between ranks
     forward = DDP(forward_module(model), device_ids=[device.index] if device.type == "cuda" else None)
     optimizer = make_optimizer(model.parameters(), config)
-    sampler = DistributedSampler(range(len(Xt)), num_replicas=world, rank=rank, shuffle=True,
-                                 seed=args.seed, drop_last=False)
+    sampler = DistributedSampler(
+        range(len(Xt)), num_replicas=world, rank=rank, shuffle=True, seed=args.seed, drop_last=False
+    )
     per_batch = max(1, args.batch_size // world)
-    print(f"rank {rank}/{world}: {len(sampler)} of {len(Xt)} windows per epoch on {device}, "
-          f"{per_batch} per step (global batch {per_batch * world})", flush=True)
+    print(
+        f"rank {rank}/{world}: {len(sampler)} of {len(Xt)} windows per epoch on {device}, "
+        f"{per_batch} per step (global batch {per_batch * world})",
+        flush=True,
+    )
 
     history: list[Progress] = []
     t0 = time.perf_counter()
@@ -150,8 +177,7 @@ def _train(args, hparams, X, y, X_val, y_val, rank, world, device) -> int:
         te = time.perf_counter()
         sampler.set_epoch(epoch)
         batches = index_batches(list(sampler), per_batch)
-        stats = run_epoch(model, optimizer, Xt, yt, batches, device=device, n_classes=n_classes,
-                          forward=forward)
+        stats = run_epoch(model, optimizer, Xt, yt, batches, device=device, n_classes=n_classes, forward=forward)
         tot = stats.as_tensor().to(device)
         dist.all_reduce(tot)
         stats = EpochStats.from_tensor(tot, n_classes)
@@ -161,10 +187,16 @@ def _train(args, hparams, X, y, X_val, y_val, rank, world, device) -> int:
                 logits = _predict_logits(model, forward.module, X_val, 256, device)
                 val = balanced_accuracy(y_val, logits.argmax(1).numpy(), n_classes=n_classes)
             epoch_times.append(time.perf_counter() - te)
-            p = Progress(epoch=epoch + 1, epochs=args.epochs, loss=stats.loss,
-                         train_accuracy=stats.balanced_accuracy, val_accuracy=val,
-                         elapsed_s=time.perf_counter() - t0,
-                         eta_s=float(np.mean(epoch_times)) * (args.epochs - epoch - 1), phase="pretrain")
+            p = Progress(
+                epoch=epoch + 1,
+                epochs=args.epochs,
+                loss=stats.loss,
+                train_accuracy=stats.balanced_accuracy,
+                val_accuracy=val,
+                elapsed_s=time.perf_counter() - t0,
+                eta_s=float(np.mean(epoch_times)) * (args.epochs - epoch - 1),
+                phase="pretrain",
+            )
             history.append(p)
             print(p.line(), flush=True)
     if rank == 0:
@@ -174,12 +206,22 @@ def _train(args, hparams, X, y, X_val, y_val, rank, world, device) -> int:
         from .model_files import save_model
 
         n_chans = int(model.hparams["n_chans"])
-        names = (args.channel_names.split(",") if args.channel_names else
-                 list(CHANNEL_NAMES) if n_chans == len(CHANNEL_NAMES) else [f"ch{i + 1}" for i in range(n_chans)])
-        save_model(Path(args.out), model, channel_names=names,
-                   meta={"history": [h.to_dict() for h in history], "config": config.to_dict(), "world_size": world})
-        print(f"wrote {args.out} ({args.epochs} epochs, {world} processes, "
-              f"{time.perf_counter() - t0:.1f} s)", flush=True)
+        names = (
+            args.channel_names.split(",")
+            if args.channel_names
+            else list(CHANNEL_NAMES)
+            if n_chans == len(CHANNEL_NAMES)
+            else [f"ch{i + 1}" for i in range(n_chans)]
+        )
+        save_model(
+            Path(args.out),
+            model,
+            channel_names=names,
+            meta={"history": [h.to_dict() for h in history], "config": config.to_dict(), "world_size": world},
+        )
+        print(
+            f"wrote {args.out} ({args.epochs} epochs, {world} processes, {time.perf_counter() - t0:.1f} s)", flush=True
+        )
     dist.barrier()
     return 0
 

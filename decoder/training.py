@@ -21,15 +21,16 @@ Accuracies reported in :class:`Progress` are balanced accuracies (mean per-class
 
 Pure torch/numpy: nothing here imports Qt.
 """
+
 from __future__ import annotations
 
 import copy
 import hashlib
 import os
 import time
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Callable, Iterable, Sequence
 
 import numpy as np
 import torch
@@ -67,12 +68,12 @@ class TrainConfig:
         ``torch.set_num_threads`` for the training (None: leave it).
     """
 
-    epochs: int = 500            # paper: pre-training 500 epochs
+    epochs: int = 500  # paper: pre-training 500 epochs
     lr: float = 1e-3
-    weight_decay: float = 5e-4   # Adam(weight_decay=...) as in the paper
+    weight_decay: float = 5e-4  # Adam(weight_decay=...) as in the paper
     batch_size: int = 32
     seed: int = 0
-    device: str | None = None    # None: "cuda" if torch.cuda.is_available() else "cpu"
+    device: str | None = None  # None: "cuda" if torch.cuda.is_available() else "cpu"
     num_threads: int | None = None
 
     def to_dict(self) -> dict:
@@ -80,7 +81,7 @@ class TrainConfig:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "TrainConfig":
+    def from_dict(cls, d: dict) -> TrainConfig:
         """A config from :meth:`to_dict`'s dict; unknown keys are ignored."""
         names = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in names})
@@ -96,6 +97,7 @@ _RESUME_KEYS = ("epochs", "lr", "weight_decay", "batch_size", "seed")
 @dataclass
 class Progress:
     """Sent to the progress callback after every epoch (``epoch`` counts from 1)."""
+
     epoch: int
     epochs: int
     loss: float
@@ -110,9 +112,11 @@ class Progress:
 
     def line(self) -> str:
         val = "" if self.val_accuracy is None else f" val_bacc {self.val_accuracy:.3f}"
-        return (f"[{self.phase}] epoch {self.epoch}/{self.epochs} loss {self.loss:.4f} "
-                f"train_bacc {self.train_accuracy:.3f}{val} "
-                f"elapsed {self.elapsed_s:.1f}s eta {self.eta_s:.1f}s")
+        return (
+            f"[{self.phase}] epoch {self.epoch}/{self.epochs} loss {self.loss:.4f} "
+            f"train_bacc {self.train_accuracy:.3f}{val} "
+            f"elapsed {self.elapsed_s:.1f}s eta {self.eta_s:.1f}s"
+        )
 
 
 @dataclass
@@ -140,8 +144,16 @@ class CheckpointMismatch(TrainingError):
 # ---------------------------------------------------------------------------------------------
 # data checks
 
-def check_training_data(X, y, n_classes: int = N_CLASSES, min_per_class: int = MIN_PER_CLASS,
-                        what: str = "training", channel_names=None, class_names=None) -> None:
+
+def check_training_data(
+    X,
+    y,
+    n_classes: int = N_CLASSES,
+    min_per_class: int = MIN_PER_CLASS,
+    what: str = "training",
+    channel_names=None,
+    class_names=None,
+) -> None:
     """Raise :class:`TrainingError` when ``X`` (n, C, T) / ``y`` (n,) cannot be trained on.
 
     Checks, in order: shapes and dtypes, labels in ``[0, n_classes)``, NaN/inf (names the first
@@ -149,6 +161,7 @@ def check_training_data(X, y, n_classes: int = N_CLASSES, min_per_class: int = M
     windows per class (a missing class, or fewer than ``min_per_class``). With
     ``channel_names`` / ``class_names`` the messages name electrodes and classes.
     """
+
     def ch(c: int) -> str:
         return f"channel {c} ({channel_names[c]})" if channel_names is not None else f"channel {c}"
 
@@ -158,8 +171,7 @@ def check_training_data(X, y, n_classes: int = N_CLASSES, min_per_class: int = M
     X = np.asarray(X)
     y = np.asarray(y)
     if X.ndim != 3:
-        raise TrainingError(f"{what} windows must be a 3-d array (windows, channels, samples); "
-                            f"got shape {X.shape}")
+        raise TrainingError(f"{what} windows must be a 3-d array (windows, channels, samples); got shape {X.shape}")
     if y.ndim != 1:
         raise TrainingError(f"{what} labels must be a 1-d array; got shape {y.shape}")
     if len(X) != len(y):
@@ -178,43 +190,52 @@ def check_training_data(X, y, n_classes: int = N_CLASSES, min_per_class: int = M
     bad_labels = (y < 0) | (y >= n_classes)
     if bad_labels.any():
         i = int(np.flatnonzero(bad_labels)[0])
-        raise TrainingError(f"{what} label of window {i} is {int(y[i])}; labels must be in "
-                            f"0..{n_classes - 1} ({int(bad_labels.sum())} windows out of range)")
+        raise TrainingError(
+            f"{what} label of window {i} is {int(y[i])}; labels must be in "
+            f"0..{n_classes - 1} ({int(bad_labels.sum())} windows out of range)"
+        )
     # sums in float64 cannot overflow for float32 input: a non-finite sum means a NaN or inf
     with np.errstate(invalid="ignore", over="ignore"):
-        bad_wc = ~np.isfinite(X.sum(axis=2, dtype=np.float64))          # (n, C)
+        bad_wc = ~np.isfinite(X.sum(axis=2, dtype=np.float64))  # (n, C)
     if bad_wc.any():
         w, c = (int(v) for v in np.argwhere(bad_wc)[0])
         s = int(np.flatnonzero(~np.isfinite(X[w, c]))[0])
         kind = "NaN" if np.isnan(X[w, c, s]) else "inf"
         n_bad = int(bad_wc.any(axis=1).sum())
         chans = np.flatnonzero(bad_wc.any(axis=0)).tolist()
-        raise TrainingError(f"{what} window {w} contains {kind} on {ch(c)} (sample {s}); "
-                            f"{n_bad} of {len(X)} windows have non-finite values "
-                            f"(channels {chans})")
+        raise TrainingError(
+            f"{what} window {w} contains {kind} on {ch(c)} (sample {s}); "
+            f"{n_bad} of {len(X)} windows have non-finite values "
+            f"(channels {chans})"
+        )
     std = np.array([np.std(X[:, c, :], dtype=np.float64) for c in range(X.shape[1])])
     flat = np.flatnonzero(std <= max(1e-10, 1e-6 * float(std.max())))
     if flat.size:
-        raise TrainingError(f"{what} {ch(int(flat[0]))} is flat (std {std[flat[0]]:.3g} over "
-                            f"all windows): electrode or channel dead"
-                            + (f"; flat channels: {flat.tolist()}" if flat.size > 1 else ""))
+        raise TrainingError(
+            f"{what} {ch(int(flat[0]))} is flat (std {std[flat[0]]:.3g} over "
+            f"all windows): electrode or channel dead" + (f"; flat channels: {flat.tolist()}" if flat.size > 1 else "")
+        )
     counts = np.bincount(y, minlength=n_classes)
     for k in range(n_classes):
         if counts[k] == 0:
-            raise TrainingError(f"{what} data has no windows of {cl(k)} "
-                                f"(windows per class: {counts.tolist()})")
+            raise TrainingError(f"{what} data has no windows of {cl(k)} (windows per class: {counts.tolist()})")
     for k in range(n_classes):
         if counts[k] < min_per_class:
-            raise TrainingError(f"{what} {cl(k)} has {int(counts[k])} windows; at least "
-                                f"{min_per_class} are needed (windows per class: {counts.tolist()})")
+            raise TrainingError(
+                f"{what} {cl(k)} has {int(counts[k])} windows; at least "
+                f"{min_per_class} are needed (windows per class: {counts.tolist()})"
+            )
 
 
 def _check_model_fits(model: nn.Module, X: np.ndarray, n_classes: int) -> None:
     hp = getattr(model, "hparams", None)
     if not isinstance(hp, dict):
         return
-    for key, have, what in (("n_chans", X.shape[1], "channels"), ("n_times", X.shape[2], "samples"),
-                            ("n_outputs", n_classes, "classes")):
+    for key, have, what in (
+        ("n_chans", X.shape[1], "channels"),
+        ("n_times", X.shape[2], "samples"),
+        ("n_outputs", n_classes, "classes"),
+    ):
         if key in hp and int(hp[key]) != int(have):
             raise TrainingError(f"the model expects {key}={hp[key]} but the data has {have} {what}")
 
@@ -222,7 +243,8 @@ def _check_model_fits(model: nn.Module, X: np.ndarray, n_classes: int) -> None:
 # ---------------------------------------------------------------------------------------------
 # helpers shared with decoder.train_dist
 
-def make_optimizer(params, config: "TrainConfig") -> torch.optim.Optimizer:
+
+def make_optimizer(params, config: TrainConfig) -> torch.optim.Optimizer:
     """The paper's Adam (L2 weight decay, as ``torch.optim.Adam``). The fused kernel gives the
     same update and takes about 4 ms per step here instead of 21 ms for ATCNet's 549 tensors.
     It updates parameters without bumping their version counters, so whoever caches weights
@@ -270,8 +292,7 @@ def set_trainable(model: nn.Module, trainable: Iterable[str] | None) -> list[str
             p.requires_grad_(_matches(name, prefixes))
     names = [n for n, p in model.named_parameters() if p.requires_grad]
     if not names:
-        raise TrainingError("no trainable parameters"
-                            + ("" if trainable is None else f" match {list(trainable)}"))
+        raise TrainingError("no trainable parameters" + ("" if trainable is None else f" match {list(trainable)}"))
     return names
 
 
@@ -318,10 +339,11 @@ def index_batches(indices, batch_size: int) -> list[torch.Tensor]:
 @dataclass
 class EpochStats:
     """Sums over one epoch's training batches (reducible across processes)."""
+
     loss_sum: float
     n: int
     correct: np.ndarray = field(repr=False)  # (n_classes,) correctly classified windows per class
-    total: np.ndarray = field(repr=False)    # (n_classes,) windows per class
+    total: np.ndarray = field(repr=False)  # (n_classes,) windows per class
 
     @property
     def loss(self) -> float:
@@ -333,20 +355,35 @@ class EpochStats:
         return float(np.mean(self.correct[seen] / self.total[seen])) if seen.any() else float("nan")
 
     def as_tensor(self) -> torch.Tensor:
-        return torch.tensor([self.loss_sum, float(self.n), *self.correct.tolist(),
-                             *self.total.tolist()], dtype=torch.float64)
+        return torch.tensor(
+            [self.loss_sum, float(self.n), *self.correct.tolist(), *self.total.tolist()], dtype=torch.float64
+        )
 
     @classmethod
-    def from_tensor(cls, t: torch.Tensor, n_classes: int) -> "EpochStats":
+    def from_tensor(cls, t: torch.Tensor, n_classes: int) -> EpochStats:
         v = t.detach().cpu().double().numpy()
-        return cls(float(v[0]), int(round(v[1])), np.rint(v[2:2 + n_classes]).astype(np.int64),
-                   np.rint(v[2 + n_classes:2 + 2 * n_classes]).astype(np.int64))
+        return cls(
+            float(v[0]),
+            int(round(v[1])),
+            np.rint(v[2 : 2 + n_classes]).astype(np.int64),
+            np.rint(v[2 + n_classes : 2 + 2 * n_classes]).astype(np.int64),
+        )
 
 
-def run_epoch(model: nn.Module, optimizer: torch.optim.Optimizer, X: torch.Tensor, y: torch.Tensor,
-              batches: Iterable[torch.Tensor], *, device: torch.device, n_classes: int,
-              forward: nn.Module | None = None, frozen_bn: Sequence[nn.Module] = (),
-              cancel=None, loss_fn: nn.Module | None = None) -> EpochStats | None:
+def run_epoch(
+    model: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    X: torch.Tensor,
+    y: torch.Tensor,
+    batches: Iterable[torch.Tensor],
+    *,
+    device: torch.device,
+    n_classes: int,
+    forward: nn.Module | None = None,
+    frozen_bn: Sequence[nn.Module] = (),
+    cancel=None,
+    loss_fn: nn.Module | None = None,
+) -> EpochStats | None:
     """One pass over ``batches`` (index tensors into the CPU tensors ``X``/``y``; each batch is
     moved to ``device``). ``forward`` runs the forward pass (an accelerated or DDP-wrapped
     module sharing ``model``'s parameters; default ``model``). After ``train()`` the modules in
@@ -375,7 +412,7 @@ def run_epoch(model: nn.Module, optimizer: torch.optim.Optimizer, X: torch.Tenso
         loss.backward()
         optimizer.step()
         if hasattr(forward, "invalidate"):  # the fused step bypasses the version counters that
-            forward.invalidate()            # the accelerated path's weight cache keys on
+            forward.invalidate()  # the accelerated path's weight cache keys on
         if callable(constrain):
             constrain()
         with torch.no_grad():
@@ -388,16 +425,16 @@ def run_epoch(model: nn.Module, optimizer: torch.optim.Optimizer, X: torch.Tenso
 
 
 @torch.no_grad()
-def _predict_logits(model: nn.Module, forward: nn.Module, X: np.ndarray, batch_size: int,
-                    device: torch.device) -> torch.Tensor:
+def _predict_logits(
+    model: nn.Module, forward: nn.Module, X: np.ndarray, batch_size: int, device: torch.device
+) -> torch.Tensor:
     was_training = [(m, m.training) for m in model.modules()]  # per module: frozen BNs stay frozen
     model.eval()
     if hasattr(forward, "invalidate"):
         forward.invalidate()
     try:
         Xt = torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32))
-        out = [forward(Xt[i:i + batch_size].to(device)).float().cpu()
-               for i in range(0, len(Xt), batch_size)]
+        out = [forward(Xt[i : i + batch_size].to(device)).float().cpu() for i in range(0, len(Xt), batch_size)]
     finally:
         for m, flag in was_training:
             m.training = flag
@@ -442,6 +479,7 @@ def predict_proba(model: nn.Module, X, batch_size: int = 256, device: str | None
 # ---------------------------------------------------------------------------------------------
 # checkpoints
 
+
 def _fingerprint(X: np.ndarray, y: np.ndarray) -> str:
     h = hashlib.blake2b(digest_size=16)
     h.update(str((X.shape, str(X.dtype))).encode())
@@ -461,19 +499,20 @@ def _save_atomic(obj, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def _load_checkpoint(path: Path, *, config: TrainConfig, model: nn.Module, phase: str,
-                     data: str, trainable: list[str]) -> dict:
+def _load_checkpoint(
+    path: Path, *, config: TrainConfig, model: nn.Module, phase: str, data: str, trainable: list[str]
+) -> dict:
     try:
         ck = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - any unreadable file
-        raise CheckpointMismatch(f"checkpoint {path} cannot be read ({type(e).__name__}: {e}); "
-                            f"delete it to start over") from e
+        raise CheckpointMismatch(
+            f"checkpoint {path} cannot be read ({type(e).__name__}: {e}); delete it to start over"
+        ) from e
     if not isinstance(ck, dict) or ck.get("version") != CHECKPOINT_VERSION:
         raise CheckpointMismatch(f"checkpoint {path} is not a training checkpoint of this version")
     saved = ck["config"]
     now = config.to_dict()
-    diff = [f"{k}: checkpoint {saved.get(k)!r}, now {now[k]!r}" for k in _RESUME_KEYS
-            if saved.get(k) != now[k]]
+    diff = [f"{k}: checkpoint {saved.get(k)!r}, now {now[k]!r}" for k in _RESUME_KEYS if saved.get(k) != now[k]]
     if diff:
         raise CheckpointMismatch(f"checkpoint {path} was written with another config ({'; '.join(diff)})")
     if ck["phase"] != phase:
@@ -484,17 +523,21 @@ def _load_checkpoint(path: Path, *, config: TrainConfig, model: nn.Module, phase
         missing = sorted(set(a) - set(b))
         extra = sorted(set(b) - set(a))
         changed = [f"{k} {a[k]} vs {b[k]}" for k in a if k in b and a[k] != b[k]]
-        parts = ([f"only in checkpoint: {missing[:5]}"] if missing else []) + \
-                ([f"only in model: {extra[:5]}"] if extra else []) + \
-                ([f"shape checkpoint vs model: {changed[:5]}"] if changed else [])
+        parts = (
+            ([f"only in checkpoint: {missing[:5]}"] if missing else [])
+            + ([f"only in model: {extra[:5]}"] if extra else [])
+            + ([f"shape checkpoint vs model: {changed[:5]}"] if changed else [])
+        )
         raise CheckpointMismatch(f"checkpoint {path} does not match the model's shape ({'; '.join(parts)})")
     hp = getattr(model, "hparams", None)
     if isinstance(hp, dict) and ck.get("hparams") is not None and ck["hparams"] != _plain(hp):
-        raise CheckpointMismatch(f"checkpoint {path} was written for another model: hparams "
-                            f"{ck['hparams']} vs {_plain(hp)}")
+        raise CheckpointMismatch(
+            f"checkpoint {path} was written for another model: hparams {ck['hparams']} vs {_plain(hp)}"
+        )
     if ck["trainable"] != trainable:
-        raise CheckpointMismatch(f"checkpoint {path} trained other parameters "
-                            f"({len(ck['trainable'])} vs {len(trainable)} trainable tensors)")
+        raise CheckpointMismatch(
+            f"checkpoint {path} trained other parameters ({len(ck['trainable'])} vs {len(trainable)} trainable tensors)"
+        )
     if ck["data"] != data:
         raise CheckpointMismatch(f"checkpoint {path} was written for other training data")
     return ck
@@ -513,11 +556,23 @@ def _plain(hp: dict) -> dict:
 # ---------------------------------------------------------------------------------------------
 # training
 
-def train(model: nn.Module, X, y, *, config: TrainConfig, X_val=None, y_val=None,
-          progress: Callable[[Progress], None] | None = None, cancel=None,
-          checkpoint: str | os.PathLike | None = None, trainable: Iterable[str] | None = None,
-          phase: str = "pretrain", n_classes: int | None = None,
-          min_per_class: int = MIN_PER_CLASS) -> TrainResult:
+
+def train(
+    model: nn.Module,
+    X,
+    y,
+    *,
+    config: TrainConfig,
+    X_val=None,
+    y_val=None,
+    progress: Callable[[Progress], None] | None = None,
+    cancel=None,
+    checkpoint: str | os.PathLike | None = None,
+    trainable: Iterable[str] | None = None,
+    phase: str = "pretrain",
+    n_classes: int | None = None,
+    min_per_class: int = MIN_PER_CLASS,
+) -> TrainResult:
     """Train ``model`` in place on ``X`` (n, C, T) float32 / ``y`` (n,) int64.
 
     Adam(lr, weight_decay) over the trainable parameters, cross-entropy, shuffled batches from a
@@ -594,11 +649,11 @@ def train(model: nn.Module, X, y, *, config: TrainConfig, X_val=None, y_val=None
     ck_path = Path(checkpoint) if checkpoint is not None else None
     data_fp = None
     if ck_path is not None:
-        data_fp = _fingerprint(X32, y64) + ("" if not has_val else _fingerprint(
-            np.ascontiguousarray(X_val, dtype=np.float32), y_val))
+        data_fp = _fingerprint(X32, y64) + (
+            "" if not has_val else _fingerprint(np.ascontiguousarray(X_val, dtype=np.float32), y_val)
+        )
     if ck_path is not None and ck_path.exists():
-        ck = _load_checkpoint(ck_path, config=config, model=model, phase=phase, data=data_fp,
-                              trainable=trainable_names)
+        ck = _load_checkpoint(ck_path, config=config, model=model, phase=phase, data=data_fp, trainable=trainable_names)
         history, start_epoch = _resume(ck, model, optimizer, gen, device)
     else:
         start_epoch = 0
@@ -612,8 +667,19 @@ def train(model: nn.Module, X, y, *, config: TrainConfig, X_val=None, y_val=None
         te = time.perf_counter()
         snapshot = {k: v.detach().clone() for k, v in model.state_dict().items()}
         batches = index_batches(torch.randperm(len(Xt), generator=gen), config.batch_size)
-        stats = run_epoch(model, optimizer, Xt, yt, batches, device=device, n_classes=n_classes,
-                          forward=forward, frozen_bn=frozen_bn, cancel=cancel, loss_fn=loss_fn)
+        stats = run_epoch(
+            model,
+            optimizer,
+            Xt,
+            yt,
+            batches,
+            device=device,
+            n_classes=n_classes,
+            forward=forward,
+            frozen_bn=frozen_bn,
+            cancel=cancel,
+            loss_fn=loss_fn,
+        )
         if stats is None:
             model.load_state_dict(snapshot)
             cancelled = True
@@ -624,24 +690,52 @@ def train(model: nn.Module, X, y, *, config: TrainConfig, X_val=None, y_val=None
             val_acc = balanced_accuracy(y_val, logits.argmax(1).numpy(), n_classes=n_classes)
         epoch_times.append(time.perf_counter() - te)
         done = epoch + 1
-        p = Progress(epoch=done, epochs=config.epochs, loss=stats.loss,
-                     train_accuracy=stats.balanced_accuracy, val_accuracy=val_acc,
-                     elapsed_s=elapsed_before + (time.perf_counter() - t0),
-                     eta_s=float(np.mean(epoch_times)) * (config.epochs - done), phase=phase)
+        p = Progress(
+            epoch=done,
+            epochs=config.epochs,
+            loss=stats.loss,
+            train_accuracy=stats.balanced_accuracy,
+            val_accuracy=val_acc,
+            elapsed_s=elapsed_before + (time.perf_counter() - t0),
+            eta_s=float(np.mean(epoch_times)) * (config.epochs - done),
+            phase=phase,
+        )
         history.append(p)
         if ck_path is not None:
-            _save_atomic(_checkpoint_state(model, optimizer, gen, device, config=config, phase=phase, epoch=done,
-                                           history=history, trainable=trainable_names, data=data_fp), ck_path)
+            _save_atomic(
+                _checkpoint_state(
+                    model,
+                    optimizer,
+                    gen,
+                    device,
+                    config=config,
+                    phase=phase,
+                    epoch=done,
+                    history=history,
+                    trainable=trainable_names,
+                    data=data_fp,
+                ),
+                ck_path,
+            )
         if progress is not None:
             progress(p)
     model.eval()
     epochs_done = history[-1].epoch if history else 0
-    return TrainResult(model=model, history=history, cancelled=cancelled, epochs_done=epochs_done,
-                       seconds=time.perf_counter() - t0)
+    return TrainResult(
+        model=model, history=history, cancelled=cancelled, epochs_done=epochs_done, seconds=time.perf_counter() - t0
+    )
 
 
-def _checked_data(model: nn.Module, X: np.ndarray, y: np.ndarray, X_val, y_val, config: TrainConfig,
-                  n_classes: int, min_per_class: int):
+def _checked_data(
+    model: nn.Module,
+    X: np.ndarray,
+    y: np.ndarray,
+    X_val,
+    y_val,
+    config: TrainConfig,
+    n_classes: int,
+    min_per_class: int,
+):
     """Check what :func:`train` was given (before it changes anything); returns the validation
     windows and int64 labels, or ``(None, None)`` without validation."""
     check_training_data(X, y, n_classes=n_classes, min_per_class=min_per_class)
@@ -651,18 +745,19 @@ def _checked_data(model: nn.Module, X: np.ndarray, y: np.ndarray, X_val, y_val, 
         X_val, y_val = np.asarray(X_val), np.asarray(y_val)
         check_training_data(X_val, y_val, n_classes=n_classes, min_per_class=1, what="validation")
         if X_val.shape[1:] != X.shape[1:]:
-            raise TrainingError(f"validation windows are {X_val.shape[1:]} but training windows are "
-                                f"{X.shape[1:]} (channels, samples)")
+            raise TrainingError(
+                f"validation windows are {X_val.shape[1:]} but training windows are {X.shape[1:]} (channels, samples)"
+            )
         y_val = y_val.astype(np.int64)
     _check_model_fits(model, X, n_classes)
     if config.epochs < 0 or config.batch_size < 1:
-        raise TrainingError(f"epochs must be >= 0 and batch_size >= 1; got {config.epochs}, "
-                            f"{config.batch_size}")
+        raise TrainingError(f"epochs must be >= 0 and batch_size >= 1; got {config.epochs}, {config.batch_size}")
     return X_val, y_val
 
 
-def _resume(ck: dict, model: nn.Module, optimizer: torch.optim.Optimizer, gen: torch.Generator,
-            device: torch.device) -> tuple[list[Progress], int]:
+def _resume(
+    ck: dict, model: nn.Module, optimizer: torch.optim.Optimizer, gen: torch.Generator, device: torch.device
+) -> tuple[list[Progress], int]:
     """Restore the weights, the optimiser and the random streams of a checked checkpoint;
     returns its history (one :class:`Progress` per epoch) and the epochs it completed."""
     model.load_state_dict(ck["model"])
@@ -677,24 +772,39 @@ def _resume(ck: dict, model: nn.Module, optimizer: torch.optim.Optimizer, gen: t
     return [Progress(**h) for h in ck["history"]], int(ck["epoch"])
 
 
-def _checkpoint_state(model: nn.Module, optimizer: torch.optim.Optimizer, gen: torch.Generator,
-                      device: torch.device, *, config: TrainConfig, phase: str, epoch: int,
-                      history: list[Progress], trainable: list[str], data: str | None) -> dict:
+def _checkpoint_state(
+    model: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    gen: torch.Generator,
+    device: torch.device,
+    *,
+    config: TrainConfig,
+    phase: str,
+    epoch: int,
+    history: list[Progress],
+    trainable: list[str],
+    data: str | None,
+) -> dict:
     """Everything :func:`train` needs to resume after ``epoch`` completed epochs."""
     return {
-        "version": CHECKPOINT_VERSION, "config": config.to_dict(), "phase": phase,
-        "epoch": epoch, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+        "version": CHECKPOINT_VERSION,
+        "config": config.to_dict(),
+        "phase": phase,
+        "epoch": epoch,
+        "model": model.state_dict(),
+        "optimizer": optimizer.state_dict(),
         "torch_rng": torch.get_rng_state(),
         "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
-        "shuffle_rng": gen.get_state(), "history": [h.to_dict() for h in history],
-        "model_shape": _model_shape(model), "trainable": trainable,
+        "shuffle_rng": gen.get_state(),
+        "history": [h.to_dict() for h in history],
+        "model_shape": _model_shape(model),
+        "trainable": trainable,
         "hparams": _plain(model.hparams) if isinstance(getattr(model, "hparams", None), dict) else None,
         "data": data,
     }
 
 
-def build_model(n_chans: int, n_times: int, n_outputs: int = N_CLASSES, seed: int = 0,
-                **hparams) -> nn.Module:
+def build_model(n_chans: int, n_times: int, n_outputs: int = N_CLASSES, seed: int = 0, **hparams) -> nn.Module:
     """A seeded ATCNet sized to the data.
 
     Parameters
@@ -713,12 +823,14 @@ def build_model(n_chans: int, n_times: int, n_outputs: int = N_CLASSES, seed: in
     ATCNet
     """
     from decoder.models.atcnet import ATCNet
+
     torch.manual_seed(seed)
     return ATCNet(n_chans=n_chans, n_outputs=n_outputs, n_times=n_times, **hparams)
 
 
-def pretrain(X, y, *, config: TrainConfig = PRETRAIN, model: nn.Module | None = None,
-             hparams: dict | None = None, **kw) -> TrainResult:
+def pretrain(
+    X, y, *, config: TrainConfig = PRETRAIN, model: nn.Module | None = None, hparams: dict | None = None, **kw
+) -> TrainResult:
     """Pre-train (paper: 500 epochs on the windows of two participants).
 
     Parameters
@@ -749,10 +861,12 @@ def pretrain(X, y, *, config: TrainConfig = PRETRAIN, model: nn.Module | None = 
     if model is None:
         X = np.asarray(X)
         if X.ndim != 3:
-            raise TrainingError(f"training windows must be a 3-d array (windows, channels, samples); "
-                                f"got shape {X.shape}")
-        model = build_model(X.shape[1], X.shape[2], kw.get("n_classes") or N_CLASSES,
-                            seed=config.seed, **(hparams or {}))
+            raise TrainingError(
+                f"training windows must be a 3-d array (windows, channels, samples); got shape {X.shape}"
+            )
+        model = build_model(
+            X.shape[1], X.shape[2], kw.get("n_classes") or N_CLASSES, seed=config.seed, **(hparams or {})
+        )
     elif hparams:
         raise TrainingError("pass either a model or hparams for a new one, not both")
     kw.setdefault("phase", "pretrain")

@@ -20,6 +20,7 @@ windows), 8640 for two participants' 10 datasets, 1296 for one participant's 3 d
 Splits are by run, dataset or day (:meth:`WindowSet.split`), never by window: overlapping
 windows share 6 s of EEG, so a window-level split would put the same EEG on both sides.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -69,8 +70,10 @@ def cues_from_annotations(annotations, sfreq: float, n_samples: int) -> list[Cue
     """
     closers = {mk.CUE_END, mk.REST, mk.RUN_END, "run/abort"}
     # at one sample a closer comes before an opener (``cue/end`` then ``cue/R``)
-    events = sorted(((int(round(onset * sfreq)), mk.parse_cue(text) is not None, text)
-                     for onset, _dur, text in annotations), key=lambda e: e[:2])
+    events = sorted(
+        ((int(round(onset * sfreq)), mk.parse_cue(text) is not None, text) for onset, _dur, text in annotations),
+        key=lambda e: e[:2],
+    )
     cues: list[Cue] = []
     open_cls, open_at = None, 0
     for sample, _opener, text in events:
@@ -129,8 +132,15 @@ def window_ends(cues: list[Cue], n_samples: int, length: int = WINDOW, step: int
     return np.asarray(ends, np.int64), np.asarray(owner, np.int64)
 
 
-def extract(filtered: np.ndarray, annotations, sfreq: float = SFREQ, *, length: int = WINDOW,
-            step: int = STEP, exclude_first: bool = True):
+def extract(
+    filtered: np.ndarray,
+    annotations,
+    sfreq: float = SFREQ,
+    *,
+    length: int = WINDOW,
+    step: int = STEP,
+    exclude_first: bool = True,
+):
     """Labelled windows of one recording's high-passed signal.
 
     Parameters
@@ -217,13 +227,18 @@ class WindowSet:
         """Windows per class symbol."""
         return {c: int((self.y == i).sum()) for i, c in enumerate(mk.CLASSES)}
 
-    def select(self, mask) -> "WindowSet":
+    def select(self, mask) -> WindowSet:
         """The windows picked by a boolean mask or an index array."""
         idx = np.flatnonzero(mask) if np.asarray(mask).dtype == bool else np.asarray(mask)
-        return WindowSet(self.X[idx], self.y[idx], {k: v[idx] for k, v in self.groups.items()},
-                         None if self.ends is None else self.ends[idx], self.channel_names)
+        return WindowSet(
+            self.X[idx],
+            self.y[idx],
+            {k: v[idx] for k, v in self.groups.items()},
+            None if self.ends is None else self.ends[idx],
+            self.channel_names,
+        )
 
-    def split(self, by: str, test_values) -> tuple["WindowSet", "WindowSet"]:
+    def split(self, by: str, test_values) -> tuple[WindowSet, WindowSet]:
         """(train, test): test holds the windows whose ``by`` group is in ``test_values``."""
         if by not in self.groups:
             raise KeyError(f"windows carry no {by!r} group (have {', '.join(self.groups) or 'none'})")
@@ -231,16 +246,19 @@ class WindowSet:
         return self.select(~test), self.select(test)
 
     @staticmethod
-    def concat(sets: list["WindowSet"]) -> "WindowSet":
+    def concat(sets: list[WindowSet]) -> WindowSet:
         """One set of the windows of ``sets`` (the groups they all carry); WindowError if empty."""
         sets = [s for s in sets if len(s)]
         if not sets:
             raise WindowError("no windows")
         keys = set.intersection(*(set(s.groups) for s in sets))
-        return WindowSet(np.concatenate([s.X for s in sets]), np.concatenate([s.y for s in sets]),
-                         {k: np.concatenate([s.groups[k] for s in sets]) for k in sorted(keys)},
-                         None if any(s.ends is None for s in sets) else np.concatenate([s.ends for s in sets]),
-                         sets[0].channel_names)
+        return WindowSet(
+            np.concatenate([s.X for s in sets]),
+            np.concatenate([s.y for s in sets]),
+            {k: np.concatenate([s.groups[k] for s in sets]) for k in sorted(keys)},
+            None if any(s.ends is None for s in sets) else np.concatenate([s.ends for s in sets]),
+            sets[0].channel_names,
+        )
 
 
 def balance_indices(y: np.ndarray, groups: np.ndarray | None, seed: int = 0) -> np.ndarray:

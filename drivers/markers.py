@@ -1,5 +1,6 @@
 """The app's LSL marker outlet: string markers on a stream of type "Markers" (one channel,
 irregular rate), each with the LSL timestamp of the moment it marks."""
+
 from __future__ import annotations
 
 import uuid

@@ -9,6 +9,7 @@ that names the option, the allowed range and the value::
 
 Only the standard library.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,7 +20,7 @@ __all__ = ["finite_float", "int_range", "shown", "MAX_DAY", "MAX_SEED"]
 #: the largest study day index the commands accept (a study of 27 years of daily sessions)
 MAX_DAY = 10_000
 #: the largest seed: seeds are stored in SQLite (signed 64-bit) and JSON
-MAX_SEED = 2 ** 63 - 1
+MAX_SEED = 2**63 - 1
 
 
 def shown(text: str, limit: int = 40) -> str:
@@ -45,8 +46,9 @@ def _range_text(lo, hi, lo_open: bool, hi_open: bool) -> str:
     return " and ".join(parts)
 
 
-def finite_float(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
-                 hi_open: bool = False, note: str = ""):
+def finite_float(
+    lo: float | None = None, hi: float | None = None, *, lo_open: bool = False, hi_open: bool = False, note: str = ""
+):
     """A ``type=`` that accepts a finite float in the range (``lo``/``hi`` None: unbounded;
     ``*_open``: that end excluded). ``note`` is added to the message, e.g. ``"the hard limit"``.
     NaN and infinities are always refused."""

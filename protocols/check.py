@@ -6,6 +6,7 @@ or the name of a bundled protocol (``demo``, ``paper-day0``, ``paper-dayN``).
 
 Run standalone as ``python -m protocols.check FILE``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -23,12 +24,19 @@ EXIT_INVALID = 2
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("file", metavar="FILE",
-                        help="a protocol YAML file, or a bundled protocol: " + ", ".join(bundled_protocols()))
-    parser.add_argument("--json", action="store_true",
-                        help="print the whole day plan (phases, runs, cues, rests) as JSON")
-    parser.add_argument("--seed", type=int_range(0, MAX_SEED), default=0, metavar="N",
-                        help="the day seed the cue orders are drawn from (default 0)")
+    parser.add_argument(
+        "file", metavar="FILE", help="a protocol YAML file, or a bundled protocol: " + ", ".join(bundled_protocols())
+    )
+    parser.add_argument(
+        "--json", action="store_true", help="print the whole day plan (phases, runs, cues, rests) as JSON"
+    )
+    parser.add_argument(
+        "--seed",
+        type=int_range(0, MAX_SEED),
+        default=0,
+        metavar="N",
+        help="the day seed the cue orders are drawn from (default 0)",
+    )
 
 
 def run(args) -> int:
@@ -54,8 +62,9 @@ def run(args) -> int:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="mi-teleop protocol check",
-                                     description="Validate a study-day protocol and show its plan.")
+    parser = argparse.ArgumentParser(
+        prog="mi-teleop protocol check", description="Validate a study-day protocol and show its plan."
+    )
     add_arguments(parser)
     return run(parser.parse_args(argv))
 

@@ -5,6 +5,7 @@ drives which command is a protocol setting (``classes.<X>.command``). During dat
 validation runs the *cued* class is sent (the robot moves as cued, as in the paper); in robot runs
 the *decoded* class is; in every other state the robot stands.
 """
+
 from __future__ import annotations
 
 from enum import Enum

@@ -5,6 +5,7 @@ Cue markers carry the class the participant is shown: ``cue/R``, ``cue/L``, ``cu
 ``rest``, ``practice``. The simulated participant follows ``cue/*`` and ``rest``; the recorder
 stores every marker as an annotation at its sample index.
 """
+
 from __future__ import annotations
 
 MARKER_STREAM_TYPE = "Markers"
@@ -28,7 +29,7 @@ def cue_marker(cls: str) -> str:
 def parse_cue(marker: str) -> str | None:
     """The class a ``cue/X`` marker announces, else None (``cue/end`` included)."""
     if marker.startswith(CUE_PREFIX):
-        cls = marker[len(CUE_PREFIX):]
+        cls = marker[len(CUE_PREFIX) :]
         if cls in CLASSES:
             return cls
     return None

@@ -16,6 +16,7 @@ each run's seed is ``run_seed(day_seed, phase_index, block, run, attempt)``, a r
 (``attempt`` > 0) gets a new but reproducible order. Indices (phase, block, run, ordinal) are
 0-based everywhere in this module and in ``plan_to_dict``; labels for people are 1-based.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -31,17 +32,17 @@ _MASK64 = 1 << 64
 
 @dataclass(frozen=True)
 class Cue:
-    index: int        # 0-based position in the run
-    cls: str          # R, L, K or N
-    onset: float      # seconds from the run's start
-    duration: float   # seconds
+    index: int  # 0-based position in the run
+    cls: str  # R, L, K or N
+    onset: float  # seconds from the run's start
+    duration: float  # seconds
 
 
 @dataclass(frozen=True)
 class RunSchedule:
     seed: int
     cues: tuple[Cue, ...]
-    duration: float   # seconds: the protocol's run_seconds (>= the cues' total)
+    duration: float  # seconds: the protocol's run_seconds (>= the cues' total)
 
     @property
     def classes(self) -> tuple[str, ...]:
@@ -103,8 +104,13 @@ def build_run(protocol: Protocol, seed: int) -> RunSchedule:
 def run_seed(day_seed: int, phase_index: int, block: int, run: int, attempt: int = 0) -> int:
     """The seed of one run: SeedSequence([day_seed, phase_index, block, run, attempt]).generate_state(1)[0]
     (a 32-bit int). Deterministic; every argument an integer >= 0."""
-    words = [_seed_int(day_seed, "day_seed"), _seed_int(phase_index, "phase_index"),
-             _seed_int(block, "block"), _seed_int(run, "run"), _seed_int(attempt, "attempt")]
+    words = [
+        _seed_int(day_seed, "day_seed"),
+        _seed_int(phase_index, "phase_index"),
+        _seed_int(block, "block"),
+        _seed_int(run, "run"),
+        _seed_int(attempt, "attempt"),
+    ]
     return int(np.random.SeedSequence(words).generate_state(1)[0])
 
 
@@ -120,20 +126,23 @@ def day_seed(*parts) -> int:
 class PlannedRun:
     phase_index: int
     phase_kind: str
-    block: int            # dataset / session index within the phase (practice: 0)
-    run: int              # index within its block
-    ordinal: int          # index within its phase
+    block: int  # dataset / session index within the phase (practice: 0)
+    run: int  # index within its block
+    ordinal: int  # index within its phase
     seed: int
     schedule: RunSchedule
-    rest_after_s: float   # rest after it: between runs, between blocks, 0 after a phase's last run
-    attempt: int = 0      # 0 = as planned; >0 = a redone run (DayPlan.redo)
+    rest_after_s: float  # rest after it: between runs, between blocks, 0 after a phase's last run
+    attempt: int = 0  # 0 = as planned; >0 = a redone run (DayPlan.redo)
 
     @property
     def label(self) -> str:
         """e.g. "calibration dataset 3 run 2" (1-based)."""
         block = {"calibration": "dataset", "validation": "dataset", "robot": "session"}.get(self.phase_kind)
-        core = f"{self.phase_kind} {block} {self.block + 1} run {self.run + 1}" if block else \
-            f"{self.phase_kind} run {self.ordinal + 1}"
+        core = (
+            f"{self.phase_kind} {block} {self.block + 1} run {self.run + 1}"
+            if block
+            else f"{self.phase_kind} run {self.ordinal + 1}"
+        )
         return core + (f" (attempt {self.attempt + 1})" if self.attempt else "")
 
 
@@ -206,11 +215,22 @@ def _phase_runs(protocol: Protocol, phase: Phase, day: int) -> list[PlannedRun]:
         for k in range(phase.runs_per_block):
             last_in_block = k == phase.runs_per_block - 1
             last_in_phase = last_in_block and b == phase.blocks - 1
-            rest = 0.0 if last_in_phase else (phase.rest_between_blocks_s if last_in_block
-                                              else phase.rest_between_runs_s)
+            rest = (
+                0.0 if last_in_phase else (phase.rest_between_blocks_s if last_in_block else phase.rest_between_runs_s)
+            )
             seed = run_seed(day, phase.index, b, k)
-            out.append(PlannedRun(phase.index, phase.kind, b, k, b * phase.runs_per_block + k, seed,
-                                  build_run(protocol, seed), float(rest)))
+            out.append(
+                PlannedRun(
+                    phase.index,
+                    phase.kind,
+                    b,
+                    k,
+                    b * phase.runs_per_block + k,
+                    seed,
+                    build_run(protocol, seed),
+                    float(rest),
+                )
+            )
     return out
 
 
@@ -227,36 +247,67 @@ def plan_to_dict(plan: DayPlan) -> dict:
     starts = plan.start_times()
     return {
         "protocol": {
-            "name": p.name, "sha256": p.sha256, "source": p.source, "schema": p.schema,
-            "day_kind": p.day_kind, "cue_seconds": p.cue_seconds,
-            "sequences_per_class": p.sequences_per_class, "cues_per_run": p.cues_per_run,
-            "run_seconds": p.run_seconds, "get_ready_seconds": p.get_ready_seconds,
-            "classes": {k: {"imagery": c.imagery, "command": c.command, "symbol": c.symbol}
-                        for k, c in p.classes.items()},
+            "name": p.name,
+            "sha256": p.sha256,
+            "source": p.source,
+            "schema": p.schema,
+            "day_kind": p.day_kind,
+            "cue_seconds": p.cue_seconds,
+            "sequences_per_class": p.sequences_per_class,
+            "cues_per_run": p.cues_per_run,
+            "run_seconds": p.run_seconds,
+            "get_ready_seconds": p.get_ready_seconds,
+            "classes": {
+                k: {"imagery": c.imagery, "command": c.command, "symbol": c.symbol} for k, c in p.classes.items()
+            },
         },
         "seed": plan.seed,
         "phases": [
-            {"index": ph.index, "kind": ph.kind, "mode": ph.mode, "blocks": ph.blocks,
-             "block_label": ph.block_label, "runs_per_block": ph.runs_per_block, "runs": ph.n_runs,
-             "rest_between_runs_s": ph.rest_between_runs_s,
-             "rest_between_blocks_s": ph.rest_between_blocks_s,
-             "command_source": ph.command_source, "instructions": ph.instructions}
+            {
+                "index": ph.index,
+                "kind": ph.kind,
+                "mode": ph.mode,
+                "blocks": ph.blocks,
+                "block_label": ph.block_label,
+                "runs_per_block": ph.runs_per_block,
+                "runs": ph.n_runs,
+                "rest_between_runs_s": ph.rest_between_runs_s,
+                "rest_between_blocks_s": ph.rest_between_blocks_s,
+                "command_source": ph.command_source,
+                "instructions": ph.instructions,
+            }
             for ph in p.phases
         ],
         "runs": [
-            {"phase_index": r.phase_index, "phase_kind": r.phase_kind, "block": r.block, "run": r.run,
-             "ordinal": r.ordinal, "label": r.label, "seed": r.seed, "attempt": r.attempt,
-             "start_s": t, "get_ready_s": p.get_ready_seconds, "duration_s": r.schedule.duration,
-             "rest_after_s": r.rest_after_s,
-             "sequences": list(r.schedule.sequences),
-             "cues": [{"index": c.index, "class": c.cls, "onset": c.onset, "duration": c.duration}
-                      for c in r.schedule.cues]}
+            {
+                "phase_index": r.phase_index,
+                "phase_kind": r.phase_kind,
+                "block": r.block,
+                "run": r.run,
+                "ordinal": r.ordinal,
+                "label": r.label,
+                "seed": r.seed,
+                "attempt": r.attempt,
+                "start_s": t,
+                "get_ready_s": p.get_ready_seconds,
+                "duration_s": r.schedule.duration,
+                "rest_after_s": r.rest_after_s,
+                "sequences": list(r.schedule.sequences),
+                "cues": [
+                    {"index": c.index, "class": c.cls, "onset": c.onset, "duration": c.duration}
+                    for c in r.schedule.cues
+                ],
+            }
             for r, t in zip(plan.runs, starts)
         ],
         "totals": {
-            "runs": len(plan.runs), "cues": plan.n_cues, "counts": plan.counts(),
-            "recording_s": plan.recording_seconds, "get_ready_s": plan.get_ready_total_s,
-            "rest_s": plan.rest_seconds, "total_s": plan.total_seconds,
+            "runs": len(plan.runs),
+            "cues": plan.n_cues,
+            "counts": plan.counts(),
+            "recording_s": plan.recording_seconds,
+            "get_ready_s": plan.get_ready_total_s,
+            "rest_s": plan.rest_seconds,
+            "total_s": plan.total_seconds,
             "total_minutes": plan.total_seconds / 60.0,
             "not_counted": "signal check, training and transitions between phases",
         },
@@ -271,18 +322,20 @@ def summary_text(plan: DayPlan) -> str:
     """A few lines for people: classes, the run, each phase, totals."""
     p = plan.protocol
     spc = p.sequences_per_class
-    symbol = {"none": "crosshair", "right": "right arrow", "left": "left arrow", "up": "up arrow",
-              "down": "down arrow"}
+    symbol = {"none": "crosshair", "right": "right arrow", "left": "left arrow", "up": "up arrow", "down": "down arrow"}
     lines = [
         f"{p.name}: {'first day (day 0)' if p.day_kind == 'first' else 'later day (day N)'}, "
         f"schema {p.schema}, sha256 {p.sha256[:12]}, seed {plan.seed}",
     ]
     if p.description.strip():
         lines.append("  " + " ".join(p.description.split()))
-    lines.append("classes: " + "; ".join(f"{k} {c.imagery} -> {c.command} ({symbol[c.symbol]})"
-                                         for k, c in p.classes.items()))
-    run = (f"run: {3 * spc} sequences ({spc} each of NR, NL, NK) = {p.cues_per_run} cues x "
-           f"{p.cue_seconds:g} s = {p.cue_time_per_run:g} s")
+    lines.append(
+        "classes: " + "; ".join(f"{k} {c.imagery} -> {c.command} ({symbol[c.symbol]})" for k, c in p.classes.items())
+    )
+    run = (
+        f"run: {3 * spc} sequences ({spc} each of NR, NL, NK) = {p.cues_per_run} cues x "
+        f"{p.cue_seconds:g} s = {p.cue_time_per_run:g} s"
+    )
     if p.run_seconds != p.cue_time_per_run:
         run += f", run {p.run_seconds:g} s"
     lines.append(run + f"; get ready {p.get_ready_seconds:g} s before each run")
@@ -298,15 +351,19 @@ def summary_text(plan: DayPlan) -> str:
             shape = f"{ph.n_runs} run{'s' * (ph.n_runs != 1)}"
         else:
             lbl = ph.block_label
-            shape = (f"{ph.blocks} {lbl}{'s' * (ph.blocks != 1)} x {ph.runs_per_block} "
-                     f"run{'s' * (ph.runs_per_block != 1)} = {ph.n_runs} run{'s' * (ph.n_runs != 1)}")
+            shape = (
+                f"{ph.blocks} {lbl}{'s' * (ph.blocks != 1)} x {ph.runs_per_block} "
+                f"run{'s' * (ph.runs_per_block != 1)} = {ph.n_runs} run{'s' * (ph.n_runs != 1)}"
+            )
         rests = []
         if ph.runs_per_block > 1:
             rests.append(f"{ph.rest_between_runs_s:g} s rest between runs")
         if ph.blocks > 1:
             rests.append(f"{ph.rest_between_blocks_s:g} s between {ph.block_label}s")
-        lines.append(f"  [{ph.index}] {name:<12} " + ", ".join(
-            [shape, f"{sum(len(r.schedule.cues) for r in runs)} cues", *rests, _min(secs)]))
+        lines.append(
+            f"  [{ph.index}] {name:<12} "
+            + ", ".join([shape, f"{sum(len(r.schedule.cues) for r in runs)} cues", *rests, _min(secs)])
+        )
     c = plan.counts()
     datasets = sum(ph.blocks for ph in p.phases if ph.kind in ("calibration", "validation"))
     lines.append(
@@ -314,5 +371,6 @@ def summary_text(plan: DayPlan) -> str:
         f"{datasets} datasets, {plan.n_cues} cues; recording {_min(plan.recording_seconds)}, "
         f"get ready {_min(plan.get_ready_total_s)}, rests {_min(plan.rest_seconds)}; "
         f"total {_min(plan.total_seconds)} ({plan.total_seconds / 3600:.2f} h; signal check, training "
-        "and phase transitions not counted)")
+        "and phase transitions not counted)"
+    )
     return "\n".join(lines)

@@ -21,12 +21,14 @@ no file can exhaust the recursion limit, the memory or the CPU.
 
 Only stdlib, PyYAML and numpy: no Qt, no LSL.
 """
+
 from __future__ import annotations
 
 import difflib
 import hashlib
 import math
-from dataclasses import dataclass, field as dc_field
+from dataclasses import dataclass
+from dataclasses import field as dc_field
 from pathlib import Path
 from typing import Any
 
@@ -46,8 +48,14 @@ RUN_KINDS = ("practice", "calibration", "validation", "robot")
 #: What a run of each kind sends to the robot (protocols.commands): the cued class during
 #: practice/collection/validation (the robot moves as cued, as in the paper), the decoded one in
 #: robot runs, a standing robot otherwise.
-COMMAND_SOURCE = {"practice": "cue", "calibration": "cue", "validation": "cue", "robot": "decoder",
-                  "signal_check": "idle", "training": "idle"}
+COMMAND_SOURCE = {
+    "practice": "cue",
+    "calibration": "cue",
+    "validation": "cue",
+    "robot": "decoder",
+    "signal_check": "idle",
+    "training": "idle",
+}
 #: The two-letter sequences of a run: N followed by one of R, L, K.
 SEQUENCES = ("NR", "NL", "NK")
 
@@ -67,8 +75,8 @@ LIMITS: dict[str, tuple[float, float]] = {
     "cue_seconds": (0.5, 30.0),
     "sequences_per_class": (1, 20),
     "get_ready_seconds": (0.0, 600.0),
-    "run_seconds": (3.0, 3600.0),          # >= the run's cues (6 x 0.5 s at the least)
-    "runs": (1, 50),                       # practice
+    "run_seconds": (3.0, 3600.0),  # >= the run's cues (6 x 0.5 s at the least)
+    "runs": (1, 50),  # practice
     "datasets": (1, 50),
     "runs_per_dataset": (1, 50),
     "sessions": (1, 50),
@@ -76,16 +84,16 @@ LIMITS: dict[str, tuple[float, float]] = {
     "rest_between_runs_s": (0.0, 3600.0),
     "rest_between_datasets_s": (0.0, 3600.0),
     "rest_between_sessions_s": (0.0, 3600.0),
-    "epochs": (0, 10_000),                 # 0 = the paper's (500 / 15)
+    "epochs": (0, 10_000),  # 0 = the paper's (500 / 15)
 }
-MAX_PHASES = 50                    #: phases in a day (the paper's day 0 has 6)
-MAX_DAY_RUNS = 500                 #: runs in a day (the paper's day 0 has 80)
+MAX_PHASES = 50  #: phases in a day (the paper's day 0 has 6)
+MAX_DAY_RUNS = 500  #: runs in a day (the paper's day 0 has 80)
 MAX_DAY_RUN_SECONDS = 12 * 3600.0  #: seconds of runs (cues) in a day (the paper's day 0: 2.8 h)
-MAX_DAY_SECONDS = 24 * 3600.0      #: get-ready screens + runs + rests in a day (paper day 0: 4.1 h)
-MAX_NAME_CHARS = 200               #: a protocol's name and a class's imagery text
-MAX_PROTOCOL_BYTES = 64 * 1024     #: the file (the bundled ones are under 3 KB)
-MAX_DEPTH = 20                     #: nesting of YAML mappings/lists (a protocol needs 4)
-MAX_NODES = 10_000                 #: YAML values, every alias expanded (paper-day0 has ~120)
+MAX_DAY_SECONDS = 24 * 3600.0  #: get-ready screens + runs + rests in a day (paper day 0: 4.1 h)
+MAX_NAME_CHARS = 200  #: a protocol's name and a class's imagery text
+MAX_PROTOCOL_BYTES = 64 * 1024  #: the file (the bundled ones are under 3 KB)
+MAX_DEPTH = 20  #: nesting of YAML mappings/lists (a protocol needs 4)
+MAX_NODES = 10_000  #: YAML values, every alias expanded (paper-day0 has ~120)
 
 
 class ProtocolError(ValueError):
@@ -113,10 +121,10 @@ class ProtocolError(ValueError):
 # ---- the parsed protocol --------------------------------------------------------------------
 @dataclass(frozen=True)
 class ClassSpec:
-    name: str          # R, L, K or N
-    imagery: str       # what the participant imagines, shown to the researcher
-    command: str       # a protocols.commands.COMMANDS value
-    symbol: str        # right | left | up | down | none (plain crosshair)
+    name: str  # R, L, K or N
+    imagery: str  # what the participant imagines, shown to the researcher
+    command: str  # a protocols.commands.COMMANDS value
+    symbol: str  # right | left | up | down | none (plain crosshair)
 
 
 @dataclass(frozen=True)
@@ -149,8 +157,9 @@ class Phase:
     @property
     def block_label(self) -> str:
         """What a block is called: "dataset", "session", "block" (practice) or ""."""
-        return {"calibration": "dataset", "validation": "dataset", "robot": "session",
-                "practice": "block"}.get(self.kind, "")
+        return {"calibration": "dataset", "validation": "dataset", "robot": "session", "practice": "block"}.get(
+            self.kind, ""
+        )
 
     @property
     def command_source(self) -> str:
@@ -163,15 +172,15 @@ class Protocol:
     schema: int
     name: str
     description: str
-    day_kind: str                  # "first" (day 0) | "later" (day N)
+    day_kind: str  # "first" (day 0) | "later" (day N)
     cue_seconds: float
     sequences_per_class: int
     get_ready_seconds: float
     classes: dict[str, ClassSpec]  # in the order R, L, K, N
     phases: tuple[Phase, ...]
-    source: str                    # the file it came from, or "<string>"
-    text: str                      # the YAML text as read
-    sha256: str                    # hex sha256 of text (UTF-8): identifies the protocol in records
+    source: str  # the file it came from, or "<string>"
+    text: str  # the YAML text as read
+    sha256: str  # hex sha256 of text (UTF-8): identifies the protocol in records
     explicit_run_seconds: float | None = dc_field(default=None)  # the optional top-level run_seconds
 
     @property
@@ -227,7 +236,7 @@ def load_protocol(path: str | Path) -> Protocol:
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as e:
-        line = data[:e.start].count(b"\n") + 1
+        line = data[: e.start].count(b"\n") + 1
         raise ProtocolError("not UTF-8 text", str(path), line) from None
     return parse_protocol(text, source=str(path))
 
@@ -242,8 +251,9 @@ def parse_protocol(text: str, source: str = "<string>") -> Protocol:
 
 
 def _too_big() -> str:
-    return (f"too large for a protocol file (more than {MAX_PROTOCOL_BYTES // 1024} KiB; the bundled "
-            "ones are under 3 KB)")
+    return (
+        f"too large for a protocol file (more than {MAX_PROTOCOL_BYTES // 1024} KiB; the bundled ones are under 3 KB)"
+    )
 
 
 def bundled_protocols() -> dict[str, Path]:
@@ -264,8 +274,7 @@ def resolve_protocol(name_or_path: str | Path) -> Path:
         return bundled[key]
     if p.is_dir():
         raise FileNotFoundError(f"{name_or_path}: is a directory, not a protocol file")
-    raise FileNotFoundError(f"{name_or_path}: no such file or bundled protocol "
-                            f"(bundled: {', '.join(bundled)})")
+    raise FileNotFoundError(f"{name_or_path}: no such file or bundled protocol (bundled: {', '.join(bundled)})")
 
 
 def load_named(name_or_path: str | Path) -> Protocol:
@@ -297,22 +306,34 @@ _CLASS_KEYS = {
 _PHASE_COMMON = {"kind": ("kind", _REQUIRED), "instructions": ("text", "")}
 _PHASE_KEYS = {
     "signal_check": {},
-    "practice": {"runs": ("int", _REQUIRED),
-                 "rest_between_runs_s": ("seconds", DEFAULT_REST_BETWEEN_RUNS_S)},
-    "calibration": {"datasets": ("int", _REQUIRED), "runs_per_dataset": ("int", _REQUIRED),
-                    "rest_between_runs_s": ("seconds", DEFAULT_REST_BETWEEN_RUNS_S),
-                    "rest_between_datasets_s": ("seconds", DEFAULT_REST_BETWEEN_DATASETS_S)},
-    "validation": {"datasets": ("int", _REQUIRED), "runs_per_dataset": ("int", _REQUIRED),
-                   "rest_between_runs_s": ("seconds", DEFAULT_REST_BETWEEN_RUNS_S),
-                   "rest_between_datasets_s": ("seconds", DEFAULT_REST_BETWEEN_DATASETS_S)},
+    "practice": {"runs": ("int", _REQUIRED), "rest_between_runs_s": ("seconds", DEFAULT_REST_BETWEEN_RUNS_S)},
+    "calibration": {
+        "datasets": ("int", _REQUIRED),
+        "runs_per_dataset": ("int", _REQUIRED),
+        "rest_between_runs_s": ("seconds", DEFAULT_REST_BETWEEN_RUNS_S),
+        "rest_between_datasets_s": ("seconds", DEFAULT_REST_BETWEEN_DATASETS_S),
+    },
+    "validation": {
+        "datasets": ("int", _REQUIRED),
+        "runs_per_dataset": ("int", _REQUIRED),
+        "rest_between_runs_s": ("seconds", DEFAULT_REST_BETWEEN_RUNS_S),
+        "rest_between_datasets_s": ("seconds", DEFAULT_REST_BETWEEN_DATASETS_S),
+    },
     "training": {"mode": ("mode", _REQUIRED), "epochs": ("int", 0)},
-    "robot": {"sessions": ("int", _REQUIRED), "runs_per_session": ("int", _REQUIRED),
-              "rest_between_runs_s": ("seconds", DEFAULT_REST_BETWEEN_RUNS_S),
-              "rest_between_sessions_s": ("seconds", DEFAULT_REST_BETWEEN_SESSIONS_S)},
+    "robot": {
+        "sessions": ("int", _REQUIRED),
+        "runs_per_session": ("int", _REQUIRED),
+        "rest_between_runs_s": ("seconds", DEFAULT_REST_BETWEEN_RUNS_S),
+        "rest_between_sessions_s": ("seconds", DEFAULT_REST_BETWEEN_SESSIONS_S),
+    },
 }
-_ENUMS = {"day_kind": ("day kind", DAY_KINDS), "command": ("command", COMMANDS),
-          "symbol": ("symbol", SYMBOLS), "kind": ("phase kind", PHASE_KINDS),
-          "mode": ("training mode", TRAINING_MODES)}
+_ENUMS = {
+    "day_kind": ("day kind", DAY_KINDS),
+    "command": ("command", COMMANDS),
+    "symbol": ("symbol", SYMBOLS),
+    "kind": ("phase kind", PHASE_KINDS),
+    "mode": ("training mode", TRAINING_MODES),
+}
 
 
 def _line(node) -> int:
@@ -384,8 +405,9 @@ class _Parser:
             # an unknown or unsafe tag (!!python/..., !custom) or a value its tag cannot hold
             return _Unreadable(node.tag, node.value)
 
-    def mapping(self, node, field: str, known: dict, what: str,
-                unknown: str | None = None) -> dict[str, tuple[Any, Any]] | None:
+    def mapping(
+        self, node, field: str, known: dict, what: str, unknown: str | None = None
+    ) -> dict[str, tuple[Any, Any]] | None:
         """{key: (key_node, value_node)} of a mapping node, reporting unknown/duplicate keys."""
         if not isinstance(node, yaml.MappingNode):
             self.err(node, field, f"must be a mapping of {what}, got {_describe(node, self.scalar(node))}")
@@ -398,14 +420,16 @@ class _Parser:
                 self.err(knode, path, f"keys must be text, got {_describe(knode, key)}")
                 continue
             if key in out:
-                self.err(knode, path, "duplicate key (first given on line "
-                                      f"{_line(out[key][0])})")
+                self.err(knode, path, f"duplicate key (first given on line {_line(out[key][0])})")
                 continue
             out[key] = (knode, vnode)
             if key not in known:
                 if unknown:
-                    self.err(knode, path, f"unknown {unknown} {key!r}{_suggest(key, known)}; the "
-                                          f"{unknown}es are {', '.join(known)}")
+                    self.err(
+                        knode,
+                        path,
+                        f"unknown {unknown} {key!r}{_suggest(key, known)}; the {unknown}es are {', '.join(known)}",
+                    )
                 else:
                     self.unknown_key(knode, path, key, known)
         return out
@@ -427,8 +451,7 @@ class _Parser:
             lo, hi = LIMITS[key]
             if isnum and (isinstance(v, int) or math.isfinite(v)) and lo <= v <= hi:  # int: no overflow
                 return float(v)
-            return self.err(node, field, f"must be a number of seconds from {lo:g} to {hi:g}, got "
-                                         f"{_describe(node, v)}")
+            return self.err(node, field, f"must be a number of seconds from {lo:g} to {hi:g}, got {_describe(node, v)}")
         if kind == "text":
             if isinstance(v, str):
                 return v
@@ -436,8 +459,11 @@ class _Parser:
         if kind == "name":
             if isinstance(v, str) and v.strip() and "\n" not in v.strip() and len(v.strip()) <= MAX_NAME_CHARS:
                 return v.strip()
-            return self.err(node, field, f"must be a non-empty one-line text of at most {MAX_NAME_CHARS} "
-                                         f"characters, got {_describe(node, v)}")
+            return self.err(
+                node,
+                field,
+                f"must be a non-empty one-line text of at most {MAX_NAME_CHARS} characters, got {_describe(node, v)}",
+            )
         if kind in _ENUMS:
             label, options = _ENUMS[kind]
             if isinstance(v, str) and v in options:
@@ -467,14 +493,17 @@ class _Parser:
         at the first sign of a file no protocol needs: more than MAX_DEPTH levels of nesting,
         or more than MAX_NODES values once every alias is expanded (a "billion laughs" file)."""
         depth = nodes = 0
-        sizes: dict[str, int] = {}         # anchor -> values in its node, aliases expanded
+        sizes: dict[str, int] = {}  # anchor -> values in its node, aliases expanded
         open_: list[tuple[str | None, int]] = []
         for event in yaml.parse(self.text, Loader=yaml.SafeLoader):
             if isinstance(event, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
                 depth += 1
                 if depth > MAX_DEPTH:
-                    raise ProtocolError(f"nested more than {MAX_DEPTH} levels deep (a protocol needs 4)",
-                                        self.source, event.start_mark.line + 1)
+                    raise ProtocolError(
+                        f"nested more than {MAX_DEPTH} levels deep (a protocol needs 4)",
+                        self.source,
+                        event.start_mark.line + 1,
+                    )
                 open_.append((event.anchor, nodes))
                 nodes += 1
             elif isinstance(event, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
@@ -489,9 +518,12 @@ class _Parser:
             elif isinstance(event, yaml.AliasEvent):
                 nodes += sizes.get(event.anchor, 1)  # an undefined alias: compose names it
             if nodes > MAX_NODES:
-                raise ProtocolError(f"more than {MAX_NODES} values{' once its aliases are expanded' if sizes else ''}"
-                                    " (a protocol has about a hundred)", self.source,
-                                    event.start_mark.line + 1)
+                raise ProtocolError(
+                    f"more than {MAX_NODES} values{' once its aliases are expanded' if sizes else ''}"
+                    " (a protocol has about a hundred)",
+                    self.source,
+                    event.start_mark.line + 1,
+                )
 
     def parse(self) -> Protocol:
         try:
@@ -508,24 +540,40 @@ class _Parser:
         except yaml.YAMLError as e:
             raise ProtocolError(f"invalid YAML: {e}", self.source, 1) from None
         if root is None:
-            raise ProtocolError("empty file: expected a mapping with schema, name, day_kind, classes "
-                                "and phases", self.source, 1)
+            raise ProtocolError(
+                "empty file: expected a mapping with schema, name, day_kind, classes and phases", self.source, 1
+            )
         if not isinstance(root, yaml.MappingNode):
-            raise ProtocolError(f"the top level must be a mapping (key: value), got "
-                                f"{_describe(root, self.scalar(root))}", self.source, _line(root))
+            raise ProtocolError(
+                f"the top level must be a mapping (key: value), got {_describe(root, self.scalar(root))}",
+                self.source,
+                _line(root),
+            )
         entries = self.mapping(root, "", _TOP_KEYS, "settings")
         # the schema version first: a file of another version is not validated further
         if "schema" not in entries:
-            raise ProtocolError(f"missing required key (this mi-teleop reads schema: {SCHEMA_VERSION})",
-                                self.source, _line(root), "schema")
+            raise ProtocolError(
+                f"missing required key (this mi-teleop reads schema: {SCHEMA_VERSION})",
+                self.source,
+                _line(root),
+                "schema",
+            )
         snode = entries["schema"][1]
         sv = self.scalar(snode)
         if not (isinstance(sv, int) and not isinstance(sv, bool)):
-            raise ProtocolError(f"must be an integer (the schema version, {SCHEMA_VERSION}), got "
-                                f"{_describe(snode, sv)}", self.source, _line(snode), "schema")
+            raise ProtocolError(
+                f"must be an integer (the schema version, {SCHEMA_VERSION}), got {_describe(snode, sv)}",
+                self.source,
+                _line(snode),
+                "schema",
+            )
         if sv != SCHEMA_VERSION:
-            raise ProtocolError(f"unsupported schema version {sv}; this mi-teleop reads schema "
-                                f"{SCHEMA_VERSION}", self.source, _line(snode), "schema")
+            raise ProtocolError(
+                f"unsupported schema version {sv}; this mi-teleop reads schema {SCHEMA_VERSION}",
+                self.source,
+                _line(snode),
+                "schema",
+            )
 
         spec = {k: v for k, v in _TOP_KEYS.items() if k not in ("schema", "classes", "phases")}
         top = self.fields(entries, spec, "", root)
@@ -539,24 +587,37 @@ class _Parser:
         run_seconds = top["run_seconds"]
         if run_seconds is not None:
             if top["cue_seconds"] > run_seconds:
-                self.err(entries.get("cue_seconds", entries["run_seconds"])[1], "cue_seconds",
-                         f"cue longer than its run ({top['cue_seconds']:g} s > run_seconds {run_seconds:g} s)")
+                self.err(
+                    entries.get("cue_seconds", entries["run_seconds"])[1],
+                    "cue_seconds",
+                    f"cue longer than its run ({top['cue_seconds']:g} s > run_seconds {run_seconds:g} s)",
+                )
             elif cue_time > run_seconds + 1e-9:
-                self.err(entries["run_seconds"][1], "run_seconds",
-                         f"run shorter than its cues ({cues_per_run} cues x {top['cue_seconds']:g} s = "
-                         f"{cue_time:g} s > {run_seconds:g} s)")
+                self.err(
+                    entries["run_seconds"][1],
+                    "run_seconds",
+                    f"run shorter than its cues ({cues_per_run} cues x {top['cue_seconds']:g} s = "
+                    f"{cue_time:g} s > {run_seconds:g} s)",
+                )
         self.check_symbols(classes, entries["classes"][1])
         self.check_phase_order(phases, phase_nodes, top["day_kind"], entries["phases"][1])
-        self.check_day_totals(phases, entries["phases"][1], cue_time if run_seconds is None else run_seconds,
-                              top["get_ready_seconds"])
+        self.check_day_totals(
+            phases, entries["phases"][1], cue_time if run_seconds is None else run_seconds, top["get_ready_seconds"]
+        )
         self.raise_if_errors()
 
         return Protocol(
-            schema=sv, name=top["name"], description=top["description"], day_kind=top["day_kind"],
-            cue_seconds=top["cue_seconds"], sequences_per_class=top["sequences_per_class"],
+            schema=sv,
+            name=top["name"],
+            description=top["description"],
+            day_kind=top["day_kind"],
+            cue_seconds=top["cue_seconds"],
+            sequences_per_class=top["sequences_per_class"],
             get_ready_seconds=top["get_ready_seconds"],
-            classes={k: classes[k] for k in CLASSES}, phases=tuple(phases),
-            source=self.source, text=self.text,
+            classes={k: classes[k] for k in CLASSES},
+            phases=tuple(phases),
+            source=self.source,
+            text=self.text,
             sha256=hashlib.sha256(self.text.encode("utf-8")).hexdigest(),
             explicit_run_seconds=run_seconds,
         )
@@ -566,15 +627,15 @@ class _Parser:
             self.err(root, "classes", f"missing required key (all four classes {', '.join(CLASSES)})")
             return {}
         node = kv[1]
-        entries = self.mapping(node, "classes", {c: None for c in CLASSES}, "classes (R, L, K, N)",
-                               unknown="class")
+        entries = self.mapping(node, "classes", {c: None for c in CLASSES}, "classes (R, L, K, N)", unknown="class")
         if entries is None:
             return {}
         out = {}
         for cls in CLASSES:
             if cls not in entries:
-                self.err(kv[0], f"classes.{cls}", f"missing class {cls} (all four of {', '.join(CLASSES)} "
-                                                 "are required)")
+                self.err(
+                    kv[0], f"classes.{cls}", f"missing class {cls} (all four of {', '.join(CLASSES)} are required)"
+                )
                 continue
             cnode = entries[cls][1]
             c = self.mapping(cnode, f"classes.{cls}", _CLASS_KEYS, "imagery, command, symbol")
@@ -591,8 +652,12 @@ class _Parser:
             return [], []
         node = kv[1]
         if not isinstance(node, yaml.SequenceNode) or not node.value:
-            self.err(node, "phases", f"must be a non-empty list of phases, got "
-                                     f"{'an empty list' if isinstance(node, yaml.SequenceNode) else _describe(node, self.scalar(node))}")
+            self.err(
+                node,
+                "phases",
+                f"must be a non-empty list of phases, got "
+                f"{'an empty list' if isinstance(node, yaml.SequenceNode) else _describe(node, self.scalar(node))}",
+            )
             return [], []
         if len(node.value) > MAX_PHASES:
             self.err(node, "phases", f"{len(node.value)} phases; at most {MAX_PHASES} (the paper's day 0 has 6)")
@@ -629,8 +694,9 @@ class _Parser:
                 rb, rbb = f["rest_between_runs_s"], f["rest_between_sessions_s"]
             else:
                 blocks, rpb, rb, rbb = 0, 0, 0.0, 0.0
-            phases.append(Phase(i, kind, blocks, rpb, rb, rbb, f.get("mode"), f["instructions"],
-                                int(f.get("epochs", 0))))
+            phases.append(
+                Phase(i, kind, blocks, rpb, rb, rbb, f.get("mode"), f["instructions"], int(f.get("epochs", 0)))
+            )
             nodes.append(pnode)
         return phases, nodes
 
@@ -649,8 +715,12 @@ class _Parser:
             if key not in spec:
                 owners = [k for k, s in _PHASE_KEYS.items() if key in s]
                 if owners:
-                    self.err(knode, kpath, f"not a key of a {kind} phase (it belongs to "
-                                           f"{'/'.join(owners)}); the keys here are {', '.join(spec)}")
+                    self.err(
+                        knode,
+                        kpath,
+                        f"not a key of a {kind} phase (it belongs to "
+                        f"{'/'.join(owners)}); the keys here are {', '.join(spec)}",
+                    )
                 else:
                     self.unknown_key(knode, kpath, key, spec)
         return out
@@ -660,22 +730,34 @@ class _Parser:
         schedule is built only from a valid protocol)."""
         n_runs = sum(p.n_runs for p in phases)
         if n_runs > MAX_DAY_RUNS:
-            self.err(list_node, "phases", f"{n_runs} runs in the day; at most {MAX_DAY_RUNS} (the paper's "
-                                          "day 0 has 80)")
+            self.err(
+                list_node, "phases", f"{n_runs} runs in the day; at most {MAX_DAY_RUNS} (the paper's day 0 has 80)"
+            )
             return
         run_total = n_runs * run_s
         if run_total > MAX_DAY_RUN_SECONDS:
-            self.err(list_node, "phases", f"{run_total / 3600:.1f} h of runs in the day ({n_runs} runs x "
-                                          f"{run_s:g} s); at most {MAX_DAY_RUN_SECONDS / 3600:g} h (the paper's "
-                                          "day 0 has 2.8 h)")
+            self.err(
+                list_node,
+                "phases",
+                f"{run_total / 3600:.1f} h of runs in the day ({n_runs} runs x "
+                f"{run_s:g} s); at most {MAX_DAY_RUN_SECONDS / 3600:g} h (the paper's "
+                "day 0 has 2.8 h)",
+            )
             return
-        rests = sum(p.blocks * (p.runs_per_block - 1) * p.rest_between_runs_s
-                    + max(p.blocks - 1, 0) * p.rest_between_blocks_s for p in phases if p.has_runs)
+        rests = sum(
+            p.blocks * (p.runs_per_block - 1) * p.rest_between_runs_s + max(p.blocks - 1, 0) * p.rest_between_blocks_s
+            for p in phases
+            if p.has_runs
+        )
         total = run_total + n_runs * get_ready_s + rests
         if total > MAX_DAY_SECONDS:
-            self.err(list_node, "phases", f"{total / 3600:.1f} h in the day (runs, get-ready screens and "
-                                          f"rests); at most {MAX_DAY_SECONDS / 3600:g} h (the paper's day 0 "
-                                          "takes about 4.1 h)")
+            self.err(
+                list_node,
+                "phases",
+                f"{total / 3600:.1f} h in the day (runs, get-ready screens and "
+                f"rests); at most {MAX_DAY_SECONDS / 3600:g} h (the paper's day 0 "
+                "takes about 4.1 h)",
+            )
 
     def check_symbols(self, classes: dict[str, ClassSpec], node) -> None:
         seen: dict[str, str] = {}
@@ -683,33 +765,43 @@ class _Parser:
         for cls, spec in classes.items():
             if spec.symbol in seen:
                 snode = next(v for k, v in entries[cls].value if self.scalar(k) == "symbol")
-                self.err(snode, f"classes.{cls}.symbol",
-                         f"symbol {spec.symbol!r} is already the cue of class {seen[spec.symbol]}; "
-                         "the participant could not tell the two cues apart")
+                self.err(
+                    snode,
+                    f"classes.{cls}.symbol",
+                    f"symbol {spec.symbol!r} is already the cue of class {seen[spec.symbol]}; "
+                    "the participant could not tell the two cues apart",
+                )
             else:
                 seen[spec.symbol] = cls
 
     def check_phase_order(self, phases: list[Phase], nodes: list, day_kind: str, list_node) -> None:
         if not any(p.has_runs for p in phases):
-            self.err(list_node, "phases", "no phase records runs; add a practice, calibration, "
-                                          "validation or robot phase")
+            self.err(
+                list_node, "phases", "no phase records runs; add a practice, calibration, validation or robot phase"
+            )
         seen_training = seen_calibration = False
         for p, node in zip(phases, nodes):
             path = f"phases[{p.index}]"
             if p.kind == "training":
                 mode_node = next(v for k, v in node.value if self.scalar(k) == "mode")
                 if p.mode == "finetune" and day_kind == "first":
-                    self.err(mode_node, f"{path}.mode", "finetune on a first day (day_kind: first): there "
-                             "is no pre-trained model yet; use mode: pretrain, or day_kind: later")
+                    self.err(
+                        mode_node,
+                        f"{path}.mode",
+                        "finetune on a first day (day_kind: first): there "
+                        "is no pre-trained model yet; use mode: pretrain, or day_kind: later",
+                    )
                 elif p.mode == "pretrain" and day_kind == "later":
-                    self.err(mode_node, f"{path}.mode", "pretrain on a later day (day_kind: later): a later "
-                             "day fine-tunes the pre-trained model; use mode: finetune, or day_kind: first")
+                    self.err(
+                        mode_node,
+                        f"{path}.mode",
+                        "pretrain on a later day (day_kind: later): a later "
+                        "day fine-tunes the pre-trained model; use mode: finetune, or day_kind: first",
+                    )
                 if not seen_calibration:
-                    self.err(node, path, "training phase before any calibration phase: there is no "
-                                         "data to train on")
+                    self.err(node, path, "training phase before any calibration phase: there is no data to train on")
                 seen_training = True
             elif p.kind == "calibration":
                 seen_calibration = True
             elif p.kind == "robot" and not seen_training:
-                self.err(node, path, "robot phase before any training phase: there is no model to "
-                                     "decode with")
+                self.err(node, path, "robot phase before any training phase: there is no model to decode with")

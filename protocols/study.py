@@ -19,15 +19,27 @@ the plan whose latest attempt is neither complete nor bad, so a study rebuilt fr
 run records (after a crash or a closed window) continues exactly there. Every change is reported
 to the listener, which persists it (the app writes SQLite rows).
 """
+
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Iterable, Protocol as TypingProtocol
+from typing import Protocol as TypingProtocol
 
 from .schedule import DayPlan, PlannedRun, run_seed
 
 IDLE, SIGNAL_CHECK, READY, GET_READY, RUNNING, REST, PAUSED, TRAINING, DONE, ENDED = (
-    "idle", "signal_check", "ready", "get_ready", "running", "rest", "paused", "training", "done", "ended")
+    "idle",
+    "signal_check",
+    "ready",
+    "get_ready",
+    "running",
+    "rest",
+    "paused",
+    "training",
+    "done",
+    "ended",
+)
 STATES = (IDLE, SIGNAL_CHECK, READY, GET_READY, RUNNING, REST, PAUSED, TRAINING, DONE, ENDED)
 
 PENDING, STARTED, COMPLETE, INCOMPLETE, BAD = "pending", "running", "complete", "incomplete", "bad"
@@ -58,9 +70,9 @@ class PhaseRecord:
 
 
 class StudyListener(TypingProtocol):
-    def on_state(self, study: "Study", old: str, new: str) -> None: ...
-    def on_run(self, study: "Study", record: RunRecord) -> None: ...
-    def on_phase(self, study: "Study", record: PhaseRecord) -> None: ...
+    def on_state(self, study: Study, old: str, new: str) -> None: ...
+    def on_run(self, study: Study, record: RunRecord) -> None: ...
+    def on_phase(self, study: Study, record: PhaseRecord) -> None: ...
 
 
 @dataclass
@@ -82,8 +94,13 @@ class Progress:
 
 
 class Study:
-    def __init__(self, plan: DayPlan, runs: Iterable[RunRecord] = (), phases: Iterable[PhaseRecord] = (),
-                 listener: StudyListener | None = None):
+    def __init__(
+        self,
+        plan: DayPlan,
+        runs: Iterable[RunRecord] = (),
+        phases: Iterable[PhaseRecord] = (),
+        listener: StudyListener | None = None,
+    ):
         self.plan = plan
         self.protocol = plan.protocol
         self.listener = listener
@@ -139,18 +156,26 @@ class Study:
         counted = self.plan.runs
         done = sum(1 for p in counted if (r := self.records.get(key_of(p))) and r.status in FINISHED)
         return Progress(
-            state=self.state, phase_index=self.phase_index, phase_kind=ph.kind if ph else None,
-            phase_count=len(phases), block=pr.block if pr else None, blocks=ph.blocks if ph else 0,
-            run=pr.run if pr else None, runs_per_block=ph.runs_per_block if ph else 0,
-            attempt=self.attempt_of(pr) if pr else 0, runs_done=done, runs_total=len(counted),
+            state=self.state,
+            phase_index=self.phase_index,
+            phase_kind=ph.kind if ph else None,
+            phase_count=len(phases),
+            block=pr.block if pr else None,
+            blocks=ph.blocks if ph else 0,
+            run=pr.run if pr else None,
+            runs_per_block=ph.runs_per_block if ph else 0,
+            attempt=self.attempt_of(pr) if pr else 0,
+            runs_done=done,
+            runs_total=len(counted),
             pause_requested=self.pause_requested,
         )
 
     # ---- transitions --------------------------------------------------------------------
     def _require(self, action: str, *states: str) -> None:
         if self.state not in states:
-            raise TransitionError(f"cannot {action} while the study is {self.state} "
-                                  f"(allowed while {', '.join(states)})")
+            raise TransitionError(
+                f"cannot {action} while the study is {self.state} (allowed while {', '.join(states)})"
+            )
 
     def _set(self, new: str) -> None:
         old, self.state = self.state, new

@@ -1,5 +1,6 @@
 """The test suite mirrors the packages (tests/drivers, tests/decoder, tests/protocols, tests/widgets,
 tests/app/<room>); every fake device and helper stream lives in tests/fakes."""
+
 import os
 from pathlib import Path
 

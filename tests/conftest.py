@@ -59,8 +59,10 @@ def autopilot_study(tmp_path_factory):
         import shutil
 
         shutil.copytree(reuse, data)
-        days = [subprocess.CompletedProcess([], 0, stdout=(Path(reuse).parent / f"day{d}.stdout").read_text(),
-                                            stderr="") for d in (0, 1)]
+        days = [
+            subprocess.CompletedProcess([], 0, stdout=(Path(reuse).parent / f"day{d}.stdout").read_text(), stderr="")
+            for d in (0, 1)
+        ]
         return _Study(data, *days)
     tag = uuid.uuid4().hex[:8]
     headsets = f"UN-A{tag}.01,UN-A{tag}.02"
@@ -68,9 +70,32 @@ def autopilot_study(tmp_path_factory):
     runs = []
     for protocol, day, seed in (("demo", 0, 42), ("demo-dayN", 1, 43)):
         res = subprocess.run(
-            [sys.executable, "-m", "app.cli", "study", "--protocol", protocol, "--participant", "P01", "--day",
-             str(day), "--sim", "--autopilot", "--seed", str(seed), "--data-dir", str(data), "--headsets", headsets],
-            cwd=repo, env=env, capture_output=True, text=True, timeout=900)
+            [
+                sys.executable,
+                "-m",
+                "app.cli",
+                "study",
+                "--protocol",
+                protocol,
+                "--participant",
+                "P01",
+                "--day",
+                str(day),
+                "--sim",
+                "--autopilot",
+                "--seed",
+                str(seed),
+                "--data-dir",
+                str(data),
+                "--headsets",
+                headsets,
+            ],
+            cwd=repo,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=900,
+        )
         assert res.returncode == 0, f"day {day}: " + res.stdout + res.stderr
         assert "study: done" in res.stdout, res.stdout
         (data.parent / f"day{day}.stdout").write_text(res.stdout)  # beside the data (MI_TELEOP_REUSE_STUDY)

@@ -1,6 +1,7 @@
 """The architecture as a checked contract: drivers/, decoder/ and protocols/ never import Qt, so they run
 and test headless; the packages import one way (app > widgets > decoder > drivers > protocols |
 resources); no two modules import each other; the code passes ruff (lint and format)."""
+
 import shutil
 import subprocess
 import sys
@@ -10,8 +11,12 @@ from tests import REPO
 
 
 def test_import_linter_contracts_are_kept():
-    res = subprocess.run([sys.executable, "-c", "from importlinter.cli import lint_imports_command; lint_imports_command()"],
-                         cwd=REPO, capture_output=True, text=True)
+    res = subprocess.run(
+        [sys.executable, "-c", "from importlinter.cli import lint_imports_command; lint_imports_command()"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+    )
     assert res.returncode == 0 and "3 kept, 0 broken" in res.stdout, res.stdout + res.stderr
 
 

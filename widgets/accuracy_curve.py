@@ -5,6 +5,7 @@ x = run number (1..12 or more), y = accuracy in percent (0-100) with a dashed ch
 dashed lines. The legend, right of the plot, gives each day's label and mean. Each day keeps
 the palette colour it got when it first appeared. GUI thread only.
 """
+
 from __future__ import annotations
 
 import math
@@ -44,9 +45,13 @@ class AccuracyCurve(QtWidgets.QWidget):
         item.setLabel("left", "accuracy (%)")
         item.setYRange(-5, 105, padding=0)
         item.getAxis("left").setTicks([[(v, f"{v}") for v in range(0, 101, 25)]])
-        self.chance = pg.InfiniteLine(pos=CHANCE, angle=0, label="chance 25 %",
-                                      pen=pg.mkPen((200, 200, 200), width=1, style=QtCore.Qt.PenStyle.DashLine),
-                                      labelOpts={"position": 0.04, "color": (200, 200, 200), "anchors": [(0, 1), (0, 1)]})
+        self.chance = pg.InfiniteLine(
+            pos=CHANCE,
+            angle=0,
+            label="chance 25 %",
+            pen=pg.mkPen((200, 200, 200), width=1, style=QtCore.Qt.PenStyle.DashLine),
+            labelOpts={"position": 0.04, "color": (200, 200, 200), "anchors": [(0, 1), (0, 1)]},
+        )
         item.addItem(self.chance)
         # the legend sits in the plot's grid layout, right of the axes, so it never covers a line
         self.legend = pg.LegendItem(offset=None, labelTextColor=(220, 220, 220), labelTextSize="9pt")
@@ -72,9 +77,14 @@ class AccuracyCurve(QtWidgets.QWidget):
         line = self.lines.get(day_label)
         if line is None:
             color = PALETTE[len(self.lines) % len(PALETTE)]
-            line = pg.PlotDataItem(pen=pg.mkPen(color, width=2), symbol="o", symbolSize=7,
-                                   symbolBrush=pg.mkBrush(color), symbolPen=pg.mkPen(None),
-                                   connect="finite")
+            line = pg.PlotDataItem(
+                pen=pg.mkPen(color, width=2),
+                symbol="o",
+                symbolSize=7,
+                symbolBrush=pg.mkBrush(color),
+                symbolPen=pg.mkPen(None),
+                connect="finite",
+            )
             self.plot.getPlotItem().addItem(line)
             self.lines[day_label] = line
             self.legend.addItem(line, legend_text(day_label, runs))
@@ -91,8 +101,13 @@ class AccuracyCurve(QtWidgets.QWidget):
             item.removeItem(line)
         self.rest_lines = []
         for p in positions:
-            line = pg.InfiniteLine(pos=float(p), angle=90, pen=REST_PEN, label="rest",
-                                   labelOpts={"position": 0.96, "color": (139, 148, 158)})
+            line = pg.InfiniteLine(
+                pos=float(p),
+                angle=90,
+                pen=REST_PEN,
+                label="rest",
+                labelOpts={"position": 0.96, "color": (139, 148, 158)},
+            )
             item.addItem(line)
             self.rest_lines.append(line)
 

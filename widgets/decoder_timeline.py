@@ -7,6 +7,7 @@ for a first window of a cue (not scored), an orange x in the "no decision" row f
 Plot items are created once; ``add_decision`` appends to a numpy buffer and calls ``setData``
 on one marker item. GUI thread only.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -54,9 +55,13 @@ class DecoderTimeline(QtWidgets.QWidget):
         item.addItem(self.cued_curve)
         self.markers: dict[str, pg.ScatterPlotItem] = {}
         for kind, (symbol, size, brush, pen, _) in MARKERS.items():
-            sp = pg.ScatterPlotItem(symbol=symbol, size=size, pxMode=True,
-                                    brush=pg.mkBrush(brush) if brush else pg.mkBrush(None),
-                                    pen=pg.mkPen(pen, width=1.5) if pen else pg.mkPen(None))
+            sp = pg.ScatterPlotItem(
+                symbol=symbol,
+                size=size,
+                pxMode=True,
+                brush=pg.mkBrush(brush) if brush else pg.mkBrush(None),
+                pen=pg.mkPen(pen, width=1.5) if pen else pg.mkPen(None),
+            )
             sp.setZValue(10)
             item.addItem(sp)
             self.markers[kind] = sp
@@ -210,6 +215,7 @@ class DecoderTimeline(QtWidgets.QWidget):
             color = "#%02x%02x%02x" % (brush or pen)[:3]
             glyph = "✕" if symbol == "x" else ("●" if brush else "○")
             return f"<span style='color:{color}'>{glyph}</span>&nbsp;{text.replace(' ', '&nbsp;')}"
+
         cued = "#%02x%02x%02x" % CUED_COLOR[:3]
         parts = [f"<span style='color:{cued}'>▬</span> cued"] + [swatch(k) for k in MARKERS]
         return " &nbsp; ".join(parts)  # wraps between entries only

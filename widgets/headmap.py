@@ -1,5 +1,6 @@
 """Signal quality on a head map: the 16 electrodes at their 10-20 positions, coloured by
 verdict, with a legend. A pure view: ``set_quality`` takes the checker's per-electrode report."""
+
 from __future__ import annotations
 
 from PySide6 import QtCore, QtGui, QtWidgets
@@ -77,13 +78,20 @@ class HeadMap(QtWidgets.QWidget):
         p.setPen(QtGui.QPen(fg, 2))
         p.setBrush(QtCore.Qt.BrushStyle.NoBrush)
         p.drawEllipse(c, r, r)
-        nose = QtGui.QPolygonF([QtCore.QPointF(c.x() - r * 0.1, c.y() - r * 0.99),
-                                QtCore.QPointF(c.x(), c.y() - r * 1.12),
-                                QtCore.QPointF(c.x() + r * 0.1, c.y() - r * 0.99)])
+        nose = QtGui.QPolygonF(
+            [
+                QtCore.QPointF(c.x() - r * 0.1, c.y() - r * 0.99),
+                QtCore.QPointF(c.x(), c.y() - r * 1.12),
+                QtCore.QPointF(c.x() + r * 0.1, c.y() - r * 0.99),
+            ]
+        )
         p.drawPolyline(nose)
         for side in (-1, 1):
-            p.drawArc(QtCore.QRectF(c.x() + side * r - r * 0.06, c.y() - r * 0.15, r * 0.12, r * 0.3),
-                      90 * 16 if side < 0 else -90 * 16, 180 * 16)
+            p.drawArc(
+                QtCore.QRectF(c.x() + side * r - r * 0.06, c.y() - r * 0.15, r * 0.12, r * 0.3),
+                90 * 16 if side < 0 else -90 * 16,
+                180 * 16,
+            )
         font = p.font()
         font.setPixelSize(max(9, int(r * 0.085)))
         font.setBold(True)

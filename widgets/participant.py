@@ -5,6 +5,7 @@ full-screen messages for rest, countdowns and instructions. Nothing else moves o
 The emergency stop works here too: the Space key, or the small STOP button in the bottom-right
 corner (for a researcher at the participant's monitor), emits ``estop_requested``.
 """
+
 from __future__ import annotations
 
 from PySide6 import QtCore, QtGui, QtWidgets
@@ -35,8 +36,10 @@ class ParticipantScreen(QtWidgets.QWidget):
         self.stop_button.setToolTip("emergency stop (Space)")
         self.stop_button.setFocusPolicy(QtCore.Qt.FocusPolicy.NoFocus)
         self.stop_button.setCursor(QtCore.Qt.CursorShape.PointingHandCursor)
-        self.stop_button.setStyleSheet("QPushButton { background: rgba(198, 40, 40, 150); color: white; "
-                                       "font-weight: bold; border-radius: 4px; padding: 4px 10px; }")
+        self.stop_button.setStyleSheet(
+            "QPushButton { background: rgba(198, 40, 40, 150); color: white; "
+            "font-weight: bold; border-radius: 4px; padding: 4px 10px; }"
+        )
         self.stop_button.clicked.connect(self.estop_requested)
         self.estop_shortcut = QtGui.QShortcut(QtGui.QKeySequence(QtCore.Qt.Key.Key_Space), self)
         self.estop_shortcut.activated.connect(self.estop_requested)
@@ -100,8 +103,11 @@ class ParticipantScreen(QtWidgets.QWidget):
         if self.frame is not None and not self.frame.isNull():
             key = (rect.size().width(), rect.size().height())
             if self._scaled is None or self._scaled_key != key:  # scale once per camera frame
-                self._scaled = self.frame.scaled(rect.size(), QtCore.Qt.AspectRatioMode.KeepAspectRatioByExpanding,
-                                                 QtCore.Qt.TransformationMode.FastTransformation)
+                self._scaled = self.frame.scaled(
+                    rect.size(),
+                    QtCore.Qt.AspectRatioMode.KeepAspectRatioByExpanding,
+                    QtCore.Qt.TransformationMode.FastTransformation,
+                )
                 self._scaled_key = key
             img = self._scaled
             p.drawImage(QtCore.QPoint((rect.width() - img.width()) // 2, (rect.height() - img.height()) // 2), img)
@@ -151,6 +157,13 @@ class ParticipantScreen(QtWidgets.QWidget):
         if self.submessage:
             f.setPixelSize(max(14, rect.height() // 24))
             p.setFont(f)
-            bottom = QtCore.QRect(rect.x(), rect.center().y() + 3 * f.pixelSize() // 2, rect.width(), rect.height() // 2)
-            p.drawText(bottom, QtCore.Qt.AlignmentFlag.AlignHCenter | QtCore.Qt.AlignmentFlag.AlignTop | QtCore.Qt.TextFlag.TextWordWrap,
-                       self.submessage)
+            bottom = QtCore.QRect(
+                rect.x(), rect.center().y() + 3 * f.pixelSize() // 2, rect.width(), rect.height() // 2
+            )
+            p.drawText(
+                bottom,
+                QtCore.Qt.AlignmentFlag.AlignHCenter
+                | QtCore.Qt.AlignmentFlag.AlignTop
+                | QtCore.Qt.TextFlag.TextWordWrap,
+                self.submessage,
+            )

@@ -4,6 +4,7 @@ curve (Figs. 2-3).
 
 A thin view: buttons only emit signals; ``show_status`` takes plain text; the timeline and the
 curve are fed by the window from the controller's signals. GUI thread only."""
+
 from __future__ import annotations
 
 from PySide6 import QtCore, QtWidgets
@@ -11,8 +12,10 @@ from PySide6 import QtCore, QtWidgets
 from .accuracy_curve import AccuracyCurve
 from .decoder_timeline import DecoderTimeline
 
-ESTOP_STYLE = ("QPushButton { background: #c62828; color: white; font-size: 18px; font-weight: bold; "
-               "border-radius: 6px; padding: 10px; } QPushButton:pressed { background: #8e0000; }")
+ESTOP_STYLE = (
+    "QPushButton { background: #c62828; color: white; font-size: 18px; font-weight: bold; "
+    "border-radius: 6px; padding: 10px; } QPushButton:pressed { background: #8e0000; }"
+)
 
 
 class RobotPanel(QtWidgets.QWidget):
@@ -23,8 +26,9 @@ class RobotPanel(QtWidgets.QWidget):
         super().__init__(parent)
         self.estop = QtWidgets.QPushButton("EMERGENCY STOP\n[Space]")
         self.estop.setStyleSheet(ESTOP_STYLE)
-        self.estop.setToolTip("stops the robot at once (damping) and keeps it stopped until re-armed; "
-                              "Space works in both windows")
+        self.estop.setToolTip(
+            "stops the robot at once (damping) and keeps it stopped until re-armed; Space works in both windows"
+        )
         self.estop.setFocusPolicy(QtCore.Qt.FocusPolicy.NoFocus)  # Space must never 'click' another button
         self.estop.clicked.connect(self.estop_clicked)
         self.rearm = QtWidgets.QPushButton("Re-arm robot")

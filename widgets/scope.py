@@ -6,6 +6,7 @@ ends and NaN gaps are left unconnected.
 Values beyond a lane's +-50 uV are drawn clipped at the lane edge, so one bad electrode never
 covers its neighbours; the lane's label turns red while it is clipped.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -48,8 +49,9 @@ class ScopeWidget(QtWidgets.QWidget):
             self.curves.append(curve)
         self._x = None
         for k in range(1, n_ch):  # lane separators
-            item.addItem(pg.InfiniteLine(pos=float(self._offsets[k] + LANE_UV), angle=0,
-                                         pen=pg.mkPen((60, 70, 80), width=1)))
+            item.addItem(
+                pg.InfiniteLine(pos=float(self._offsets[k] + LANE_UV), angle=0, pen=pg.mkPen((60, 70, 80), width=1))
+            )
         self.scale_label = QtWidgets.QLabel(f"each lane ±{LANE_UV:.0f} µV · {seconds:.0f} s")
         self.scale_label.setStyleSheet("color: #8a96a3;")
         lay = QtWidgets.QVBoxLayout(self)
@@ -66,18 +68,18 @@ class ScopeWidget(QtWidgets.QWidget):
             for curve in self.curves:
                 curve.setData([], [])
             return
-        block = data[len(data) - n:]
+        block = data[len(data) - n :]
         with np.errstate(invalid="ignore"):
             self.clipped = (np.abs(block) > LANE_UV).any(axis=0)
             lanes = np.clip(block, -LANE_UV, LANE_UV) + self._offsets  # (n, n_ch)
         if self._x is None or len(self._x) != n * self.lanes_per_curve:
-            self._x = np.tile(self._t[self.n - n:], self.lanes_per_curve)
+            self._x = np.tile(self._t[self.n - n :], self.lanes_per_curve)
             joins = np.ones(n * self.lanes_per_curve, dtype=bool)
-            joins[n - 1::n] = False  # the last sample of a lane does not connect to the next lane
+            joins[n - 1 :: n] = False  # the last sample of a lane does not connect to the next lane
             self._joins = joins
         m = self.lanes_per_curve
         for k, curve in enumerate(self.curves):
-            y = lanes[:, k * m:(k + 1) * m].T.reshape(-1)  # lane-major
+            y = lanes[:, k * m : (k + 1) * m].T.reshape(-1)  # lane-major
             finite = np.isfinite(y)
             connect = self._joins.copy()
             connect[:-1] &= finite[:-1] & finite[1:]
@@ -93,18 +95,20 @@ class ScopeWidget(QtWidgets.QWidget):
         n = len(x) // m
         j = channel % m
         conn = self.curves[channel // m].opts.get("connect")
-        yy = y[j * n:(j + 1) * n].astype(float) - self._offsets[channel]
+        yy = y[j * n : (j + 1) * n].astype(float) - self._offsets[channel]
         if isinstance(conn, np.ndarray):
-            seg = conn[j * n:(j + 1) * n].copy()
+            seg = conn[j * n : (j + 1) * n].copy()
             seg[-1] = seg[-2] if n > 1 else seg[-1]
             drawn = seg | np.concatenate([[False], seg[:-1]])
             yy[~drawn] = np.nan
-        return x[j * n:(j + 1) * n], yy
+        return x[j * n : (j + 1) * n], yy
 
     def _update_ticks(self) -> None:
         axis = self.plot.getPlotItem().getAxis("left")
-        ticks = [(float(o), ("! " if c else "") + name)
-                 for o, name, c in zip(self._offsets, self.channel_names, self.clipped)]
+        ticks = [
+            (float(o), ("! " if c else "") + name)
+            for o, name, c in zip(self._offsets, self.channel_names, self.clipped)
+        ]
         if ticks != getattr(self, "_ticks", None):
             axis.setTicks([ticks])
             self._ticks = ticks

@@ -1,4 +1,5 @@
 """Stream status per headset: state, measured rate, dropped samples, battery."""
+
 from __future__ import annotations
 
 import math

@@ -3,21 +3,26 @@ models and notes on the right. Read-only: there is nothing to edit, only to look
 
 A thin view: :meth:`StudyBrowser.load` takes a catalog (``app.results.browser_model.StudyCatalog`` or
 anything with its methods, returning plain dicts) and only reads from it."""
+
 from __future__ import annotations
 
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from .study_panel import BLOCK_NAMES, PHASE_NAMES, STATUS_COLORS
 
-SESSION_COLORS = {"open": STATUS_COLORS["running"], "done": STATUS_COLORS["complete"],
-                  "ended": STATUS_COLORS["incomplete"]}
-RUN_COLUMNS = ["phase", "dataset/session", "run", "try", "status", "signal quality", "robot acc.",
-               "recording", "note"]
+SESSION_COLORS = {
+    "open": STATUS_COLORS["running"],
+    "done": STATUS_COLORS["complete"],
+    "ended": STATUS_COLORS["incomplete"],
+}
+RUN_COLUMNS = ["phase", "dataset/session", "run", "try", "status", "signal quality", "robot acc.", "recording", "note"]
 MODEL_COLUMNS = ["model", "kind", "parent", "data", "validation acc.", "kappa", "this session", "created"]
-HEADER_TIPS = {"validation acc.": "balanced accuracy (mean per-class recall) on the validation windows",
-               "kappa": "Cohen's kappa on the validation windows",
-               "robot acc.": "robot-control accuracy over the run's scored decisions",
-               "try": "attempt: a run redone after a bad or aborted try has try 2, 3…"}
+HEADER_TIPS = {
+    "validation acc.": "balanced accuracy (mean per-class recall) on the validation windows",
+    "kappa": "Cohen's kappa on the validation windows",
+    "robot acc.": "robot-control accuracy over the run's scored decisions",
+    "try": "attempt: a run redone after a bad or aborted try has try 2, 3…",
+}
 NOTE_COLUMNS = ["time", "kind", "text"]
 SESSION_ROLE = QtCore.Qt.ItemDataRole.UserRole
 
@@ -149,8 +154,11 @@ class StudyBrowser(QtWidgets.QWidget):
                     s_item = QtWidgets.QTreeWidgetItem([self._session_label(s)])
                     s_item.setData(0, SESSION_ROLE, s["id"])
                     s_item.setForeground(0, QtGui.QBrush(QtGui.QColor(SESSION_COLORS.get(s["status"], "#888888"))))
-                    s_item.setToolTip(0, f"session {s['id']}: protocol {s['protocol']}, started {_when(s['started_at'])}"
-                                      + (f", ended {_when(s['ended_at'])}" if s["ended_at"] else ""))
+                    s_item.setToolTip(
+                        0,
+                        f"session {s['id']}: protocol {s['protocol']}, started {_when(s['started_at'])}"
+                        + (f", ended {_when(s['ended_at'])}" if s["ended_at"] else ""),
+                    )
                     d_item.addChild(s_item)
                     self._items[s["id"]] = s_item
         self.tree.expandAll()
@@ -224,9 +232,11 @@ class StudyBrowser(QtWidgets.QWidget):
         self.header.setStyleSheet(f"font-size: 15px; font-weight: bold; color: {color};")
         seed = f", seed {s['seed']}" if s.get("seed") is not None else ""
         ended = f", ended {_when(s['ended_at'])}" if s.get("ended_at") else ""
-        self.where.setText(f"{s['participant']} · day {s['day_index']} · session {s['id']} · protocol "
-                           f"{s['protocol'] or '—'}{seed} · started {_when(s['started_at'])}{ended}"
-                           + (f" · state {s['state']}" if s.get("state") and s["state"] != s["status"] else ""))
+        self.where.setText(
+            f"{s['participant']} · day {s['day_index']} · session {s['id']} · protocol "
+            f"{s['protocol'] or '—'}{seed} · started {_when(s['started_at'])}{ended}"
+            + (f" · state {s['state']}" if s.get("state") and s["state"] != s["status"] else "")
+        )
         parts = []
         for kind, counts in summary["runs"].items():
             parts.append(f"{PHASE_NAMES.get(kind, kind)} " + ", ".join(f"{n} {st}" for st, n in counts.items()))
@@ -246,11 +256,19 @@ class StudyBrowser(QtWidgets.QWidget):
                 rec = ("on disk", None, r["recording_path"], False)
             else:
                 rec = ("missing", STATUS_COLORS["bad"], f"file not found: {r['recording_path']}", False)
-            rows.append([
-                PHASE_NAMES.get(kind, kind), f"{BLOCK_NAMES.get(kind, 'block')} {r['block'] + 1}", str(r["run"] + 1),
-                str(r["attempt"] + 1), (status, STATUS_COLORS.get(status), None, False), r["quality"],
-                _pct(r["robot_accuracy"]), rec, r["note"],
-            ])
+            rows.append(
+                [
+                    PHASE_NAMES.get(kind, kind),
+                    f"{BLOCK_NAMES.get(kind, 'block')} {r['block'] + 1}",
+                    str(r["run"] + 1),
+                    str(r["attempt"] + 1),
+                    (status, STATUS_COLORS.get(status), None, False),
+                    r["quality"],
+                    _pct(r["robot_accuracy"]),
+                    rec,
+                    r["note"],
+                ]
+            )
         _fill(self.runs_table, rows, max_width=320, right=(2, 3, 6))
 
     def _show_models(self, models: list[dict], summary: dict) -> None:
@@ -258,20 +276,33 @@ class StudyBrowser(QtWidgets.QWidget):
         used, trained = set(summary["models_used"]), set(summary["models_trained"])
         rows = []
         for m in models:
-            parent = "—" if m["parent_id"] is None else f"model {m['parent_id']}" + (
-                f" ({kinds[m['parent_id']]})" if m["parent_id"] in kinds else "")
+            parent = (
+                "—"
+                if m["parent_id"] is None
+                else f"model {m['parent_id']}" + (f" ({kinds[m['parent_id']]})" if m["parent_id"] in kinds else "")
+            )
             days = ", ".join(str(d) for d in m["days"])
-            data = (f"{'+'.join(m['participants'])} · day {days} · {m['n_runs']} run(s) · "
-                    f"{m['n_windows'] if m['n_windows'] is not None else '?'} windows")
-            here = {(True, False): "trained here", (False, True): "used here",
-                    (True, True): "trained + used here"}.get((m["id"] in trained, m["id"] in used), "")
+            data = (
+                f"{'+'.join(m['participants'])} · day {days} · {m['n_runs']} run(s) · "
+                f"{m['n_windows'] if m['n_windows'] is not None else '?'} windows"
+            )
+            here = {(True, False): "trained here", (False, True): "used here", (True, True): "trained + used here"}.get(
+                (m["id"] in trained, m["id"] in used), ""
+            )
             bold = bool(here)
             tip = f"{m['arch'] or ''} {m['path'] or ''}".strip()
-            rows.append([
-                (f"model {m['id']}", None, tip, bold), (m["kind"] or "", None, None, bold), parent, data,
-                _pct(m["validation_accuracy"]) or "—",
-                "—" if m["kappa"] is None else f"{m['kappa']:.2f}", here, _when(m["created_at"]),
-            ])
+            rows.append(
+                [
+                    (f"model {m['id']}", None, tip, bold),
+                    (m["kind"] or "", None, None, bold),
+                    parent,
+                    data,
+                    _pct(m["validation_accuracy"]) or "—",
+                    "—" if m["kappa"] is None else f"{m['kappa']:.2f}",
+                    here,
+                    _when(m["created_at"]),
+                ]
+            )
         _fill(self.models_table, rows, right=(4, 5))
 
     def _show_notes(self, notes: list[dict]) -> None:

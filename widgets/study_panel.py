@@ -2,13 +2,20 @@
 
 A thin view: ``show_progress`` / ``show_runs`` take plain data from the controller, and every
 button only emits a signal; reasons and notes are asked for here (the controller validates)."""
+
 from __future__ import annotations
 
 from PySide6 import QtCore, QtGui, QtWidgets
 
 STATUS_COLORS = {"complete": "#2ea043", "running": "#1f6feb", "incomplete": "#d29922", "bad": "#d73a49"}
-PHASE_NAMES = {"signal_check": "signal check", "practice": "practice", "calibration": "calibration",
-               "validation": "validation", "training": "training", "robot": "robot control"}
+PHASE_NAMES = {
+    "signal_check": "signal check",
+    "practice": "practice",
+    "calibration": "calibration",
+    "validation": "validation",
+    "training": "training",
+    "robot": "robot control",
+}
 BLOCK_NAMES = {"calibration": "dataset", "validation": "dataset", "robot": "session", "practice": "block"}
 
 
@@ -43,15 +50,25 @@ class StudyPanel(QtWidgets.QWidget):
 
         self.begin_button = button("Start / continue", "F5", "start the next run", self.begin_clicked.emit)
         self.signal_button = button("Electrodes OK", "F4", "finish the signal check", self.signal_ok_clicked.emit)
-        self.pause_button = button("Pause", "F6", "pause between runs (after this run if one is running)",
-                                   self.pause_clicked.emit)
+        self.pause_button = button(
+            "Pause", "F6", "pause between runs (after this run if one is running)", self.pause_clicked.emit
+        )
         self.abort_button = button("Abort run", "F8", "stop the run; it is kept, marked and redone", self._abort)
         self.bad_button = button("Mark bad…", "Ctrl+B", "flag the selected finished run with a note", self._mark_bad)
         self.skip_button = button("Skip phase…", "Ctrl+K", "skip the current phase, with a reason", self._skip)
         self.end_button = button("End day…", "Ctrl+E", "end the study day", self._end_day)
         grid = QtWidgets.QGridLayout()
-        for i, b in enumerate([self.begin_button, self.signal_button, self.pause_button, self.abort_button,
-                               self.bad_button, self.skip_button, self.end_button]):
+        for i, b in enumerate(
+            [
+                self.begin_button,
+                self.signal_button,
+                self.pause_button,
+                self.abort_button,
+                self.bad_button,
+                self.skip_button,
+                self.end_button,
+            ]
+        ):
             grid.addWidget(b, i // 4, i % 4)
 
         self.table = QtWidgets.QTableWidget(0, 7)
@@ -117,9 +134,14 @@ class StudyPanel(QtWidgets.QWidget):
         self.title.setText(header)
         self.where.setText(where)
         self.clock.setText(clock)
-        for name, b in (("begin", self.begin_button), ("signal_ok", self.signal_button),
-                        ("pause", self.pause_button), ("abort", self.abort_button), ("skip", self.skip_button),
-                        ("end", self.end_button)):
+        for name, b in (
+            ("begin", self.begin_button),
+            ("signal_ok", self.signal_button),
+            ("pause", self.pause_button),
+            ("abort", self.abort_button),
+            ("skip", self.skip_button),
+            ("end", self.end_button),
+        ):
             b.setEnabled(enabled.get(name, False))
 
     def show_alert(self, text: str) -> None:
@@ -130,8 +152,15 @@ class StudyPanel(QtWidgets.QWidget):
         self.table.setRowCount(len(rows))
         self._keys = [r["key"] for r in rows]
         for i, r in enumerate(rows):
-            values = [PHASE_NAMES.get(r["phase"], r["phase"]), str(r["block"] + 1), str(r["run"] + 1),
-                      str(r["attempt"] + 1), r["status"], r.get("quality") or "", r.get("note") or ""]
+            values = [
+                PHASE_NAMES.get(r["phase"], r["phase"]),
+                str(r["block"] + 1),
+                str(r["run"] + 1),
+                str(r["attempt"] + 1),
+                r["status"],
+                r.get("quality") or "",
+                r.get("note") or "",
+            ]
             for j, v in enumerate(values):
                 item = QtWidgets.QTableWidgetItem(v)
                 if j == 4 and v in STATUS_COLORS:

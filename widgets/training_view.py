@@ -1,4 +1,5 @@
 """The training phase's view: progress with ETA, then validation accuracy and confusion matrix."""
+
 from __future__ import annotations
 
 import math
@@ -70,8 +71,10 @@ class TrainingView(QtWidgets.QGroupBox):
         self.bar.setValue(p.epoch)
         self.bar.setFormat("epoch %v of %m")
         val = "" if p.val_accuracy is None or math.isnan(p.val_accuracy) else f" · validation {p.val_accuracy:.0%}"
-        self.detail.setText(f"loss {p.loss:.3f} · training {p.train_accuracy:.0%}{val} · "
-                            f"{_duration(p.elapsed_s)} so far, about {_duration(p.eta_s)} left")
+        self.detail.setText(
+            f"loss {p.loss:.3f} · training {p.train_accuracy:.0%}{val} · "
+            f"{_duration(p.elapsed_s)} so far, about {_duration(p.eta_s)} left"
+        )
 
     def show_result(self, res) -> None:
         self.cancel_button.setEnabled(False)
@@ -80,8 +83,10 @@ class TrainingView(QtWidgets.QGroupBox):
         if res is None or res.evaluation is None:
             return
         ev = res.evaluation
-        self.accuracy.setText(f"validation accuracy {ev.balanced_accuracy:.0%} (chance 25 %) · "
-                              f"kappa {ev.kappa:.2f} · model {res.model_id}")
+        self.accuracy.setText(
+            f"validation accuracy {ev.balanced_accuracy:.0%} (chance 25 %) · "
+            f"kappa {ev.kappa:.2f} · model {res.model_id}"
+        )
         cm = ev.confusion
         for i, row in enumerate(cm):
             total = max(1, sum(row))

@@ -3,6 +3,7 @@ decoder on a study database. The commands that write (train, finetune, import, s
 data folder's writer lock (:mod:`app.storage.lock`) from before they open the database; the others
 (models, evaluate, replay-decisions) read it read-only (:func:`app.storage.readonly.open_readonly`):
 no lock, no migration, no file made, so they also work while a study runs or on a read-only copy."""
+
 from __future__ import annotations
 
 import json
@@ -11,10 +12,9 @@ import sys
 import threading
 from pathlib import Path
 
+from app.paths import DB_NAME, add_data_dir_argument, locate_database
 from protocols.argtypes import MAX_DAY, MAX_SEED, finite_float, int_range
 from protocols.schema import LIMITS
-
-from app.paths import DB_NAME, add_data_dir_argument, locate_database
 
 DAY = int_range(0, MAX_DAY)
 ROW_ID = int_range(1)  #: a database id (runs, models)
@@ -25,36 +25,49 @@ RUNS = int_range(*LIMITS["runs_per_dataset"])
 
 
 def add_parsers(sub) -> None:
-    p = sub.add_parser("replay-decisions", help="the decisions a registered model makes on stored robot runs",
-                       description="Replays stored robot runs (their recordings, on the grid they were decoded on) "
-                       "through a registered model faster than real time and prints the robot-control accuracy it "
-                       "would have had, beside the live one. Nothing is written.")
-    p.add_argument("--run", type=ROW_ID, action="append", required=True, metavar="RUN_ID", help="a robot run's id (repeatable)")
+    p = sub.add_parser(
+        "replay-decisions",
+        help="the decisions a registered model makes on stored robot runs",
+        description="Replays stored robot runs (their recordings, on the grid they were decoded on) "
+        "through a registered model faster than real time and prints the robot-control accuracy it "
+        "would have had, beside the live one. Nothing is written.",
+    )
+    p.add_argument(
+        "--run", type=ROW_ID, action="append", required=True, metavar="RUN_ID", help="a robot run's id (repeatable)"
+    )
     p.add_argument("--model", type=ROW_ID, required=True, metavar="ID", help="a registered model")
     p.add_argument("--json", action="store_true", help="every decision as JSON")
     add_data_dir_argument(p)
-    p = sub.add_parser("train", help="pre-train the group model on day-0 calibration data (the paper's pairs)",
-                       description="Pre-trains ATCNet on the day's complete calibration runs of the participant "
-                       "and of each --partner (their day-0 data), validates on the participant's validation "
-                       "dataset, and registers the model. An interrupted pre-training resumes from its checkpoint.")
+    p = sub.add_parser(
+        "train",
+        help="pre-train the group model on day-0 calibration data (the paper's pairs)",
+        description="Pre-trains ATCNet on the day's complete calibration runs of the participant "
+        "and of each --partner (their day-0 data), validates on the participant's validation "
+        "dataset, and registers the model. An interrupted pre-training resumes from its checkpoint.",
+    )
     _common(p)
-    p.add_argument("--partner", action="append", default=[], metavar="CODE",
-                   help="the paired participant (repeatable)")
+    p.add_argument("--partner", action="append", default=[], metavar="CODE", help="the paired participant (repeatable)")
     p.add_argument("--day", type=DAY, default=0, help="study day of the participant's data (default 0)")
     p.add_argument("--epochs", type=EPOCHS, default=0, help="epochs (default: the paper's 500)")
 
-    p = sub.add_parser("finetune", help="fine-tune the pre-trained model on one day's 3 calibration datasets",
-                       description="Fine-tunes (CV block and final layer, 15 epochs, Adam 1e-3, weight decay "
-                       "5e-4, batch 32) the newest pre-trained model that includes the participant, on the day's "
-                       "calibration runs; validates on the day's validation dataset; registers the model.")
+    p = sub.add_parser(
+        "finetune",
+        help="fine-tune the pre-trained model on one day's 3 calibration datasets",
+        description="Fine-tunes (CV block and final layer, 15 epochs, Adam 1e-3, weight decay "
+        "5e-4, batch 32) the newest pre-trained model that includes the participant, on the day's "
+        "calibration runs; validates on the day's validation dataset; registers the model.",
+    )
     _common(p)
     p.add_argument("--day", type=DAY, required=True, help="study day index")
     p.add_argument("--base-model", type=ROW_ID, default=None, metavar="ID", help="start from this registered model")
     p.add_argument("--epochs", type=EPOCHS, default=0, help="epochs (default: the paper's 15)")
 
-    p = sub.add_parser("evaluate", help="a registered model's accuracy on a participant's runs of one day",
-                       description="Balanced windows of the day's runs of the given phase; prints the paper's "
-                       "accuracy (mean per-class recall), per-class recall, kappa, ITR and the confusion matrix.")
+    p = sub.add_parser(
+        "evaluate",
+        help="a registered model's accuracy on a participant's runs of one day",
+        description="Balanced windows of the day's runs of the given phase; prints the paper's "
+        "accuracy (mean per-class recall), per-class recall, kappa, ITR and the confusion matrix.",
+    )
     add_data_dir_argument(p)
     p.add_argument("--model", type=ROW_ID, required=True, metavar="ID")
     p.add_argument("--participant", required=True, metavar="CODE")
@@ -67,43 +80,59 @@ def add_parsers(sub) -> None:
     p.add_argument("--participant", default=None, metavar="CODE")
     p.add_argument("--json", action="store_true")
 
-    p = sub.add_parser("import", help="import labelled EDF+/BDF recordings (e.g. PhysioNet eegmmidb) for pre-training",
-                       description="Reads EDF+/BDF files with annotations, maps them onto the 16-channel montage by "
-                       "channel name, resamples to 250 Hz, writes them as the app's recordings with cue markers and "
-                       "registers them as complete calibration runs of a (pseudonymous) participant, so `train` can "
-                       "use them. Needs MNE-Python (pip install 'mi-teleop[import]').")
+    p = sub.add_parser(
+        "import",
+        help="import labelled EDF+/BDF recordings (e.g. PhysioNet eegmmidb) for pre-training",
+        description="Reads EDF+/BDF files with annotations, maps them onto the 16-channel montage by "
+        "channel name, resamples to 250 Hz, writes them as the app's recordings with cue markers and "
+        "registers them as complete calibration runs of a (pseudonymous) participant, so `train` can "
+        "use them. Needs MNE-Python (pip install 'mi-teleop[import]').",
+    )
     add_data_dir_argument(p)
     p.add_argument("files", nargs="*", type=Path, help="EDF+/BDF files")
     p.add_argument("--participant", required=True, metavar="CODE", help="pseudonymous code for the imported subject")
     p.add_argument("--day", type=DAY, default=0, help="study day to file the runs under (default 0)")
-    p.add_argument("--events", default=None, metavar="T0=N,T1=L,T2=R",
-                   help="annotation text -> class (R, L, K, N) for every file")
-    p.add_argument("--eegmmidb", type=Path, default=None, metavar="DIR",
-                   help="an eegmmidb-layout folder: imports the subject's imagery runs (4, 6, 8, 10, 12, 14) "
-                   "with their classes (4/8/12: T0=N T1=L T2=R; 6/10/14: T0=N T2=K)")
+    p.add_argument(
+        "--events", default=None, metavar="T0=N,T1=L,T2=R", help="annotation text -> class (R, L, K, N) for every file"
+    )
+    p.add_argument(
+        "--eegmmidb",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="an eegmmidb-layout folder: imports the subject's imagery runs (4, 6, 8, 10, 12, 14) "
+        "with their classes (4/8/12: T0=N T1=L T2=R; 6/10/14: T0=N T2=K)",
+    )
     p.add_argument("--subject", default=None, help="with --eegmmidb: the subject (S001)")
     add_simulate_parser(sub)
 
 
 def add_simulate_parser(sub) -> None:
-    p = sub.add_parser("simulate", help="file a simulated participant's calibration and validation runs (offline)",
-                       description="Generates a simulated participant's calibration datasets and validation "
-                       "dataset of one day as fast as the CPU allows (the paper's cue schedules, the EEG of "
-                       "`mi-teleop sim-eeg`) and files them as complete runs, to try train/finetune/evaluate "
-                       "without a 2-hour session.")
+    p = sub.add_parser(
+        "simulate",
+        help="file a simulated participant's calibration and validation runs (offline)",
+        description="Generates a simulated participant's calibration datasets and validation "
+        "dataset of one day as fast as the CPU allows (the paper's cue schedules, the EEG of "
+        "`mi-teleop sim-eeg`) and files them as complete runs, to try train/finetune/evaluate "
+        "without a 2-hour session.",
+    )
     add_data_dir_argument(p)
     p.add_argument("--participant", required=True, metavar="CODE")
     p.add_argument("--day", type=DAY, default=0)
-    p.add_argument("--skill", type=finite_float(0.0, 1.0), default=0.8, help="ERD effect size 0-1 (0: no class information)")
-    p.add_argument("--datasets", type=DATASETS, default=None, help="calibration datasets (default: 10 on day 0, else 3)")
+    p.add_argument(
+        "--skill", type=finite_float(0.0, 1.0), default=0.8, help="ERD effect size 0-1 (0: no class information)"
+    )
+    p.add_argument(
+        "--datasets", type=DATASETS, default=None, help="calibration datasets (default: 10 on day 0, else 3)"
+    )
     p.add_argument("--runs-per-dataset", type=RUNS, default=6)
     p.add_argument("--validation-runs", type=int_range(0, LIMITS["runs_per_dataset"][1]), default=6)
     p.add_argument("--seed", type=int_range(0, MAX_SEED), default=0)
 
 
 def cmd_simulate(args) -> int:
-    from app.training.offline_runs import simulate_day
     from app.storage.db import validate_code
+    from app.training.offline_runs import simulate_day
 
     try:
         code = validate_code(args.participant)
@@ -115,13 +144,24 @@ def cmd_simulate(args) -> int:
     datasets = args.datasets if args.datasets is not None else (10 if args.day == 0 else 3)
     data_dir, db, lock = _open(args)
     try:
-        sid = simulate_day(db, data_dir, code, args.day, skill=args.skill, datasets=datasets,
-                           runs_per_dataset=args.runs_per_dataset, validation_runs=args.validation_runs,
-                           seed=args.seed, progress=lambda i, n: print(f"  run {i}/{n}", end="\r", flush=True))
+        sid = simulate_day(
+            db,
+            data_dir,
+            code,
+            args.day,
+            skill=args.skill,
+            datasets=datasets,
+            runs_per_dataset=args.runs_per_dataset,
+            validation_runs=args.validation_runs,
+            seed=args.seed,
+            progress=lambda i, n: print(f"  run {i}/{n}", end="\r", flush=True),
+        )
     finally:
         _close(db, lock)
-    print(f"simulate: {code} day {args.day}: {datasets} x {args.runs_per_dataset} calibration runs and "
-          f"{args.validation_runs} validation runs filed (session {sid})")
+    print(
+        f"simulate: {code} day {args.day}: {datasets} x {args.runs_per_dataset} calibration runs and "
+        f"{args.validation_runs} validation runs filed (session {sid})"
+    )
     return 0
 
 
@@ -135,8 +175,9 @@ def check_torch_device(name: str | None) -> None:
         dev = torch.device(name)
     except (RuntimeError, TypeError, ValueError):
         raise ValueError(f"--device {name!r} is not a torch device (cpu, cuda, cuda:0, mps, ...)") from None
-    if dev.type == "cuda" and (not torch.cuda.is_available()
-                               or (dev.index is not None and dev.index >= torch.cuda.device_count())):
+    if dev.type == "cuda" and (
+        not torch.cuda.is_available() or (dev.index is not None and dev.index >= torch.cuda.device_count())
+    ):
         n = torch.cuda.device_count() if torch.cuda.is_available() else 0
         raise ValueError(f"--device {name!r}: this machine has {n} CUDA device(s)")
     if dev.type == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
@@ -161,7 +202,7 @@ def _open(args):
         return lock.data_dir, Database(lock.data_dir / DB_NAME), lock
     except DatabaseError as e:
         lock.release()
-        raise SystemExit(f"{args.command}: {e}")
+        raise SystemExit(f"{args.command}: {e}") from None
     except BaseException:
         lock.release()
         raise
@@ -182,12 +223,19 @@ def _open_readonly(args, what: str, needs: int):
     try:
         return db_path.parent, open_readonly(db_path, what, needs=needs)
     except DatabaseError as e:
-        raise SystemExit(f"{args.command}: {e}")
+        raise SystemExit(f"{args.command}: {e}") from None
 
 
 def run(args) -> int:
-    return {"train": cmd_train, "finetune": cmd_train, "evaluate": cmd_evaluate, "models": cmd_models,
-            "import": cmd_import, "simulate": cmd_simulate, "replay-decisions": cmd_replay}[args.command](args)
+    return {
+        "train": cmd_train,
+        "finetune": cmd_train,
+        "evaluate": cmd_evaluate,
+        "models": cmd_models,
+        "import": cmd_import,
+        "simulate": cmd_simulate,
+        "replay-decisions": cmd_replay,
+    }[args.command](args)
 
 
 def cmd_replay(args) -> int:
@@ -217,10 +265,15 @@ def cmd_replay(args) -> int:
         else:
             for r in out:
                 acc = "—" if r["accuracy"] is None else f"{r['accuracy']:.1%}"
-                live = "" if r["live_accuracy"] is None else (f"; live with model {r['live_model_id']}: "
-                                                              f"{r['live_accuracy']:.1%}")
-                print(f"run {r['run_id']}: model {r['model_id']} robot-control accuracy {acc} "
-                      f"({r['n_correct']} of {r['n_scored']} scored decisions, {r['n_none']} no decision){live}")
+                live = (
+                    ""
+                    if r["live_accuracy"] is None
+                    else (f"; live with model {r['live_model_id']}: {r['live_accuracy']:.1%}")
+                )
+                print(
+                    f"run {r['run_id']}: model {r['model_id']} robot-control accuracy {acc} "
+                    f"({r['n_correct']} of {r['n_scored']} scored decisions, {r['n_none']} no decision){live}"
+                )
         return 0
     finally:
         db.close()
@@ -233,8 +286,12 @@ def _progress_printer(every_s: float = 5.0):
         if p.elapsed_s - last["t"] >= every_s or p.epoch == p.epochs:
             last["t"] = p.elapsed_s
             val = "" if p.val_accuracy is None else f" validation {p.val_accuracy:.1%}"
-            print(f"  epoch {p.epoch}/{p.epochs}: loss {p.loss:.4f} training {p.train_accuracy:.1%}{val}"
-                  f" ({p.elapsed_s:.0f} s, ~{p.eta_s:.0f} s left)", flush=True)
+            print(
+                f"  epoch {p.epoch}/{p.epochs}: loss {p.loss:.4f} training {p.train_accuracy:.1%}{val}"
+                f" ({p.elapsed_s:.0f} s, ~{p.eta_s:.0f} s left)",
+                flush=True,
+            )
+
     return show
 
 
@@ -251,13 +308,25 @@ def cmd_train(args) -> int:
         return 2
     data_dir, db, lock = _open(args)
     try:
-        req = TrainRequest(mode="pretrain" if args.command == "train" else "finetune", participant=code,
-                           day_index=args.day, partners=partners,
-                           base_model_id=getattr(args, "base_model", None), epochs=args.epochs, seed=args.seed,
-                           device=args.device)
+        req = TrainRequest(
+            mode="pretrain" if args.command == "train" else "finetune",
+            participant=code,
+            day_index=args.day,
+            partners=partners,
+            base_model_id=getattr(args, "base_model", None),
+            epochs=args.epochs,
+            seed=args.seed,
+            device=args.device,
+        )
         cancel = threading.Event()
-        job = TrainingJob(db, data_dir, req, progress=_progress_printer(), cancel=cancel,
-                          status=lambda text: print(f"{args.command}: {text}", flush=True))
+        job = TrainingJob(
+            db,
+            data_dir,
+            req,
+            progress=_progress_printer(),
+            cancel=cancel,
+            status=lambda text: print(f"{args.command}: {text}", flush=True),
+        )
         try:
             res = job.run()
         except KeyboardInterrupt:
@@ -287,11 +356,9 @@ def _matrix(ev) -> str:
 
 
 def cmd_evaluate(args) -> int:
-    from decoder.model_files import ModelFileError
-
-    from app.training.job import TrainingJobError, evaluate_model
-
     from app.storage.db import validate_code
+    from app.training.job import TrainingJobError, evaluate_model
+    from decoder.model_files import ModelFileError
 
     try:
         validate_code(args.participant)
@@ -327,10 +394,16 @@ def cmd_models(args) -> int:
         print("models: none registered")
     for r in rows:
         val = (r["metrics"] or {}).get("validation") or {}
-        acc = f"validation {val['balanced_accuracy']:.1%}" if val.get("balanced_accuracy") is not None else "no validation"
+        acc = (
+            f"validation {val['balanced_accuracy']:.1%}"
+            if val.get("balanced_accuracy") is not None
+            else "no validation"
+        )
         parent = f" from {r['parent_id']}" if r["parent_id"] else ""
-        print(f"{r['id']:>4} {r['kind']:<10} {'+'.join(r['participants']):<12} days {r['days']} "
-              f"{r['n_windows']} windows {acc}{parent}  {r['created_at']}  {r['path']}")
+        print(
+            f"{r['id']:>4} {r['kind']:<10} {'+'.join(r['participants']):<12} days {r['days']} "
+            f"{r['n_windows']} windows {acc}{parent}  {r['created_at']}  {r['path']}"
+        )
     return 0
 
 
@@ -382,15 +455,30 @@ def cmd_import(args) -> int:
     try:
         session_id = db.start_session(code, args.day, headsets=["imported"], protocol="import")
         for i, run in enumerate(imported):
-            _rid, summ = write_run(db, data_dir, session_id, code, run.data, run.annotations,
-                                   phase_kind="calibration", block=0, run=i, kind="import", sfreq=run.sfreq,
-                                   note=f"imported from {run.source.name}")
+            _rid, summ = write_run(
+                db,
+                data_dir,
+                session_id,
+                code,
+                run.data,
+                run.annotations,
+                phase_kind="calibration",
+                block=0,
+                run=i,
+                kind="import",
+                sfreq=run.sfreq,
+                note=f"imported from {run.source.name}",
+            )
             n_cues = sum(1 for _o, _d, t in run.annotations if t.startswith("cue/") and t != "cue/end")
-            print(f"import: {run.source.name} -> {summ.path.name}: {summ.duration:.0f} s, {n_cues} cues"
-                  + ("".join(f"; {n}" for n in run.notes)))
+            print(
+                f"import: {run.source.name} -> {summ.path.name}: {summ.duration:.0f} s, {n_cues} cues"
+                + ("".join(f"; {n}" for n in run.notes))
+            )
         db.end_session(session_id, "complete")
-        print(f"import: {len(imported)} runs of {code} filed as day {args.day} calibration (session {session_id}); "
-              f"pre-train with: mi-teleop train --participant {code}")
+        print(
+            f"import: {len(imported)} runs of {code} filed as day {args.day} calibration (session {session_id}); "
+            f"pre-train with: mi-teleop train --participant {code}"
+        )
         return 0
     finally:
         _close(db, lock)

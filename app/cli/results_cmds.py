@@ -5,6 +5,7 @@ The work is done in the results room with plain arguments: :func:`app.results.re
 study browser). All three only read the data folder (no writer lock, nothing written there). Their
 modules are imported when a command runs, so building the parser loads neither matplotlib, MNE nor Qt.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -33,13 +34,19 @@ def run(args) -> int:
 # ---- report -----------------------------------------------------------------------------------
 def add_report_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
-        "report", help="the paper's tables and figures (HTML, PNG, CSV) from the study database",
+        "report",
+        help="the paper's tables and figures (HTML, PNG, CSV) from the study database",
         description="Reads the study database read-only and writes the paper's Tables II/III (validation and "
         "robot-control accuracy per participant and day, mean ± sd), robot-control accuracy per run (Figs. 2/3), "
         "decoded vs cued commands of the best, median and worst run (Fig. 4), confusion matrices and the "
-        "calibration time per day: report.html (self-contained), PNGs and CSVs of every number.")
-    p.add_argument("--data-dir", metavar="DIR", default=None,
-                   help=f"folder with the study database (default: {default_data_dir()}; or set MI_TELEOP_DATA_DIR)")
+        "calibration time per day: report.html (self-contained), PNGs and CSVs of every number.",
+    )
+    p.add_argument(
+        "--data-dir",
+        metavar="DIR",
+        default=None,
+        help=f"folder with the study database (default: {default_data_dir()}; or set MI_TELEOP_DATA_DIR)",
+    )
     p.add_argument("--participant", default=None, metavar="CODE", help="only this participant (default: all)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder to write the report into")
     return p
@@ -65,11 +72,13 @@ def run_report(args) -> int:
 # ---- export-bids ------------------------------------------------------------------------------
 def add_export_bids_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
-        "export-bids", help="export the study as a BIDS-EEG dataset (MNE-BIDS)",
+        "export-bids",
+        help="export the study as a BIDS-EEG dataset (MNE-BIDS)",
         description="Writes the study in the data folder as a BIDS-EEG dataset: one subject per participant, "
         "one session per day, one task per phase, the complete runs' recordings (copied byte for byte) "
         "with their cue events and the channel status from the signal check at each run's start. "
-        "Nothing in the data folder is changed.")
+        "Nothing in the data folder is changed.",
+    )
     add_data_dir_argument(p)
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="folder of the BIDS dataset to write")
     p.add_argument("--participant", default=None, metavar="CODE", help="export only this participant")
@@ -85,8 +94,9 @@ def run_export_bids(args) -> int:
 
     data_dir = read_data_dir(args.data_dir)
     try:
-        report = export_bids(data_dir, args.out, participant=args.participant,
-                             overwrite=getattr(args, "overwrite", False))
+        report = export_bids(
+            data_dir, args.out, participant=args.participant, overwrite=getattr(args, "overwrite", False)
+        )
     except UsageError as e:
         print(f"export-bids: {e}", file=sys.stderr)
         return EXIT_USAGE
@@ -100,9 +110,11 @@ def run_export_bids(args) -> int:
 # ---- browse -----------------------------------------------------------------------------------
 def add_browse_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
-        "browse", help="browse a study read-only: participants, days, sessions, runs, models, notes",
+        "browse",
+        help="browse a study read-only: participants, days, sessions, runs, models, notes",
         description="Opens the study browser on a data folder. It only reads: the database, its "
-        "recordings and models are left exactly as they are, even for a finished study.")
+        "recordings and models are left exactly as they are, even for a finished study.",
+    )
     add_data_dir_argument(p)
     p.add_argument("--session", type=int, default=None, metavar="ID", help="select this session first")
     p.add_argument("--quit-after", type=float, default=None, metavar="S", help=argparse.SUPPRESS)
@@ -122,6 +134,10 @@ def run_browse(args) -> int:
         return 1
     from app.windows.browser_window import show_browser
 
-    return show_browser(catalog, session=getattr(args, "session", None), quit_after=getattr(args, "quit_after", None),
-                        screenshot=getattr(args, "screenshot", None),
-                        warn=lambda message: print(f"browse: {message}", file=sys.stderr))
+    return show_browser(
+        catalog,
+        session=getattr(args, "session", None),
+        quit_after=getattr(args, "quit_after", None),
+        screenshot=getattr(args, "screenshot", None),
+        warn=lambda message: print(f"browse: {message}", file=sys.stderr),
+    )

@@ -32,6 +32,7 @@ one of an older schema from a migrated copy in a temporary folder), and the data
 to a temporary folder beside ``--out`` that takes its place only when it is complete.
 No Qt here; the command line (its options, messages and exit codes) is in :mod:`app.cli.results_cmds`.
 """
+
 from __future__ import annotations
 
 import csv
@@ -45,31 +46,31 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from drivers.eeg.recording import RecordingError, file_sha256, read_recording
-
 from app import __version__
 from app.paths import DB_NAME, stored_path
 from app.storage import queries
 from app.storage.db import Database
 from app.storage.readonly import open_current
+from drivers.eeg.recording import RecordingError, file_sha256, read_recording
 
 #: phase kind (runs.phase_kind) -> BIDS task label
-TASKS = {"practice": "practice", "calibration": "calibration", "validation": "validation",
-         "robot": "robotcontrol"}
+TASKS = {"practice": "practice", "calibration": "calibration", "validation": "validation", "robot": "robotcontrol"}
 TASK_DESCRIPTIONS = {
-    "practice": "Practice run before the recorded runs: the participant performs real and imagined "
-                "movements as cued.",
+    "practice": "Practice run before the recorded runs: the participant performs real and imagined movements as cued.",
     "calibration": "Calibration (training-data) run: cued motor imagery, 7 s per cue, N followed by one "
-                   "of R, L, K; the robot moves as cued (the shown label is sent to it).",
+    "of R, L, K; the robot moves as cued (the shown label is sent to it).",
     "validation": "Validation run: cued motor imagery like calibration, held out to evaluate the decoder.",
     "robotcontrol": "Robot-control run: cued motor imagery; the decoded class (one decision per second "
-                    "over the last 7 s) steers the Unitree Go1, whose camera the participant watches.",
+    "over the last 7 s) steers the Unitree Go1, whose camera the participant watches.",
 }
-_WATCH = ("Watch the robot's camera view on the monitor and keep your eyes on the crosshair; imagine the movement "
-          "its arrow shows for as long as it is shown (plain crosshair: no movement).")
+_WATCH = (
+    "Watch the robot's camera view on the monitor and keep your eyes on the crosshair; imagine the movement "
+    "its arrow shows for as long as it is shown (plain crosshair: no movement)."
+)
 TASK_INSTRUCTIONS = {
     "practice": "Perform, then imagine, the cued movements: right hand, left hand, kicking, none. " + _WATCH,
-    "calibration": _WATCH, "validation": _WATCH,
+    "calibration": _WATCH,
+    "validation": _WATCH,
     "robotcontrol": _WATCH + " The robot now follows the decoded class.",
 }
 #: cue class -> events.tsv trial_type
@@ -85,8 +86,11 @@ RUN_MARKERS = {"run/start": "run_start", "run/end": "run_end"}
 BAD_PAD = "BAD_pad"
 #: verdicts of a signal check (drivers.eeg.quality.VERDICTS) and what they mean in channels.tsv
 VERDICT_TEXT = {
-    "good": "within +-50 uV", "gaps": "samples missing", "flat": "flat line (electrode or channel dead)",
-    "out_of_range": "beyond +-50 uV", "line_noise": "mains noise dominates",
+    "good": "within +-50 uV",
+    "gaps": "samples missing",
+    "flat": "flat line (electrode or channel dead)",
+    "out_of_range": "beyond +-50 uV",
+    "line_noise": "mains noise dominates",
 }
 #: session states in which the app is in the middle of the day (a run, its countdown, a rest...)
 LIVE_STATES = ("signal_check", "get_ready", "running", "rest", "training")
@@ -152,8 +156,10 @@ class ExportReport:
     def summary(self) -> str:
         lines = []
         if self.written:
-            lines.append(f"export-bids: {len(self.subjects)} subject(s), {len(self.sessions)} session(s), "
-                         f"{len(self.runs)} run(s) written to {self.out_dir}")
+            lines.append(
+                f"export-bids: {len(self.subjects)} subject(s), {len(self.sessions)} session(s), "
+                f"{len(self.runs)} run(s) written to {self.out_dir}"
+            )
             for s in self.sessions:
                 n = sum(1 for r in self.runs if f"sub-{r.subject}/ses-{r.session}" == s)
                 lines.append(f"  {s}: {n} run(s)")
@@ -243,8 +249,7 @@ def _annotations(markers: list[tuple[int, str]], rec, sfreq: float):
     if rec.n_padding:
         items.append((n_samples, rec.n_padding, BAD_PAD))
     items.sort(key=lambda it: (it[0], it[2]))
-    return ([s / sfreq for s, _, _ in items], [n / sfreq for _, n, _ in items],
-            [d for _, _, d in items], len(cues))
+    return ([s / sfreq for s, _, _ in items], [n / sfreq for _, n, _ in items], [d for _, _, d in items], len(cues))
 
 
 def _montage():
@@ -308,12 +313,16 @@ def export_bids(data_dir, out_dir, participant: str | None = None, overwrite: bo
         if not overwrite:
             raise UsageError(f"{out_dir} exists and is not empty; pass --overwrite to replace an earlier export")
         if not _is_our_dataset(out_dir):
-            raise UsageError(f"{out_dir} is not empty and is not a dataset exported by mi-teleop; "
-                             "it is not replaced, choose another folder")
+            raise UsageError(
+                f"{out_dir} is not empty and is not a dataset exported by mi-teleop; "
+                "it is not replaced, choose another folder"
+            )
     missing = [m for m in ("mne", "mne_bids") if importlib.util.find_spec(m) is None]
     if missing:
-        raise ExportError(f"export-bids needs MNE and MNE-BIDS ({', '.join(missing)} not installed); install "
-                          "them with pip install 'mi-teleop[bids]'")
+        raise ExportError(
+            f"export-bids needs MNE and MNE-BIDS ({', '.join(missing)} not installed); install "
+            "them with pip install 'mi-teleop[bids]'"
+        )
 
     report = ExportReport(out_dir=out_dir)
     with tempfile.TemporaryDirectory(prefix="mi-teleop-export-") as tmp:
@@ -361,16 +370,20 @@ def _plan(db: Database, data_dir: Path, participant: str | None, report: ExportR
         want = want[4:] if want.lower().startswith("sub-") else want
         match = [c for c in codes if c == want] or [c for c in codes if subject_label(c).lower() == want.lower()]
         if not match:
-            raise UsageError(f"participant {participant!r} is not in the database"
-                             + (f" (it has {', '.join(codes)})" if codes else " (it has no participants)"))
+            raise UsageError(
+                f"participant {participant!r} is not in the database"
+                + (f" (it has {', '.join(codes)})" if codes else " (it has no participants)")
+            )
         codes = match[:1]
     labels: dict[str, str] = {}
     for c in codes:
         lab = subject_label(c)
         other = next((k for k, v in labels.items() if v.lower() == lab.lower()), None)
         if other is not None:
-            raise ExportError(f"participant codes {other!r} and {c!r} give the same BIDS subject label "
-                              f"sub-{lab}; export them one at a time with --participant")
+            raise ExportError(
+                f"participant codes {other!r} and {c!r} give the same BIDS subject label "
+                f"sub-{lab}; export them one at a time with --participant"
+            )
         labels[c] = lab
 
     plan: list[_Planned] = []
@@ -384,37 +397,52 @@ def _plan(db: Database, data_dir: Path, participant: str | None, report: ExportR
             report.problems.append(
                 f"session {s['id']} ({s['participant']} day {s['day_index']}, protocol {s['protocol']}) is still "
                 f"running in the app (state {s['state']}): its runs were left out; finish or end the day in the "
-                "app, then export again")
+                "app, then export again"
+            )
         for r in runs:
             r["_session"] = s
 
-            def leave(reason: str, problem: bool) -> None:
-                report.left_out.append(LeftOut(r["id"], s["id"], s["participant"], s["day_index"], r["phase_kind"],
-                                               r["status"], reason, problem))
+            def leave(reason: str, problem: bool, r=r, s=s) -> None:
+                report.left_out.append(
+                    LeftOut(
+                        r["id"],
+                        s["id"],
+                        s["participant"],
+                        s["day_index"],
+                        r["phase_kind"],
+                        r["status"],
+                        reason,
+                        problem,
+                    )
+                )
 
             if live:
                 leave(f"session {s['id']} is still running", True)
                 continue
             if r["status"] != "complete":
-                why = {"incomplete": "incomplete attempt (stopped before its end)",
-                       "bad": "marked bad by the researcher", "running": "was running when the app stopped"}
-                leave(why.get(r["status"], f"status {r['status']}") + (f": {r['note']}" if r["note"] else ""),
-                      False)
+                why = {
+                    "incomplete": "incomplete attempt (stopped before its end)",
+                    "bad": "marked bad by the researcher",
+                    "running": "was running when the app stopped",
+                }
+                leave(why.get(r["status"], f"status {r['status']}") + (f": {r['note']}" if r["note"] else ""), False)
                 continue
             if r["recording_id"] is None or r["rec_path"] is None:
                 leave("complete but no recording is linked to it", True)
                 continue
             path = stored_path(data_dir, r["rec_path"])
             if r["rec_status"] not in ("complete", "recovered"):
-                leave(f"its recording {path} has status {r['rec_status']}"
-                      + (f": {r['rec_message']}" if r["rec_message"] else ""), True)
+                leave(
+                    f"its recording {path} has status {r['rec_status']}"
+                    + (f": {r['rec_message']}" if r["rec_message"] else ""),
+                    True,
+                )
                 continue
             if not path.is_file():
                 leave(f"recording file missing: {path}", True)
                 continue
             if r["rec_sha256"] and file_sha256(path) != r["rec_sha256"]:
-                leave(f"recording file changed since it was recorded (sha256 differs from the database): {path}",
-                      True)
+                leave(f"recording file changed since it was recorded (sha256 differs from the database): {path}", True)
                 continue
             task = TASKS.get(r["phase_kind"]) or re.sub(r"[^A-Za-z0-9]", "", r["phase_kind"] or "") or "unknown"
             sub, ses = labels[s["participant"]], f"day{int(s['day_index'])}"
@@ -436,19 +464,41 @@ def _write(db: Database, data_dir: Path, root: Path, plan: list[_Planned], repor
         try:
             rec = read_recording(p.path)
         except (RecordingError, OSError) as e:
-            report.left_out.append(LeftOut(r["id"], s["id"], s["participant"], s["day_index"], r["phase_kind"],
-                                           r["status"], f"recording unreadable: {e}", True))
+            report.left_out.append(
+                LeftOut(
+                    r["id"],
+                    s["id"],
+                    s["participant"],
+                    s["day_index"],
+                    r["phase_kind"],
+                    r["status"],
+                    f"recording unreadable: {e}",
+                    True,
+                )
+            )
             continue
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # BDF+ annotation/char details; replaced below
             raw = mne.io.read_raw_bdf(p.path, preload=False, verbose="error")
         if raw.ch_names != rec.channel_names or raw.info["sfreq"] != rec.sfreq:
-            report.left_out.append(LeftOut(r["id"], s["id"], s["participant"], s["day_index"], r["phase_kind"],
-                                           r["status"], f"MNE reads {p.path} differently from the app "
-                                           "(channels or sampling rate)", True))
+            report.left_out.append(
+                LeftOut(
+                    r["id"],
+                    s["id"],
+                    s["participant"],
+                    s["day_index"],
+                    r["phase_kind"],
+                    r["status"],
+                    f"MNE reads {p.path} differently from the app (channels or sampling rate)",
+                    True,
+                )
+            )
             continue
-        markers = [(m["sample_index"], m["value"]) for m in db.events(r["recording_id"], kind="marker")
-                   if m["sample_index"] is not None]
+        markers = [
+            (m["sample_index"], m["value"])
+            for m in db.events(r["recording_id"], kind="marker")
+            if m["sample_index"] is not None
+        ]
         if not markers:  # e.g. an imported recording: the file's own markers
             markers = [(int(round(on * rec.sfreq)), text) for on, _d, text in rec.annotations]
         onsets, durations, descs, n_cues = _annotations(markers, rec, rec.sfreq)
@@ -459,26 +509,56 @@ def _write(db: Database, data_dir: Path, root: Path, plan: list[_Planned], repor
         event_id = dict(EVENT_ID)
         for i, d in enumerate(sorted({d for d in descs if d not in event_id})):
             event_id[d] = 100 + i
-        bp = mne_bids.BIDSPath(subject=p.subject, session=p.session, task=p.task, run=f"{p.run:02d}",
-                               datatype="eeg", root=root)
+        bp = mne_bids.BIDSPath(
+            subject=p.subject, session=p.session, task=p.task, run=f"{p.run:02d}", datatype="eeg", root=root
+        )
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            bp = mne_bids.write_raw_bids(raw, bp, event_id={k: v for k, v in event_id.items() if k in descs},
-                                         format="auto", overwrite=False, verbose="error")
-        mne_bids.mark_channels(bp, ch_names=raw.ch_names, status=status, descriptions=status_desc,
-                               verbose="error")
+            bp = mne_bids.write_raw_bids(
+                raw,
+                bp,
+                event_id={k: v for k, v in event_id.items() if k in descs},
+                format="auto",
+                overwrite=False,
+                verbose="error",
+            )
+        mne_bids.mark_channels(bp, ch_names=raw.ch_names, status=status, descriptions=status_desc, verbose="error")
         _sidecars(bp, s, rec, descs, event_id)
         scans = bp.copy().update(datatype=None, task=None, run=None, suffix="scans", extension=".tsv").fpath
         extra = scans_extra.setdefault(scans, {})
         extra[f"{bp.datatype}/{bp.fpath.name}"] = [
-            s["id"], s["protocol"], r["phase_kind"], _one_based(r["block"]), _one_based(r["run"]), _one_based(r["attempt"]),
-            r["quality"], None if r["robot_accuracy"] is None else f"{r['robot_accuracy']:.4f}", r["rec_sha256"]]
-        report.runs.append(ExportedRun(
-            r["id"], s["id"], s["participant"], s["day_index"], r["phase_kind"], p.subject, p.session, p.task,
-            p.run, bp.fpath, p.path, len(rec.data), n_cues, list(raw.info["bads"])))
+            s["id"],
+            s["protocol"],
+            r["phase_kind"],
+            _one_based(r["block"]),
+            _one_based(r["run"]),
+            _one_based(r["attempt"]),
+            r["quality"],
+            None if r["robot_accuracy"] is None else f"{r['robot_accuracy']:.4f}",
+            r["rec_sha256"],
+        ]
+        report.runs.append(
+            ExportedRun(
+                r["id"],
+                s["id"],
+                s["participant"],
+                s["day_index"],
+                r["phase_kind"],
+                p.subject,
+                p.session,
+                p.task,
+                p.run,
+                bp.fpath,
+                p.path,
+                len(rec.data),
+                n_cues,
+                list(raw.info["bads"]),
+            )
+        )
     if not report.runs:
-        raise ExportError("no run could be exported:\n" + "\n".join(f"  {x.label}: {x.reason}"
-                                                                    for x in report.left_out))
+        raise ExportError(
+            "no run could be exported:\n" + "\n".join(f"  {x.label}: {x.reason}" for x in report.left_out)
+        )
     for scans, extra in scans_extra.items():
         _extend_scans(scans, extra)
     _write_sessions(root, plan, report)
@@ -519,12 +599,16 @@ def _sidecars(bp, s: dict, rec, descs: list[str], event_id: dict) -> None:
             elif d == BAD_PAD:
                 levels[d] = "padding at the end of the file: not data"
             elif d.startswith("BAD_gap"):
-                group = d[len("BAD_gap_"):]
+                group = d[len("BAD_gap_") :]
                 chans = rec.gap_groups.get(group)
-                levels[d] = ("samples missing (Bluetooth dropout), stored as 0"
-                             + (f": channels {', '.join(chans)}" if chans else ""))
-        obj["StimulusPresentation"] = {"SoftwareName": GENERATOR, "SoftwareVersion": s.get("app_version") or __version__,
-                                       "Code": "cues drawn on the crosshair over the robot's camera view"}
+                levels[d] = "samples missing (Bluetooth dropout), stored as 0" + (
+                    f": channels {', '.join(chans)}" if chans else ""
+                )
+        obj["StimulusPresentation"] = {
+            "SoftwareName": GENERATOR,
+            "SoftwareVersion": s.get("app_version") or __version__,
+            "Code": "cues drawn on the crosshair over the robot's camera view",
+        }
         obj.setdefault("trial_type", {})["Levels"] = levels
         obj.setdefault("value", {})["Levels"] = {str(event_id[d]): d for d in levels}
         _write_json(ev_json, obj)
@@ -551,8 +635,9 @@ def _extend_scans(path: Path, extra: dict[str, list]) -> None:
     header, rows = _read_tsv(path)
     i, t = header.index("filename"), header.index("acq_time") if "acq_time" in header else None
     rows.sort(key=lambda row: (row[t] if t is not None else "", row[i]))  # study order (mne-bids sorts by name)
-    _write_tsv(path, header + list(SCANS_COLUMNS), [row + extra.get(row[i], [None] * len(SCANS_COLUMNS))
-                                                     for row in rows])
+    _write_tsv(
+        path, header + list(SCANS_COLUMNS), [row + extra.get(row[i], [None] * len(SCANS_COLUMNS)) for row in rows]
+    )
     _write_json(path.with_suffix(".json"), {k: {"Description": v} for k, v in SCANS_COLUMNS.items()})
 
 
@@ -567,50 +652,80 @@ def _write_sessions(root: Path, plan: list[_Planned], report: ExportReport) -> N
     for sub, sessions in by_sub.items():
         rows = []
         for ses, ss in sorted(sessions.items(), key=lambda kv: int(kv[0][3:])):
-            rows.append([f"ses-{ses}", ss[0]["date"], "; ".join(str(x["id"]) for x in ss),
-                         "; ".join(x["protocol"] or "n/a" for x in ss), "; ".join(str(x["seed"]) for x in ss),
-                         "; ".join(x["status"] or "n/a" for x in ss), "; ".join(x["app_version"] or "n/a" for x in ss)])
+            rows.append(
+                [
+                    f"ses-{ses}",
+                    ss[0]["date"],
+                    "; ".join(str(x["id"]) for x in ss),
+                    "; ".join(x["protocol"] or "n/a" for x in ss),
+                    "; ".join(str(x["seed"]) for x in ss),
+                    "; ".join(x["status"] or "n/a" for x in ss),
+                    "; ".join(x["app_version"] or "n/a" for x in ss),
+                ]
+            )
         path = root / f"sub-{sub}" / f"sub-{sub}_sessions.tsv"
-        _write_tsv(path, ["session_id", "acq_date", "source_session", "protocol", "seed", "status", "app_version"],
-                   rows)
-        _write_json(path.with_suffix(".json"), {
-            "session_id": {"Description": "study day: ses-day0 is the first day"},
-            "acq_date": {"Description": "date of the day's (first) session"},
-            "source_session": {"Description": "id(s) of the mi-teleop session(s) of the day"},
-            "protocol": {"Description": "protocol(s) the day ran"},
-            "seed": {"Description": "schedule seed(s): the cue order can be rebuilt from protocol and seed"},
-            "status": {"Description": "session status in the app (done, ended, open)"},
-            "app_version": {"Description": "mi-teleop version that recorded the session"},
-        })
+        _write_tsv(
+            path, ["session_id", "acq_date", "source_session", "protocol", "seed", "status", "app_version"], rows
+        )
+        _write_json(
+            path.with_suffix(".json"),
+            {
+                "session_id": {"Description": "study day: ses-day0 is the first day"},
+                "acq_date": {"Description": "date of the day's (first) session"},
+                "source_session": {"Description": "id(s) of the mi-teleop session(s) of the day"},
+                "protocol": {"Description": "protocol(s) the day ran"},
+                "seed": {"Description": "schedule seed(s): the cue order can be rebuilt from protocol and seed"},
+                "status": {"Description": "session status in the app (done, ended, open)"},
+                "app_version": {"Description": "mi-teleop version that recorded the session"},
+            },
+        )
 
 
 def _write_participants(root: Path, report: ExportReport) -> None:
     codes = {}
     for r in report.runs:
         codes.setdefault(r.subject, r.participant)
-    _write_tsv(root / "participants.tsv", ["participant_id", "code"],
-               [[f"sub-{sub}", code] for sub, code in sorted(codes.items())])
-    _write_json(root / "participants.json", {
-        "participant_id": {"Description": "BIDS subject: the pseudonymous participant code without non-alphanumerics"},
-        "code": {"Description": "pseudonymous participant code as mi-teleop stores it (never a name)"},
-    })
+    _write_tsv(
+        root / "participants.tsv",
+        ["participant_id", "code"],
+        [[f"sub-{sub}", code] for sub, code in sorted(codes.items())],
+    )
+    _write_json(
+        root / "participants.json",
+        {
+            "participant_id": {
+                "Description": "BIDS subject: the pseudonymous participant code without non-alphanumerics"
+            },
+            "code": {"Description": "pseudonymous participant code as mi-teleop stores it (never a name)"},
+        },
+    )
 
 
 def _write_description(root: Path) -> None:
     import mne_bids
 
     mne_bids.make_dataset_description(
-        path=root, name="mi-teleop motor-imagery study (robot teleoperation)", dataset_type="raw",
+        path=root,
+        name="mi-teleop motor-imagery study (robot teleoperation)",
+        dataset_type="raw",
         authors=["[Unspecified: the lab lists the authors here]"],
-        generated_by=[{"Name": GENERATOR, "Version": __version__,
-                       "Description": "mi-teleop export-bids: the app's BDF+ recordings copied byte for byte, "
-                                      "events and channel status from its study database"},
-                      {"Name": "MNE-BIDS", "Version": mne_bids.__version__, "CodeURL": "https://mne.tools/mne-bids/"}],
-        overwrite=True, verbose="error")
+        generated_by=[
+            {
+                "Name": GENERATOR,
+                "Version": __version__,
+                "Description": "mi-teleop export-bids: the app's BDF+ recordings copied byte for byte, "
+                "events and channel status from its study database",
+            },
+            {"Name": "MNE-BIDS", "Version": mne_bids.__version__, "CodeURL": "https://mne.tools/mne-bids/"},
+        ],
+        overwrite=True,
+        verbose="error",
+    )
 
 
 def _write_readme(root: Path) -> None:
-    (root / "README").write_text(f"""\
+    (root / "README").write_text(
+        f"""\
 mi-teleop motor-imagery study
 =============================
 
@@ -638,4 +753,6 @@ Channel status (channels.tsv): the verdict of the signal check at the run's star
 
 To be completed by the lab: authors, licence, ethics approval, how to acknowledge, the
 reference and ground electrodes and the power-line frequency of the recording site.
-""", encoding="utf-8")
+""",
+        encoding="utf-8",
+    )

@@ -12,6 +12,7 @@ committed rows; each query opens a fresh connection, so the view follows a sessi
 
 Everything comes back as plain dicts and lists (no Qt here); the browser window shows them.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -21,7 +22,8 @@ from pathlib import Path
 from app.paths import DB_NAME
 from app.storage import queries
 from app.storage.db import DatabaseError
-from app.storage.readonly import checked_version, json_field as _json, reading
+from app.storage.readonly import checked_version, reading
+from app.storage.readonly import json_field as _json
 
 #: event kinds that are data, not notes (markers and gaps are in the recordings' annotations)
 DATA_EVENT_KINDS = ("marker", "gap")
@@ -41,7 +43,8 @@ class StudyCatalog:
         self.data_dir = self.db_path.parent
         if not self.db_path.is_file():
             raise StudyBrowserError(
-                f"no study database at {self.db_path}: is {self.data_dir} the study's data folder (--data-dir)?")
+                f"no study database at {self.db_path}: is {self.data_dir} the study's data folder (--data-dir)?"
+            )
         with self._connect() as db:
             self._tables = queries.tables(db)
             try:
@@ -76,8 +79,15 @@ class StudyCatalog:
         out = []
         for r in self._rows(queries.participant_rows, table="participants"):
             mine = [s for s in sessions if s["participant"] == r["code"]]
-            out.append({"code": r["code"], "created_at": r["created_at"], "n_days": len({s["day_index"] for s in mine}),
-                        "n_sessions": len(mine), "in_progress": any(s["in_progress"] for s in mine)})
+            out.append(
+                {
+                    "code": r["code"],
+                    "created_at": r["created_at"],
+                    "n_days": len({s["day_index"] for s in mine}),
+                    "n_sessions": len(mine),
+                    "in_progress": any(s["in_progress"] for s in mine),
+                }
+            )
         return out
 
     def sessions(self, code: str | None = None) -> list[dict]:
@@ -117,8 +127,21 @@ class StudyCatalog:
         if "runs" not in self._tables:
             return []
         extra = [c for c in ("robot_accuracy", "model_id") if self._has("runs", c)]
-        cols = ["id", "phase_index", "phase_kind", "block", "run", "attempt", "status", "quality", "note",
-                "started_at", "ended_at", "recording_id", *extra]
+        cols = [
+            "id",
+            "phase_index",
+            "phase_kind",
+            "block",
+            "run",
+            "attempt",
+            "status",
+            "quality",
+            "note",
+            "started_at",
+            "ended_at",
+            "recording_id",
+            *extra,
+        ]
         rows = self._rows(queries.run_rows, session_id, cols)
         out = []
         for r in rows:
@@ -150,15 +173,28 @@ class StudyCatalog:
             metrics = _json(r.get("metrics"), {})
             val = (metrics.get("validation") or {}) if isinstance(metrics, dict) else {}
             runs = _json(r.get("runs"), [])
-            out.append({
-                "id": r["id"], "kind": r.get("kind"), "parent_id": r.get("parent_id"), "arch": r.get("arch"),
-                "path": r.get("path"), "participants": parts, "days": _json(r.get("days"), []), "runs": runs,
-                "n_runs": len(runs), "n_windows": r.get("n_windows"),
-                "validation_accuracy": val.get("balanced_accuracy"), "kappa": val.get("kappa"),
-                "created_at": r.get("created_at"), "session_id": r.get("session_id"), "status": r.get("status"),
-                "note": r.get("note") or "", "hyperparameters": _json(r.get("hyperparameters"), {}),
-                "metrics": metrics,
-            })
+            out.append(
+                {
+                    "id": r["id"],
+                    "kind": r.get("kind"),
+                    "parent_id": r.get("parent_id"),
+                    "arch": r.get("arch"),
+                    "path": r.get("path"),
+                    "participants": parts,
+                    "days": _json(r.get("days"), []),
+                    "runs": runs,
+                    "n_runs": len(runs),
+                    "n_windows": r.get("n_windows"),
+                    "validation_accuracy": val.get("balanced_accuracy"),
+                    "kappa": val.get("kappa"),
+                    "created_at": r.get("created_at"),
+                    "session_id": r.get("session_id"),
+                    "status": r.get("status"),
+                    "note": r.get("note") or "",
+                    "hyperparameters": _json(r.get("hyperparameters"), {}),
+                    "metrics": metrics,
+                }
+            )
         return out
 
     # ---- notes and summary ---------------------------------------------------------------
@@ -184,8 +220,12 @@ class StudyCatalog:
             per[r["phase_kind"]][r["status"]] += 1
         accs = [r["robot_accuracy"] for r in runs if r["robot_accuracy"] is not None]
         return {
-            "session": s, "state": s["state"], "status": s["status"], "in_progress": s["in_progress"],
-            "n_runs": len(runs), "runs": {k: dict(v) for k, v in per.items()},
+            "session": s,
+            "state": s["state"],
+            "status": s["status"],
+            "in_progress": s["in_progress"],
+            "n_runs": len(runs),
+            "runs": {k: dict(v) for k, v in per.items()},
             "robot_accuracy_mean": sum(accs) / len(accs) if accs else None,
             "models_used": sorted({r["model_id"] for r in runs if r["model_id"] is not None}),
             "models_trained": [m["id"] for m in self.models() if m["session_id"] == session_id],

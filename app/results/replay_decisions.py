@@ -12,24 +12,24 @@ recording's first cue marker. Labels come from the recording's own markers. Noth
 table (without latencies) and their accuracy.
 Faster than real time: a 126 s run is a few hundred milliseconds of inference.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
 
-from drivers.eeg.filters import highpass
+from app.paths import stored_path
+from app.storage.db import Database
+from app.training.job import load_registered
 from decoder.live_scores import live_accuracy
 from decoder.online import STEP, WINDOW, CommandPolicy, CueSpan, OnlineDecoder, label_window
 from decoder.windows import cues_from_annotations
 from drivers.eeg import unicorn
+from drivers.eeg.filters import highpass
 from drivers.eeg.recording import RecordingError, read_recording
 from protocols.markers import CLASSES
 from protocols.schema import parse_protocol
-
-from app.storage.db import Database
-from app.paths import stored_path
-from app.training.job import load_registered
 
 
 class ReplayError(RuntimeError):
@@ -76,14 +76,33 @@ def replay_run(db: Database, data_dir: str | Path, run_id: int, model_id: int) -
         if end - WINDOW < 0 or end > len(filtered):
             window = np.full((WINDOW, filtered.shape[1]), np.nan, np.float32)  # not in the recording: no decision
         else:
-            window = filtered[end - WINDOW:end]
+            window = filtered[end - WINDOW : end]
         d = decoder.decide(window, end)
         command, _ = policy(d)
         cued, scored = label_window(end, cues)
-        rows.append({"run_id": run_id, "model_id": model_id, "k": k, "rec_end_sample": end, "cued": cued,
-                     "scored": int(scored), "cls": d.cls, "probs": list(d.probs) if d.probs else None,
-                     "command": command.value, "reason": d.reason})
-    acc, n_scored, n_correct, n_none = live_accuracy((r["cued"], r["cls"], bool(r["scored"])) for r in rows
-                                                     if r["cued"] is not None)
-    return {"run_id": run_id, "model_id": model_id, "rows": rows, "accuracy": acc, "n_scored": n_scored,
-            "n_correct": n_correct, "n_none": n_none}
+        rows.append(
+            {
+                "run_id": run_id,
+                "model_id": model_id,
+                "k": k,
+                "rec_end_sample": end,
+                "cued": cued,
+                "scored": int(scored),
+                "cls": d.cls,
+                "probs": list(d.probs) if d.probs else None,
+                "command": command.value,
+                "reason": d.reason,
+            }
+        )
+    acc, n_scored, n_correct, n_none = live_accuracy(
+        (r["cued"], r["cls"], bool(r["scored"])) for r in rows if r["cued"] is not None
+    )
+    return {
+        "run_id": run_id,
+        "model_id": model_id,
+        "rows": rows,
+        "accuracy": acc,
+        "n_scored": n_scored,
+        "n_correct": n_correct,
+        "n_none": n_none,
+    }

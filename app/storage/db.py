@@ -25,6 +25,7 @@ table), the read-only result queries of :mod:`app.storage.queries` (joins across
 :meth:`Database.transaction` / :meth:`Database.snapshot`; nothing outside ``app/storage`` takes the
 lock, reaches the connection or holds SQL (``tests/app/storage/test_sealed.py`` checks it).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -34,9 +35,9 @@ import os
 import re
 import sqlite3
 import threading
-from datetime import date, datetime, timezone
+from collections.abc import Callable, Iterable
+from datetime import UTC, date, datetime
 from pathlib import Path
-from typing import Callable, Iterable
 
 import sqlite_utils
 
@@ -69,12 +70,19 @@ def describe_error(path: str | Path, exc: BaseException, writing: bool = True) -
     verb = "write" if writing else "read"
     if name.startswith(("SQLITE_NOTADB", "SQLITE_CORRUPT")) or "not a database" in low or "malformed" in low:
         return f"{path} is not a mi-teleop database (or is damaged): {text}"
-    if name.startswith(("SQLITE_CANTOPEN", "SQLITE_READONLY", "SQLITE_PERM", "SQLITE_AUTH", "SQLITE_IOERR")) \
-            or "unable to open" in low or "readonly" in low:
+    if (
+        name.startswith(("SQLITE_CANTOPEN", "SQLITE_READONLY", "SQLITE_PERM", "SQLITE_AUTH", "SQLITE_IOERR"))
+        or "unable to open" in low
+        or "readonly" in low
+    ):
         folder = path.parent
         mode = os.R_OK | (os.W_OK if writing else 0)
-        if (path.exists() and not os.access(path, mode)) or not os.access(folder, mode | os.X_OK) \
-                or name.startswith(("SQLITE_READONLY", "SQLITE_PERM")) or "readonly" in low:
+        if (
+            (path.exists() and not os.access(path, mode))
+            or not os.access(folder, mode | os.X_OK)
+            or name.startswith(("SQLITE_READONLY", "SQLITE_PERM"))
+            or "readonly" in low
+        ):
             return f"cannot {verb} {path}: permission denied ({text})"
         return f"cannot {verb} {path}: {text}"
     if name.startswith(("SQLITE_BUSY", "SQLITE_LOCKED")) or "locked" in low or "busy" in low:
@@ -90,7 +98,7 @@ def sqlite_failure(path: str | Path, e: BaseException, writing: bool = True) -> 
 
 
 def now_iso() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
+    return datetime.now(UTC).isoformat(timespec="milliseconds")
 
 
 def validate_code(code: str) -> str:
@@ -110,34 +118,76 @@ def _v1(db: sqlite_utils.Database) -> None:
     db["participants"].create({"code": str, "created_at": str, "notes": str}, pk="code", if_not_exists=True)
     db["sessions"].create(
         {
-            "id": int, "participant": str, "day_index": int, "date": str, "headsets": str,
-            "app_version": str, "protocol": str, "started_at": str, "ended_at": str, "status": str,
+            "id": int,
+            "participant": str,
+            "day_index": int,
+            "date": str,
+            "headsets": str,
+            "app_version": str,
+            "protocol": str,
+            "started_at": str,
+            "ended_at": str,
+            "status": str,
         },
-        pk="id", foreign_keys=[("participant", "participants", "code")], if_not_exists=True,
+        pk="id",
+        foreign_keys=[("participant", "participants", "code")],
+        if_not_exists=True,
     )
     db["recordings"].create(
         {
-            "id": int, "session_id": int, "kind": str, "path": str, "status": str, "sha256": str,
-            "n_samples": int, "n_channels": int, "sfreq": float, "channel_names": str,
-            "n_gaps": int, "gap_samples": int, "gaps": str, "started_at": str, "ended_at": str,
-            "first_slot": int, "lsl_t0": float, "message": str,
+            "id": int,
+            "session_id": int,
+            "kind": str,
+            "path": str,
+            "status": str,
+            "sha256": str,
+            "n_samples": int,
+            "n_channels": int,
+            "sfreq": float,
+            "channel_names": str,
+            "n_gaps": int,
+            "gap_samples": int,
+            "gaps": str,
+            "started_at": str,
+            "ended_at": str,
+            "first_slot": int,
+            "lsl_t0": float,
+            "message": str,
         },
-        pk="id", foreign_keys=[("session_id", "sessions", "id")], if_not_exists=True,
+        pk="id",
+        foreign_keys=[("session_id", "sessions", "id")],
+        if_not_exists=True,
     )
     db["quality_checks"].create(
         {
-            "id": int, "session_id": int, "recording_id": int, "checked_at": str, "channel": str,
-            "verdict": str, "peak_uv": float, "rms_uv": float, "line_ratio": float,
-            "nan_fraction": float, "accepted": int,
+            "id": int,
+            "session_id": int,
+            "recording_id": int,
+            "checked_at": str,
+            "channel": str,
+            "verdict": str,
+            "peak_uv": float,
+            "rms_uv": float,
+            "line_ratio": float,
+            "nan_fraction": float,
+            "accepted": int,
         },
-        pk="id", if_not_exists=True,
+        pk="id",
+        if_not_exists=True,
     )
     db["events"].create(
         {
-            "id": int, "session_id": int, "recording_id": int, "kind": str, "value": str,
-            "lsl_time": float, "sample_index": int, "wall_time": str,
+            "id": int,
+            "session_id": int,
+            "recording_id": int,
+            "kind": str,
+            "value": str,
+            "lsl_time": float,
+            "sample_index": int,
+            "wall_time": str,
         },
-        pk="id", if_not_exists=True,
+        pk="id",
+        if_not_exists=True,
     )
     db["events"].create_index(["recording_id", "sample_index"], if_not_exists=True)
 
@@ -150,21 +200,34 @@ def _v2(db: sqlite_utils.Database) -> None:
 
 def _v3(db: sqlite_utils.Database) -> None:
     # v3: the study protocol: which protocol and seed a session runs, its runs and phases
-    for col, typ in (("seed", int), ("protocol_sha256", str), ("protocol_text", str), ("state", str),
-                     ("notes", str)):
+    for col, typ in (("seed", int), ("protocol_sha256", str), ("protocol_text", str), ("state", str), ("notes", str)):
         db["sessions"].add_column(col, typ)
     db["runs"].create(
         {
-            "id": int, "session_id": int, "phase_index": int, "phase_kind": str, "block": int, "run": int,
-            "attempt": int, "status": str, "seed": int, "schedule": str, "recording_id": int,
-            "started_at": str, "ended_at": str, "note": str, "quality": str,
+            "id": int,
+            "session_id": int,
+            "phase_index": int,
+            "phase_kind": str,
+            "block": int,
+            "run": int,
+            "attempt": int,
+            "status": str,
+            "seed": int,
+            "schedule": str,
+            "recording_id": int,
+            "started_at": str,
+            "ended_at": str,
+            "note": str,
+            "quality": str,
         },
-        pk="id", foreign_keys=[("session_id", "sessions", "id"), ("recording_id", "recordings", "id")],
+        pk="id",
+        foreign_keys=[("session_id", "sessions", "id"), ("recording_id", "recordings", "id")],
     )
     db["runs"].create_index(["session_id", "phase_index", "block", "run", "attempt"], unique=True)
     db["phases"].create(
         {"id": int, "session_id": int, "phase_index": int, "kind": str, "status": str, "reason": str, "at": str},
-        pk="id", foreign_keys=[("session_id", "sessions", "id")],
+        pk="id",
+        foreign_keys=[("session_id", "sessions", "id")],
     )
     db["phases"].create_index(["session_id", "phase_index"], unique=True)
 
@@ -173,12 +236,27 @@ def _v4(db: sqlite_utils.Database) -> None:
     # v4: the model registry: every trained model, what it was trained on and how it scored
     db["models"].create(
         {
-            "id": int, "kind": str, "parent_id": int, "arch": str, "path": str, "sha256": str,
-            "participants": str, "days": str, "runs": str, "sessions": str, "n_windows": int,
-            "hyperparameters": str, "metrics": str, "channel_names": str, "created_at": str,
-            "session_id": int, "status": str, "note": str,
+            "id": int,
+            "kind": str,
+            "parent_id": int,
+            "arch": str,
+            "path": str,
+            "sha256": str,
+            "participants": str,
+            "days": str,
+            "runs": str,
+            "sessions": str,
+            "n_windows": int,
+            "hyperparameters": str,
+            "metrics": str,
+            "channel_names": str,
+            "created_at": str,
+            "session_id": int,
+            "status": str,
+            "note": str,
         },
-        pk="id", foreign_keys=[("parent_id", "models", "id")],
+        pk="id",
+        foreign_keys=[("parent_id", "models", "id")],
     )
     db["models"].create_index(["kind", "created_at"])
 
@@ -188,13 +266,27 @@ def _v5(db: sqlite_utils.Database) -> None:
     # accuracy (the paper's metric over the run's scored decisions; recomputable from the decisions)
     db["decisions"].create(
         {
-            "id": int, "session_id": int, "run_id": int, "recording_id": int, "model_id": int, "k": int,
-            "end_sample": int, "rec_end_sample": int, "wall_time": str, "cued": str, "scored": int,
-            "cls": str, "probs": str, "command": str, "source": str, "reason": str, "latency_ms": float,
+            "id": int,
+            "session_id": int,
+            "run_id": int,
+            "recording_id": int,
+            "model_id": int,
+            "k": int,
+            "end_sample": int,
+            "rec_end_sample": int,
+            "wall_time": str,
+            "cued": str,
+            "scored": int,
+            "cls": str,
+            "probs": str,
+            "command": str,
+            "source": str,
+            "reason": str,
+            "latency_ms": float,
             "compute_ms": float,
         },
-        pk="id", foreign_keys=[("session_id", "sessions", "id"), ("run_id", "runs", "id"),
-                               ("model_id", "models", "id")],
+        pk="id",
+        foreign_keys=[("session_id", "sessions", "id"), ("run_id", "runs", "id"), ("model_id", "models", "id")],
     )
     db["decisions"].create_index(["run_id", "k"])
     db["runs"].add_column("robot_accuracy", float)
@@ -227,8 +319,7 @@ class Database:
         try:
             # isolation_level=None: the driver opens no implicit transactions; sqlite-utils and
             # transaction() below open the real ones (BEGIN ... COMMIT)
-            conn = sqlite3.connect(str(self.path), timeout=self.timeout, check_same_thread=False,
-                                   isolation_level=None)
+            conn = sqlite3.connect(str(self.path), timeout=self.timeout, check_same_thread=False, isolation_level=None)
             conn.execute("PRAGMA journal_mode=WAL")
             conn.execute("PRAGMA foreign_keys=ON")
             conn.execute("PRAGMA synchronous=NORMAL")
@@ -262,7 +353,8 @@ class Database:
             raise DatabaseError(
                 f"{self.path}: the migration to schema version {version + 1} failed "
                 f"({type(e).__name__}: {e}); it was rolled back, the database is unchanged at schema "
-                f"version {version}") from e
+                f"version {version}"
+            ) from e
         return version + 1
 
     @contextlib.contextmanager
@@ -313,13 +405,13 @@ class Database:
         cols = [d[0] for d in cur.description]
         return [dict(zip(cols, r)) for r in cur.fetchall()]
 
-    def another_connection(self, timeout: float) -> "Database":
+    def another_connection(self, timeout: float) -> Database:
         """A second connection to this database with its own lock and busy ``timeout``, for a
         thread that must not wait for (or behind) the shared connection."""
         return Database(self.path, migrations=self._migrations, timeout=timeout)
 
     @classmethod
-    def over_connection(cls, path: str | Path, conn: sqlite3.Connection) -> "Database":
+    def over_connection(cls, path: str | Path, conn: sqlite3.Connection) -> Database:
         """The same queries on a connection opened elsewhere, as it is: no pragma, no migration
         (:func:`app.storage.readonly.open_readonly` hands it a read-only one, so every write
         fails)."""
@@ -354,14 +446,27 @@ class Database:
         return list(self.db["participants"].rows_where(order_by="code"))
 
     @_locked
-    def start_session(self, participant: str, day_index: int, headsets: Iterable[str],
-                      protocol: str = "", on: date | None = None) -> int:
+    def start_session(
+        self, participant: str, day_index: int, headsets: Iterable[str], protocol: str = "", on: date | None = None
+    ) -> int:
         code = self.add_participant(participant)
-        return self.db["sessions"].insert({
-            "participant": code, "day_index": int(day_index), "date": (on or date.today()).isoformat(),
-            "headsets": json.dumps(list(headsets)), "app_version": __version__, "protocol": protocol,
-            "started_at": now_iso(), "ended_at": None, "status": "open",
-        }).last_pk
+        return (
+            self.db["sessions"]
+            .insert(
+                {
+                    "participant": code,
+                    "day_index": int(day_index),
+                    "date": (on or date.today()).isoformat(),
+                    "headsets": json.dumps(list(headsets)),
+                    "app_version": __version__,
+                    "protocol": protocol,
+                    "started_at": now_iso(),
+                    "ended_at": None,
+                    "status": "open",
+                }
+            )
+            .last_pk
+        )
 
     @_locked
     def end_session(self, session_id: int, status: str = "ended") -> None:
@@ -373,16 +478,41 @@ class Database:
 
     # ---- recordings -------------------------------------------------------------------
     @_locked
-    def add_recording(self, path: str, session_id: int | None = None, kind: str = "recording",
-                      channel_names: Iterable[str] = (), sfreq: float = 250.0, first_slot: int = 0,
-                      lsl_t0: float | None = None) -> int:
+    def add_recording(
+        self,
+        path: str,
+        session_id: int | None = None,
+        kind: str = "recording",
+        channel_names: Iterable[str] = (),
+        sfreq: float = 250.0,
+        first_slot: int = 0,
+        lsl_t0: float | None = None,
+    ) -> int:
         names = list(channel_names)
-        return self.db["recordings"].insert({
-            "session_id": session_id, "kind": kind, "path": str(path), "status": "recording",
-            "n_samples": 0, "n_channels": len(names), "sfreq": sfreq, "channel_names": json.dumps(names),
-            "n_gaps": 0, "gap_samples": 0, "gaps": "[]", "started_at": now_iso(),
-            "first_slot": first_slot, "lsl_t0": lsl_t0, "message": "", "n_clipped": 0,
-        }).last_pk
+        return (
+            self.db["recordings"]
+            .insert(
+                {
+                    "session_id": session_id,
+                    "kind": kind,
+                    "path": str(path),
+                    "status": "recording",
+                    "n_samples": 0,
+                    "n_channels": len(names),
+                    "sfreq": sfreq,
+                    "channel_names": json.dumps(names),
+                    "n_gaps": 0,
+                    "gap_samples": 0,
+                    "gaps": "[]",
+                    "started_at": now_iso(),
+                    "first_slot": first_slot,
+                    "lsl_t0": lsl_t0,
+                    "message": "",
+                    "n_clipped": 0,
+                }
+            )
+            .last_pk
+        )
 
     @_locked
     def update_recording(self, recording_id: int, **fields) -> None:
@@ -422,11 +552,18 @@ class Database:
     @_locked
     def add_quality_check(self, report, session_id=None, recording_id=None, accepted: bool | None = None) -> None:
         t = now_iso()
-        self.db["quality_checks"].insert_all([
-            {**q.as_row(), "session_id": session_id, "recording_id": recording_id, "checked_at": t,
-             "accepted": None if accepted is None else int(accepted)}
-            for q in report
-        ])
+        self.db["quality_checks"].insert_all(
+            [
+                {
+                    **q.as_row(),
+                    "session_id": session_id,
+                    "recording_id": recording_id,
+                    "checked_at": t,
+                    "accepted": None if accepted is None else int(accepted),
+                }
+                for q in report
+            ]
+        )
 
     @_locked
     def add_events(self, rows: list[dict]) -> None:
@@ -447,7 +584,8 @@ class Database:
         """Decoder decisions (``probs`` a list, stored as JSON)."""
         if rows:
             self.db["decisions"].insert_all(
-                [{**r, "probs": json.dumps(r["probs"]) if r.get("probs") is not None else None} for r in rows])
+                [{**r, "probs": json.dumps(r["probs"]) if r.get("probs") is not None else None} for r in rows]
+            )
 
     @_locked
     def decisions(self, run_id: int | None = None, session_id: int | None = None) -> list[dict]:
@@ -463,21 +601,54 @@ class Database:
     _MODEL_JSON = ("participants", "days", "runs", "sessions", "hyperparameters", "metrics", "channel_names")
 
     @_locked
-    def add_model(self, *, kind: str, path: str, sha256: str, arch: str, participants, days, runs,
-                  hyperparameters: dict, metrics: dict, channel_names, n_windows: int, sessions=(),
-                  parent_id: int | None = None, session_id: int | None = None, note: str = "") -> int:
+    def add_model(
+        self,
+        *,
+        kind: str,
+        path: str,
+        sha256: str,
+        arch: str,
+        participants,
+        days,
+        runs,
+        hyperparameters: dict,
+        metrics: dict,
+        channel_names,
+        n_windows: int,
+        sessions=(),
+        parent_id: int | None = None,
+        session_id: int | None = None,
+        note: str = "",
+    ) -> int:
         if kind not in MODEL_KINDS:
             raise ValueError(f"model kind {kind!r}; use one of {', '.join(MODEL_KINDS)}")
         for code in participants:
             validate_code(code)
-        return self.db["models"].insert({
-            "kind": kind, "parent_id": parent_id, "arch": arch, "path": path, "sha256": sha256,
-            "participants": json.dumps(sorted(participants)), "days": json.dumps(list(days)),
-            "runs": json.dumps(list(runs)), "sessions": json.dumps(list(sessions)), "n_windows": int(n_windows),
-            "hyperparameters": json.dumps(hyperparameters), "metrics": json.dumps(metrics),
-            "channel_names": json.dumps(list(channel_names)), "created_at": now_iso(),
-            "session_id": session_id, "status": "ok", "note": note,
-        }).last_pk
+        return (
+            self.db["models"]
+            .insert(
+                {
+                    "kind": kind,
+                    "parent_id": parent_id,
+                    "arch": arch,
+                    "path": path,
+                    "sha256": sha256,
+                    "participants": json.dumps(sorted(participants)),
+                    "days": json.dumps(list(days)),
+                    "runs": json.dumps(list(runs)),
+                    "sessions": json.dumps(list(sessions)),
+                    "n_windows": int(n_windows),
+                    "hyperparameters": json.dumps(hyperparameters),
+                    "metrics": json.dumps(metrics),
+                    "channel_names": json.dumps(list(channel_names)),
+                    "created_at": now_iso(),
+                    "session_id": session_id,
+                    "status": "ok",
+                    "note": note,
+                }
+            )
+            .last_pk
+        )
 
     def _model_row(self, row: dict) -> dict:
         row = dict(row)
@@ -495,8 +666,11 @@ class Database:
     @_locked
     def models(self, participant: str | None = None, kind: str | None = None) -> list[dict]:
         rows = [self._model_row(r) for r in self.db["models"].rows_where(order_by="id")]
-        return [r for r in rows if (participant is None or participant in r["participants"])
-                and (kind is None or r["kind"] == kind)]
+        return [
+            r
+            for r in rows
+            if (participant is None or participant in r["participants"]) and (kind is None or r["kind"] == kind)
+        ]
 
     @_locked
     def update_model(self, model_id: int, **fields) -> None:

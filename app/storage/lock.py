@@ -16,6 +16,7 @@ message; one left behind by a holder that died is replaced. A holder's record th
 process that has ended while the lock is still held is the moment a new holder has the lock but
 has not written its record yet: the second writer waits a moment for it.
 """
+
 from __future__ import annotations
 
 import json
@@ -24,7 +25,7 @@ import os
 import socket
 import sys
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import filelock
@@ -87,13 +88,13 @@ def describe_holder(info: dict) -> str:
         since = datetime.fromisoformat(since).astimezone().strftime("%Y-%m-%d %H:%M:%S")
     except (TypeError, ValueError):
         pass
-    return f"{info.get('command') or 'mi-teleop'} (PID {info.get('pid', '?')} on host {info.get('host', '?')}, since {since})"
+    who = info.get("command") or "mi-teleop"
+    return f"{who} (PID {info.get('pid', '?')} on host {info.get('host', '?')}, since {since})"
 
 
 def _gone(info: dict | None) -> bool:
     """The record names a process of this machine that no longer runs."""
-    return (info is not None and info.get("host") == socket.gethostname()
-            and not pid_alive(info.get("pid")))
+    return info is not None and info.get("host") == socket.gethostname() and not pid_alive(info.get("pid"))
 
 
 def writer_active(data_dir: str | Path) -> bool:
@@ -119,7 +120,7 @@ class DataLock:
     def held(self) -> bool:
         return self.info is not None
 
-    def acquire(self) -> "DataLock":
+    def acquire(self) -> DataLock:
         """Take the lock now, or raise DataFolderInUse naming its holder (DataDirError when the
         folder cannot be written). Returns self."""
         if self.held:
@@ -134,10 +135,17 @@ class DataLock:
         try:
             left = read_holder(self.data_dir)
             if left is not None:
-                log.info("data folder %s: taking over the lock left by %s, which is no longer running",
-                            self.data_dir, describe_holder(left))
-            info = {"pid": os.getpid(), "host": socket.gethostname(), "command": self.command,
-                    "started_at": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+                log.info(
+                    "data folder %s: taking over the lock left by %s, which is no longer running",
+                    self.data_dir,
+                    describe_holder(left),
+                )
+            info = {
+                "pid": os.getpid(),
+                "host": socket.gethostname(),
+                "command": self.command,
+                "started_at": datetime.now(UTC).isoformat(timespec="seconds"),
+            }
             self._write_info(info)
         except BaseException:
             self._lock.release()
@@ -159,8 +167,10 @@ class DataLock:
                     time.sleep(0.05)
         except OSError as e:
             tmp.unlink(missing_ok=True)
-            raise DataDirError(f"cannot write in the data folder {self.data_dir}: "
-                               f"{'permission denied' if isinstance(e, PermissionError) else e}") from None
+            raise DataDirError(
+                f"cannot write in the data folder {self.data_dir}: "
+                f"{'permission denied' if isinstance(e, PermissionError) else e}"
+            ) from None
 
     def _in_use_message(self) -> str:
         info = read_holder(self.data_dir)
@@ -168,8 +178,11 @@ class DataLock:
         while (info is None or _gone(info)) and time.monotonic() < deadline:
             time.sleep(0.1)  # the holder has only just taken the lock and not yet written its record
             info = read_holder(self.data_dir)
-        who = (describe_holder(info) if info is not None and not _gone(info)
-               else f"another mi-teleop (its lock file {self.lock_path} is held)")
+        who = (
+            describe_holder(info)
+            if info is not None and not _gone(info)
+            else f"another mi-teleop (its lock file {self.lock_path} is held)"
+        )
         return f"the data folder {self.data_dir} is in use by {who}; close it first"
 
     def release(self) -> None:
@@ -183,7 +196,7 @@ class DataLock:
         self.info = None
         self._lock.release()
 
-    def __enter__(self) -> "DataLock":
+    def __enter__(self) -> DataLock:
         return self.acquire()
 
     def __exit__(self, *exc) -> None:
@@ -198,6 +211,8 @@ def lock_data_dir(arg: str | os.PathLike | None, command: str) -> DataLock:
         (lock.data_dir / "recordings").mkdir(exist_ok=True)
     except OSError as e:
         lock.release()
-        raise DataDirError(f"cannot write in the data folder {lock.data_dir}: "
-                           f"{'permission denied' if isinstance(e, PermissionError) else e.strerror}") from None
+        raise DataDirError(
+            f"cannot write in the data folder {lock.data_dir}: "
+            f"{'permission denied' if isinstance(e, PermissionError) else e.strerror}"
+        ) from None
     return lock

@@ -6,25 +6,34 @@ Each function takes a :class:`~app.storage.db.Database` (a writer's, or a read-o
 SQL so that nothing outside ``app/storage`` does (see :mod:`app.storage.db`). Column lists that a
 caller passes (the browser reads older schemas too) are the caller's own constants, never user input.
 """
+
 from __future__ import annotations
 
-from typing import Iterable
+from collections.abc import Iterable
 
 from app.storage.db import Database
 
 
 # ---- training (app.training.job) ------------------------------------------------------------
-def done_runs(db: Database, participant: str, *, day_index: int | None = None, phase_kind: str = "calibration",
-              session_id: int | None = None) -> list[dict]:
+def done_runs(
+    db: Database,
+    participant: str,
+    *,
+    day_index: int | None = None,
+    phase_kind: str = "calibration",
+    session_id: int | None = None,
+) -> list[dict]:
     """Complete runs of one participant and phase kind (optionally of one day or session), in study
     order: ``run_id``, ``session_id``, ``phase_index``, ``phase_kind``, ``block``, ``run``, ``attempt``,
     ``recording_id``, ``day_index``, ``participant``, ``path`` and ``sha256`` (of the recording)."""
-    sql = ("select runs.id as run_id, runs.session_id, runs.phase_index, runs.phase_kind, runs.block, "
-           "runs.run, runs.attempt, runs.recording_id, sessions.day_index, sessions.participant, "
-           "recordings.path as path, recordings.sha256 as sha256 "
-           "from runs join sessions on runs.session_id = sessions.id "
-           "left join recordings on runs.recording_id = recordings.id "
-           "where sessions.participant = ? and runs.phase_kind = ? and runs.status = 'complete'")
+    sql = (
+        "select runs.id as run_id, runs.session_id, runs.phase_index, runs.phase_kind, runs.block, "
+        "runs.run, runs.attempt, runs.recording_id, sessions.day_index, sessions.participant, "
+        "recordings.path as path, recordings.sha256 as sha256 "
+        "from runs join sessions on runs.session_id = sessions.id "
+        "left join recordings on runs.recording_id = recordings.id "
+        "where sessions.participant = ? and runs.phase_kind = ? and runs.status = 'complete'"
+    )
     args: list = [participant, phase_kind]
     if day_index is not None:
         sql += " and sessions.day_index = ?"
@@ -43,7 +52,9 @@ def robot_accuracies(db: Database, participant: str) -> list[dict]:
     return db._rows(
         "select s.day_index, r.phase_index, r.block, r.run, r.robot_accuracy from runs r "
         "join sessions s on r.session_id = s.id where s.participant = ? and r.phase_kind = 'robot' "
-        "and r.status = 'complete' order by s.day_index, r.block, r.run, r.attempt", [participant])
+        "and r.status = 'complete' order by s.day_index, r.block, r.run, r.attempt",
+        [participant],
+    )
 
 
 # ---- the BIDS export (app.results.bids_export) ----------------------------------------------
@@ -58,14 +69,19 @@ def runs_with_recordings(db: Database, session_id: int) -> list[dict]:
     return db._rows(
         "select r.*, rec.path as rec_path, rec.status as rec_status, rec.sha256 as rec_sha256, "
         "rec.message as rec_message from runs r left join recordings rec on rec.id = r.recording_id "
-        "where r.session_id = ? order by r.id", [session_id])
+        "where r.session_id = ? order by r.id",
+        [session_id],
+    )
 
 
 def quality_checks(db: Database, recording_id: int) -> list[dict]:
     """The signal checks linked to the recording (``channel``, ``verdict``, ``peak_uv``, ``rms_uv``,
     ``accepted``, ``checked_at``), in order (check time, id)."""
-    return db._rows("select channel, verdict, peak_uv, rms_uv, accepted, checked_at from quality_checks "
-                    "where recording_id = ? order by checked_at, id", [recording_id])
+    return db._rows(
+        "select channel, verdict, peak_uv, rms_uv, accepted, checked_at from quality_checks "
+        "where recording_id = ? order by checked_at, id",
+        [recording_id],
+    )
 
 
 # ---- the study browser (app.results.browser_model), which reads older schemas too -----------
@@ -97,7 +113,9 @@ def run_rows(db: Database, session_id: int, cols: Iterable[str]) -> list[dict]:
     return db._rows(
         f"select {picked}, rec.path as recording_path, rec.status as recording_status, rec.n_samples, rec.sfreq, "
         "rec.n_gaps from runs r left join recordings rec on rec.id = r.recording_id "
-        "where r.session_id = ? order by r.phase_index, r.block, r.run, r.attempt, r.id", [session_id])
+        "where r.session_id = ? order by r.phase_index, r.block, r.run, r.attempt, r.id",
+        [session_id],
+    )
 
 
 def model_rows(db: Database) -> list[dict]:
@@ -110,5 +128,8 @@ def note_rows(db: Database, session_id: int, leave_out: Iterable[str] = ()) -> l
     in time order."""
     leave_out = list(leave_out)
     marks = ", ".join("?" * len(leave_out))
-    return db._rows(f"select kind, value, wall_time from events where session_id = ? and kind not in ({marks}) "
-                    "order by wall_time, id", [session_id, *leave_out])
+    return db._rows(
+        f"select kind, value, wall_time from events where session_id = ? and kind not in ({marks}) "
+        "order by wall_time, id",
+        [session_id, *leave_out],
+    )

@@ -21,6 +21,7 @@ session that goes on); :func:`open_current` reads an older schema from a migrate
 What cannot be read is said as it is: a permission problem as "cannot read X: permission
 denied", a file that is not SQLite or is damaged as such (:func:`app.storage.db.sqlite_failure`).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -63,7 +64,8 @@ def connect_readonly(db_path: str | Path) -> sqlite3.Connection:
     try:
         if not db_path.is_file():
             raise DatabaseError(
-                f"no study database at {db_path}: is {db_path.parent} the study's data folder (--data-dir)?")
+                f"no study database at {db_path}: is {db_path.parent} the study's data folder (--data-dir)?"
+            )
         with open(db_path, "rb") as f:
             header = f.read(100)
         wal, shm = (_size(db_path.with_name(db_path.name + s)) for s in ("-wal", "-shm"))
@@ -172,10 +174,12 @@ def schema_version(conn: sqlite3.Connection, db_path: str | Path, what: str = "r
     if version > SCHEMA_VERSION:
         raise SchemaTooNewError(
             f"{db_path} has schema version {version}, written by a newer mi-teleop; this app reads schema "
-            f"versions up to {SCHEMA_VERSION}. Update the app to {what}; the file was not changed.")
+            f"versions up to {SCHEMA_VERSION}. Update the app to {what}; the file was not changed."
+        )
     if version < needs:
         raise DatabaseError(
             f"{db_path} has schema version {version}, from an older mi-teleop (this needs schema {needs}); "
             f"it is only read here, never changed: open it once with the app (mi-teleop gui or study; on a copy "
-            f"if you prefer) to update it, then {what}.")
+            f"if you prefer) to update it, then {what}."
+        )
     return version

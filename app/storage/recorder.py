@@ -18,6 +18,7 @@ readable anyway, and :func:`recover_incomplete` later finishes the row, and rest
 from the file. A failing disk (full, I/O error) ends the recording: every complete record stays
 readable, the header's record count is right, and the row is marked failed with the message.
 """
+
 from __future__ import annotations
 
 import logging
@@ -27,16 +28,15 @@ import sqlite3
 import threading
 import time
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 
+from app.storage.db import Database, DatabaseError, describe_error, now_iso
 from drivers.eeg import unicorn
 from drivers.eeg.merge import Block
 from drivers.eeg.recording import RecordingError, RecordingWriter, file_sha256, read_recording, recover
-
-from app.storage.db import Database, DatabaseError, describe_error, now_iso
 
 log = logging.getLogger(__name__)
 
@@ -53,7 +53,7 @@ def relative_to(path: Path, base: Path) -> str:
 def recording_path(folder: Path, participant: str | None, kind: str, when: datetime | None = None) -> Path:
     """``<folder>/<code>_<kind>_<UTC time>.bdf``: a code and a time, never a name; never an
     existing file."""
-    when = when or datetime.now(timezone.utc)
+    when = when or datetime.now(UTC)
     stamp = when.strftime("%Y%m%dT%H%M%SZ")
     code = participant or "nocode"
     folder = Path(folder)
@@ -105,9 +105,19 @@ class RecorderResult:
 class Recorder:
     """Listens to an :class:`~drivers.eeg.acquisition.Acquisition` and records what it merges."""
 
-    def __init__(self, acquisition, db: Database, data_dir: Path, path: Path, session_id: int | None = None,
-                 kind: str = "recording", subject_code: str = "X", on_done=None,
-                 db_timeout_s: float = DB_TIMEOUT_S, db_final_s: float = DB_FINAL_S):
+    def __init__(
+        self,
+        acquisition,
+        db: Database,
+        data_dir: Path,
+        path: Path,
+        session_id: int | None = None,
+        kind: str = "recording",
+        subject_code: str = "X",
+        on_done=None,
+        db_timeout_s: float = DB_TIMEOUT_S,
+        db_final_s: float = DB_FINAL_S,
+    ):
         self.acq = acquisition
         self.db = db
         self.data_dir = Path(data_dir)
@@ -141,11 +151,14 @@ class Recorder:
         self.on_done = on_done
 
     # ---- control (GUI / command thread) -----------------------------------------------
-    def start(self) -> "Recorder":
+    def start(self) -> Recorder:
         """Create the file and its row. Raises RecordingError (nothing recorded, no file left)
         when the disk refuses the header or the database stays locked for ``DB_START_S``."""
         self.writer = RecordingWriter(
-            self.path, unicorn.CHANNEL_NAMES, sfreq=unicorn.SFREQ, gap_groups=GAP_GROUPS,
+            self.path,
+            unicorn.CHANNEL_NAMES,
+            sfreq=unicorn.SFREQ,
+            gap_groups=GAP_GROUPS,
             subject_code=self.subject_code,
         )
         deadline = time.monotonic() + DB_START_S
@@ -154,8 +167,11 @@ class Recorder:
                 if self._rdb is None:
                     self._rdb = self.db.another_connection(self.db_timeout_s)
                 self.recording_id = self._rdb.add_recording(
-                    relative_to(self.path, self.data_dir), self.session_id, kind=self.kind,
-                    channel_names=unicorn.CHANNEL_NAMES, sfreq=unicorn.SFREQ,
+                    relative_to(self.path, self.data_dir),
+                    self.session_id,
+                    kind=self.kind,
+                    channel_names=unicorn.CHANNEL_NAMES,
+                    sfreq=unicorn.SFREQ,
                 )
                 break
             except _DB_ERRORS as e:
@@ -164,7 +180,8 @@ class Recorder:
                     continue
                 self._discard()
                 raise RecordingError(
-                    f"recording not started: {describe_error(self.db.path, e)}; nothing was recorded") from e
+                    f"recording not started: {describe_error(self.db.path, e)}; nothing was recorded"
+                ) from e
         self._thread.start()
         self.acq.add_listener(self)
         return self
@@ -295,10 +312,16 @@ class Recorder:
                 continue
             gap = {"device": g.device + 1, "start": s, "length": g.stop - self.first_slot - s, "reason": g.reason}
             self._gaps.append(gap)
-            events.append({
-                "session_id": self.session_id, "recording_id": self.recording_id, "kind": "gap",
-                "value": f"D{g.device + 1} {g.reason}", "sample_index": s, "duration_samples": gap["length"],
-            })
+            events.append(
+                {
+                    "session_id": self.session_id,
+                    "recording_id": self.recording_id,
+                    "kind": "gap",
+                    "value": f"D{g.device + 1} {g.reason}",
+                    "sample_index": s,
+                    "duration_samples": gap["length"],
+                }
+            )
         self._db_rows.extend(events)
 
     def _write_marker(self, sample_index: int, text: str, lsl_time: float) -> None:
@@ -311,10 +334,16 @@ class Recorder:
             self.writer.annotate(idx, 0, text)  # into the file at once, whatever the database does
         except ValueError as e:  # a marker text the file cannot hold must not end the recording
             log.warning("marker %r at sample %d is not annotated in %s: %s", text, idx, self.path.name, e)
-        self._db_rows.append({
-            "session_id": self.session_id, "recording_id": self.recording_id, "kind": "marker",
-            "value": text, "lsl_time": lsl_time, "sample_index": idx,
-        })
+        self._db_rows.append(
+            {
+                "session_id": self.session_id,
+                "recording_id": self.recording_id,
+                "kind": "marker",
+                "value": text,
+                "lsl_time": lsl_time,
+                "sample_index": idx,
+            }
+        )
 
     # ---- database rows (writer thread) --------------------------------------------------
     def _db_wait(self) -> float | None:
@@ -326,8 +355,12 @@ class Recorder:
     def _db_failed(self, exc: BaseException) -> None:
         msg = describe_error(self.db.path, exc)
         if self.db_error is None:
-            log.warning("%s: %d event(s) of %s wait and are retried; the recording goes on",
-                        msg, len(self._db_rows), self.path.name)
+            log.warning(
+                "%s: %d event(s) of %s wait and are retried; the recording goes on",
+                msg,
+                len(self._db_rows),
+                self.path.name,
+            )
         self.db_error = msg
         self._db_delay = min(max(2 * self._db_delay, 0.25), DB_RETRY_MAX_S)
         self._db_next = time.monotonic() + self._db_delay
@@ -387,12 +420,20 @@ class Recorder:
         status = "failed" if self.error else "complete"
         db_error = None
         try:
-            written = self._write_final(dict(
-                status=status, n_samples=n, sha256=sha, ended_at=now_iso(),
-                n_gaps=len(self._gaps), gap_samples=sum(g["length"] for g in self._gaps), gaps=self._gaps,
-                first_slot=self.first_slot or 0, message=self.error or "",
-                n_clipped=summary.n_clipped if summary else 0,
-            ))
+            written = self._write_final(
+                dict(
+                    status=status,
+                    n_samples=n,
+                    sha256=sha,
+                    ended_at=now_iso(),
+                    n_gaps=len(self._gaps),
+                    gap_samples=sum(g["length"] for g in self._gaps),
+                    gaps=self._gaps,
+                    first_slot=self.first_slot or 0,
+                    message=self.error or "",
+                    n_clipped=summary.n_clipped if summary else 0,
+                )
+            )
         except Exception as e:  # pragma: no cover - never leave the thread without a result
             log.exception("finishing the row of %s failed", self.path)
             self.db_error, written = f"{type(e).__name__}: {e}", False
@@ -401,12 +442,14 @@ class Recorder:
                 f"the database row of {self.path.name} could not be finished within {self.db_final_s:g} s: "
                 f"{self.db_error}. The file {'keeps' if self.error else 'holds all'} {n} samples "
                 f"({n / unicorn.SFREQ:.1f} s) and is readable; its row and markers are restored from the file "
-                "the next time this data folder is opened")
+                "the next time this data folder is opened"
+            )
             log.error("%s", db_error)
         self._close_rdb()
         error = "; ".join(e for e in (self.error, db_error) if e) or None
-        self._result = RecorderResult(self.recording_id, self.path, n, sha, list(self._gaps), error,
-                                      file_error=self.error, db_error=db_error)
+        self._result = RecorderResult(
+            self.recording_id, self.path, n, sha, list(self._gaps), error, file_error=self.error, db_error=db_error
+        )
         self.acq.remove_listener(self)
         self._done.set()
         if self.on_done is not None:
@@ -432,18 +475,36 @@ def recover_incomplete(db: Database, data_dir: Path) -> list[dict]:
             if res.changed:
                 why = f"recovered after the app stopped unexpectedly: {res.duration:.1f} s on disk"
             else:  # closed properly; only the row was never finished
-                why = (f"recovered: the file was complete ({len(rec.data) / rec.sfreq:.1f} s) but its row "
-                       "could not be finished when the recording ended (the database was unavailable)")
+                why = (
+                    f"recovered: the file was complete ({len(rec.data) / rec.sfreq:.1f} s) but its row "
+                    "could not be finished when the recording ended (the database was unavailable)"
+                )
             with db.transaction():
                 known = {(e["value"], e["sample_index"]) for e in db.events(row["id"], kind="marker")}
                 missing = [(int(round(onset * rec.sfreq)), text) for onset, _, text in rec.annotations]
-                db.add_events([{
-                    "session_id": row["session_id"], "recording_id": row["id"], "kind": "marker", "value": text,
-                    "sample_index": idx, "lsl_time": None,
-                } for idx, text in missing if (text, idx) not in known])
+                db.add_events(
+                    [
+                        {
+                            "session_id": row["session_id"],
+                            "recording_id": row["id"],
+                            "kind": "marker",
+                            "value": text,
+                            "sample_index": idx,
+                            "lsl_time": None,
+                        }
+                        for idx, text in missing
+                        if (text, idx) not in known
+                    ]
+                )
                 db.update_recording(
-                    row["id"], status="recovered", n_samples=len(rec.data), sha256=file_sha256(path),
-                    ended_at=now_iso(), n_gaps=len(gaps), gap_samples=sum(g["length"] for g in gaps), gaps=gaps,
+                    row["id"],
+                    status="recovered",
+                    n_samples=len(rec.data),
+                    sha256=file_sha256(path),
+                    ended_at=now_iso(),
+                    n_gaps=len(gaps),
+                    gap_samples=sum(g["length"] for g in gaps),
+                    gaps=gaps,
                     message=why,
                 )
         except RecordingError as e:
@@ -459,7 +520,10 @@ def recover_incomplete(db: Database, data_dir: Path) -> list[dict]:
         except (RecordingError, OSError):
             continue
         if res.changed:
-            db.update_recording(row["id"], sha256=res.sha256, message=(
-                f"{row['message']} (header repaired at the next start: {res.n_records} records)").lstrip())
+            db.update_recording(
+                row["id"],
+                sha256=res.sha256,
+                message=(f"{row['message']} (header repaired at the next start: {res.n_records} records)").lstrip(),
+            )
             changed.append(db.recording(row["id"]))
     return changed

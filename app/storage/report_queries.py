@@ -7,6 +7,7 @@ the report is one consistent snapshot even while a study writes; it checks the s
 to open it once with the app). Every other function takes that connection and returns plain dicts
 (one per row) or plain values.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -41,8 +42,10 @@ def snapshot(db_path: Path) -> Iterator[tuple[sqlite3.Connection, int]]:
 
 def participant_codes(conn: sqlite3.Connection) -> list[str]:
     """Every participant code of the study, sorted: those with sessions and those registered."""
-    return sorted({r["participant"] for r in _rows(conn, "select participant from sessions")}
-                  | {r["code"] for r in _rows(conn, "select code from participants")})
+    return sorted(
+        {r["participant"] for r in _rows(conn, "select participant from sessions")}
+        | {r["code"] for r in _rows(conn, "select code from participants")}
+    )
 
 
 def models(conn: sqlite3.Connection) -> dict[int, dict]:
@@ -62,8 +65,12 @@ def sessions_of(conn: sqlite3.Connection, code: str) -> list[dict]:
 
 def robot_runs(conn: sqlite3.Connection, session_id: int) -> list[dict]:
     """The session's robot runs of any status (all columns), in run order."""
-    return _rows(conn, "select * from runs where session_id = ? and phase_kind = 'robot' "
-                 "order by phase_index, block, run, attempt, id", [session_id])
+    return _rows(
+        conn,
+        "select * from runs where session_id = ? and phase_kind = 'robot' "
+        "order by phase_index, block, run, attempt, id",
+        [session_id],
+    )
 
 
 def first_cue_samples(conn: sqlite3.Connection, recording_ids: Iterable) -> dict[int, int]:
@@ -74,18 +81,25 @@ def first_cue_samples(conn: sqlite3.Connection, recording_ids: Iterable) -> dict
     q = ",".join("?" * len(ids))
     rows = conn.execute(
         f"select recording_id, min(sample_index) from events where recording_id in ({q}) and kind = 'marker' "
-        "and value like 'cue/%' and value != 'cue/end' group by recording_id", ids).fetchall()
+        "and value like 'cue/%' and value != 'cue/end' group by recording_id",
+        ids,
+    ).fetchall()
     return {int(r[0]): int(r[1]) for r in rows if r[1] is not None}
 
 
 def decisions(conn: sqlite3.Connection, run_id: int) -> list[dict]:
     """The run's decisions (``k, rec_end_sample, cued, scored, cls``), by window."""
-    return _rows(conn, "select k, rec_end_sample, cued, scored, cls from decisions where run_id = ? order by k, id",
-                 [run_id])
+    return _rows(
+        conn, "select k, rec_end_sample, cued, scored, cls from decisions where run_id = ? order by k, id", [run_id]
+    )
 
 
 def calibration_runs(conn: sqlite3.Connection, session_ids: list[int]) -> list[dict]:
     """The complete calibration and validation runs of these sessions (all columns), in study order."""
     q = ",".join("?" * len(session_ids))
-    return _rows(conn, f"select * from runs where session_id in ({q}) and status = 'complete' and phase_kind in "
-                 "('calibration', 'validation') order by session_id, phase_index, block, run", session_ids)
+    return _rows(
+        conn,
+        f"select * from runs where session_id in ({q}) and status = 'complete' and phase_kind in "
+        "('calibration', 'validation') order by session_id, phase_index, block, run",
+        session_ids,
+    )

@@ -4,45 +4,59 @@
 (written at once, so a crash loses nothing that happened), and :meth:`StudyStore.load` gives the
 records back so that a reopened session continues at its first incomplete run.
 """
+
 from __future__ import annotations
 
 import json
 import secrets
 from dataclasses import asdict
 
+from app.storage.db import Database, now_iso
 from protocols.schedule import build_run
 from protocols.schema import Protocol
 from protocols.study import PhaseRecord, RunRecord, Study
-
-from app.storage.db import Database, now_iso
 
 
 class ProtocolChangedError(RuntimeError):
     pass
 
 
-def open_session(db: Database, participant: str, day_index: int, protocol: Protocol, headsets,
-                 seed: int | None = None, new: bool = False) -> tuple[int, int, bool]:
+def open_session(
+    db: Database,
+    participant: str,
+    day_index: int,
+    protocol: Protocol,
+    headsets,
+    seed: int | None = None,
+    new: bool = False,
+) -> tuple[int, int, bool]:
     """The open session of this participant, day and protocol (resumed), or a new one.
     Returns (session_id, seed, resumed). A session whose protocol file has changed since it was
     started is not resumed silently: its schedule would no longer be the stored one."""
     code = db.add_participant(participant)
     if not new:
-        rows = list(db.db["sessions"].rows_where(
-            "participant = ? and day_index = ? and protocol = ? and status = 'open'",
-            [code, day_index, protocol.name], order_by="id desc", limit=1))
+        rows = list(
+            db.db["sessions"].rows_where(
+                "participant = ? and day_index = ? and protocol = ? and status = 'open'",
+                [code, day_index, protocol.name],
+                order_by="id desc",
+                limit=1,
+            )
+        )
         if rows:
             row = rows[0]
             if row["protocol_sha256"] and row["protocol_sha256"] != protocol.sha256:
                 raise ProtocolChangedError(
                     f"session {row['id']} of {code}, day {day_index} was started with a different version of "
                     f"protocol {protocol.name!r} ({row['protocol_sha256'][:12]}, now {protocol.sha256[:12]}); "
-                    "restore the original file or start a new session")
+                    "restore the original file or start a new session"
+                )
             return row["id"], int(row["seed"]), True
     seed = secrets.randbelow(2**31) if seed is None else int(seed)
     sid = db.start_session(code, day_index, headsets, protocol=protocol.name)
-    db.db["sessions"].update(sid, {"seed": seed, "protocol_sha256": protocol.sha256,
-                                   "protocol_text": protocol.text, "state": "idle"})
+    db.db["sessions"].update(
+        sid, {"seed": seed, "protocol_sha256": protocol.sha256, "protocol_text": protocol.text, "state": "idle"}
+    )
     return sid, seed, False
 
 
@@ -59,20 +73,29 @@ class StudyStore:
             self.db.db.execute(
                 "update runs set status = 'incomplete', ended_at = ?, "
                 "note = coalesce(nullif(note, ''), 'the app stopped during the run') "
-                "where session_id = ? and status = 'running'", [now_iso(), self.session_id])
-        runs = [RunRecord((r["phase_index"], r["block"], r["run"]), r["attempt"], r["status"], r["seed"], r["note"] or "")
-                for r in self.db.db["runs"].rows_where("session_id = ?", [self.session_id], order_by="id")]
-        phases = [PhaseRecord(r["phase_index"], r["status"], r["reason"] or "")
-                  for r in self.db.db["phases"].rows_where("session_id = ?", [self.session_id], order_by="id")]
+                "where session_id = ? and status = 'running'",
+                [now_iso(), self.session_id],
+            )
+        runs = [
+            RunRecord((r["phase_index"], r["block"], r["run"]), r["attempt"], r["status"], r["seed"], r["note"] or "")
+            for r in self.db.db["runs"].rows_where("session_id = ?", [self.session_id], order_by="id")
+        ]
+        phases = [
+            PhaseRecord(r["phase_index"], r["status"], r["reason"] or "")
+            for r in self.db.db["phases"].rows_where("session_id = ?", [self.session_id], order_by="id")
+        ]
         return runs, phases
 
     def runs(self) -> list[dict]:
         return list(self.db.db["runs"].rows_where("session_id = ?", [self.session_id], order_by="id"))
 
     def run_row(self, key, attempt) -> dict | None:
-        rows = list(self.db.db["runs"].rows_where(
-            "session_id = ? and phase_index = ? and block = ? and run = ? and attempt = ?",
-            [self.session_id, *key, attempt]))
+        rows = list(
+            self.db.db["runs"].rows_where(
+                "session_id = ? and phase_index = ? and block = ? and run = ? and attempt = ?",
+                [self.session_id, *key, attempt],
+            )
+        )
         return rows[0] if rows else None
 
     # ---- study listener ---------------------------------------------------------------------
@@ -89,12 +112,21 @@ class StudyStore:
             if row is None:
                 pr = study.plan.find(*rec.key)
                 schedule = build_run(study.protocol, rec.seed)
-                self.db.db["runs"].insert({
-                    "session_id": self.session_id, "phase_index": rec.key[0], "phase_kind": pr.phase_kind,
-                    "block": rec.key[1], "run": rec.key[2], "attempt": rec.attempt, "status": rec.status,
-                    "seed": rec.seed, "schedule": json.dumps([asdict(c) for c in schedule.cues]),
-                    "started_at": now_iso(), "note": rec.note,
-                })
+                self.db.db["runs"].insert(
+                    {
+                        "session_id": self.session_id,
+                        "phase_index": rec.key[0],
+                        "phase_kind": pr.phase_kind,
+                        "block": rec.key[1],
+                        "run": rec.key[2],
+                        "attempt": rec.attempt,
+                        "status": rec.status,
+                        "seed": rec.seed,
+                        "schedule": json.dumps([asdict(c) for c in schedule.cues]),
+                        "started_at": now_iso(),
+                        "note": rec.note,
+                    }
+                )
             else:
                 fields = {"status": rec.status, "note": rec.note}
                 if rec.status != "bad":
@@ -104,9 +136,17 @@ class StudyStore:
     def on_phase(self, study: Study, rec: PhaseRecord) -> None:
         kind = study.protocol.phases[rec.index].kind
         with self.db._lock:
-            self.db.db["phases"].upsert({"session_id": self.session_id, "phase_index": rec.index, "kind": kind,
-                                         "status": rec.status, "reason": rec.reason, "at": now_iso()},
-                                        pk=("session_id", "phase_index"))
+            self.db.db["phases"].upsert(
+                {
+                    "session_id": self.session_id,
+                    "phase_index": rec.index,
+                    "kind": kind,
+                    "status": rec.status,
+                    "reason": rec.reason,
+                    "at": now_iso(),
+                },
+                pk=("session_id", "phase_index"),
+            )
 
     def on_phase_reopened(self, study: Study, index: int) -> None:
         with self.db._lock:

@@ -17,27 +17,27 @@ Only runs whose status is ``complete`` are used (``bad``, aborted and incomplete
 Every window comes from the app's own recordings, high-passed with the same causal filter
 as online, labelled and balanced by :mod:`decoder.windows`.
 """
+
 from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
-
-from decoder import windows as W
-from drivers.eeg.filters import NUMTAPS, highpass
-from decoder.metrics import Evaluation, evaluate
-from decoder.model_files import ModelFileError, load_model, save_model
-from drivers.eeg import unicorn
-from drivers.eeg.recording import RecordingError, read_recording
 
 from app.paths import stored_path
 from app.storage import queries
 from app.storage.db import Database
+from decoder import windows as W
+from decoder.metrics import Evaluation, evaluate
+from decoder.model_files import ModelFileError, load_model, save_model
+from drivers.eeg import unicorn
+from drivers.eeg.filters import NUMTAPS, highpass
+from drivers.eeg.recording import RecordingError, read_recording
 
 log = logging.getLogger(__name__)
 
@@ -54,26 +54,35 @@ class TrainingJobError(ValueError):
 
 def load_registered(db: Database, data_dir: str | Path, row: dict):
     """The registered model of ``row``, checked against its hash and the montage."""
-    return load_model(stored_path(data_dir, row["path"]), expected_sha256=row["sha256"],
-                      channel_names=unicorn.CHANNEL_NAMES)[0]
+    return load_model(
+        stored_path(data_dir, row["path"]), expected_sha256=row["sha256"], channel_names=unicorn.CHANNEL_NAMES
+    )[0]
 
 
 def choose_model(db: Database, participant: str, day_index: int, session_id: int | None = None) -> dict | None:
     """The model robot runs use: this session's newest, else the newest fine-tuned on this day,
     else the newest fine-tuned one, else the newest pre-trained one that includes the participant."""
     rows = [r for r in db.models(participant=participant) if (r.get("status") or "ok") == "ok"]
-    for pick in (lambda r: session_id is not None and r["session_id"] == session_id,
-                 lambda r: r["kind"] == "finetuned" and day_index in r["days"],
-                 lambda r: r["kind"] == "finetuned",
-                 lambda r: r["kind"] == "pretrained"):
+    for pick in (
+        lambda r: session_id is not None and r["session_id"] == session_id,
+        lambda r: r["kind"] == "finetuned" and day_index in r["days"],
+        lambda r: r["kind"] == "finetuned",
+        lambda r: r["kind"] == "pretrained",
+    ):
         found = [r for r in rows if pick(r)]
         if found:
             return found[-1]
     return None
 
 
-def select_runs(db: Database, participant: str, *, day_index: int | None = None,
-                phase_kind: str = "calibration", session_id: int | None = None) -> list[dict]:
+def select_runs(
+    db: Database,
+    participant: str,
+    *,
+    day_index: int | None = None,
+    phase_kind: str = "calibration",
+    session_id: int | None = None,
+) -> list[dict]:
     """Done runs of one participant (optionally one day or session), with session and path
     (:func:`app.storage.queries.done_runs`)."""
     return queries.done_runs(db, participant, day_index=day_index, phase_kind=phase_kind, session_id=session_id)
@@ -93,15 +102,19 @@ class DataReport:
         return f"{self.n_windows} windows ({c}) from {self.n_runs} runs{extra}"
 
 
-def load_windows(db: Database, data_dir: Path, runs: list[dict], *, balance_seed: int | None = 0
-                 ) -> tuple[W.WindowSet, DataReport]:
+def load_windows(
+    db: Database, data_dir: Path, runs: list[dict], *, balance_seed: int | None = 0
+) -> tuple[W.WindowSet, DataReport]:
     """Labelled windows of ``runs``; unless ``balance_seed`` is None, balanced within each
     dataset (on the paper's protocol: 108 windows of each class per dataset, 432 in all)."""
     if not runs:
         raise TrainingJobError("no recorded runs were selected")
     sets, rep = [], DataReport(n_runs=len(runs))
     for r in runs:
-        where = f"run {r['run'] + 1} of dataset {r['block'] + 1} ({r['phase_kind']}, {r['participant']}, day {r['day_index']})"
+        where = (
+            f"run {r['run'] + 1} of dataset {r['block'] + 1} "
+            f"({r['phase_kind']}, {r['participant']}, day {r['day_index']})"
+        )
         if not r.get("path"):
             raise TrainingJobError(f"{where} has no recording")
         path = stored_path(data_dir, r["path"])
@@ -110,29 +123,44 @@ def load_windows(db: Database, data_dir: Path, runs: list[dict], *, balance_seed
         except (RecordingError, OSError) as e:
             raise TrainingJobError(f"{where}: cannot read its recording {path}: {e}") from e
         if rec.channel_names != list(unicorn.CHANNEL_NAMES):
-            raise TrainingJobError(f"{where}: the recording {path} has channels {rec.channel_names}, "
-                                   f"not the 16-channel montage")
+            raise TrainingJobError(
+                f"{where}: the recording {path} has channels {rec.channel_names}, not the 16-channel montage"
+            )
         filtered = highpass(rec.data)
         with np.errstate(invalid="ignore"):
             std = np.nanstd(filtered[NUMTAPS:], axis=0)  # after the filter's start-up
         dead = [unicorn.CHANNEL_NAMES[c] for c in np.flatnonzero(~(std > 0.01))]  # < 0.01 uV rms, or all NaN
         if dead:
-            raise TrainingJobError(f"{where}: electrode {', '.join(dead)} is flat in its recording (dead or "
-                                   f"unplugged); mark the run bad (it is then left out) or redo it")
+            raise TrainingJobError(
+                f"{where}: electrode {', '.join(dead)} is flat in its recording (dead or "
+                f"unplugged); mark the run bad (it is then left out) or redo it"
+            )
         try:
             X, y, ends, _owner, erep = W.extract(filtered, rec.annotations, rec.sfreq)
         except W.WindowError as e:
             raise TrainingJobError(f"{where}: {e} ({path})") from e
         rep.dropped_gaps += erep.with_gaps
         n = len(y)
-        sets.append(W.WindowSet(X, y, {
-            "run": np.full(n, r["run_id"]), "session": np.full(n, r["session_id"]),
-            "dataset": np.full(n, r["session_id"] * 1000 + r["phase_index"] * 100 + r["block"]),
-            "day": np.full(n, r["day_index"]),
-            "participant": np.full(n, r["participant"], dtype=object)}, ends, list(rec.channel_names)))
+        sets.append(
+            W.WindowSet(
+                X,
+                y,
+                {
+                    "run": np.full(n, r["run_id"]),
+                    "session": np.full(n, r["session_id"]),
+                    "dataset": np.full(n, r["session_id"] * 1000 + r["phase_index"] * 100 + r["block"]),
+                    "day": np.full(n, r["day_index"]),
+                    "participant": np.full(n, r["participant"], dtype=object),
+                },
+                ends,
+                list(rec.channel_names),
+            )
+        )
     if not sum(len(x.y) for x in sets):
-        raise TrainingJobError(f"the {len(runs)} selected runs hold no labelled {W.WINDOW / 250:g} s window "
-                               "(are the cues shorter than 2 s?)")
+        raise TrainingJobError(
+            f"the {len(runs)} selected runs hold no labelled {W.WINDOW / 250:g} s window "
+            "(are the cues shorter than 2 s?)"
+        )
     ws = W.WindowSet.concat(sets)
     if balance_seed is not None:
         ws = W.balance(ws, "dataset", balance_seed)
@@ -177,9 +205,15 @@ def predict(model, X: np.ndarray) -> np.ndarray:
 class TrainingJob:
     """One pre-training or fine-tuning, from data selection to the registered model file."""
 
-    def __init__(self, db: Database, data_dir: str | Path, request: TrainRequest,
-                 progress: Callable | None = None, cancel: threading.Event | None = None,
-                 status: Callable[[str], None] | None = None):
+    def __init__(
+        self,
+        db: Database,
+        data_dir: str | Path,
+        request: TrainRequest,
+        progress: Callable | None = None,
+        cancel: threading.Event | None = None,
+        status: Callable[[str], None] | None = None,
+    ):
         self.db, self.data_dir, self.req = db, Path(data_dir), request
         self.progress = progress
         self.cancel = cancel or threading.Event()
@@ -196,11 +230,11 @@ class TrainingJob:
                 train_runs += p_runs
         if not train_runs:
             raise TrainingJobError(f"{req.participant} has no complete calibration runs on day {req.day_index}")
-        val_runs = select_runs(self.db, req.participant, day_index=req.day_index, phase_kind="validation",
-                               session_id=req.session_id)
+        val_runs = select_runs(
+            self.db, req.participant, day_index=req.day_index, phase_kind="validation", session_id=req.session_id
+        )
         train, trep = load_windows(self.db, self.data_dir, train_runs, balance_seed=req.seed)
-        val, vrep = (load_windows(self.db, self.data_dir, val_runs, balance_seed=req.seed)
-                     if val_runs else (None, None))
+        val, vrep = load_windows(self.db, self.data_dir, val_runs, balance_seed=req.seed) if val_runs else (None, None)
         from decoder.training import TrainingError, check_training_data
         from protocols.markers import CLASSES
 
@@ -208,11 +242,18 @@ class TrainingJob:
             if ws is None:
                 continue
             try:
-                check_training_data(ws.X, ws.y, what=what, channel_names=unicorn.CHANNEL_NAMES,
-                                    class_names=CLASSES, **({"min_per_class": minimum} if minimum else {}))
+                check_training_data(
+                    ws.X,
+                    ws.y,
+                    what=what,
+                    channel_names=unicorn.CHANNEL_NAMES,
+                    class_names=CLASSES,
+                    **({"min_per_class": minimum} if minimum else {}),
+                )
             except TrainingError as e:
-                raise TrainingJobError(f"the {what} data of {req.participant} day {req.day_index} cannot be "
-                                       f"used: {e}") from e
+                raise TrainingJobError(
+                    f"the {what} data of {req.participant} day {req.day_index} cannot be used: {e}"
+                ) from e
         return train_runs, train, trep, val_runs, val, vrep
 
     def _base_model(self):
@@ -224,7 +265,8 @@ class TrainingJob:
             if not rows:
                 raise TrainingJobError(
                     f"there is no pre-trained model that includes {req.participant}: pre-train on day 0 "
-                    f"first (mi-teleop train), or name a model with --base-model")
+                    f"first (mi-teleop train), or name a model with --base-model"
+                )
             row = rows[-1]
         return row, load_registered(self.db, self.data_dir, row)
 
@@ -241,15 +283,29 @@ class TrainingJob:
             except ModelFileError as e:
                 raise TrainingJobError(str(e)) from e
         train_runs, train, trep, val_runs, val, vrep = self._data()
-        self.status(f"training data: {trep.text()}" + (f"; validation: {vrep.text()}" if vrep else "; no validation dataset"))
+        self.status(
+            f"training data: {trep.text()}" + (f"; validation: {vrep.text()}" if vrep else "; no validation dataset")
+        )
         if req.mode == "pretrain" and not req.partners:
             self.status(f"pre-training on {req.participant} alone (no partner named)")
         epochs = req.epochs or (PRETRAIN_EPOCHS if req.mode == "pretrain" else FINETUNE_EPOCHS)
-        config = (T.PRETRAIN if req.mode == "pretrain" else T.FINETUNE)
-        config = type(config)(**{**config.to_dict(), "epochs": epochs, "seed": req.seed,
-                                 "device": req.device or config.device, "num_threads": req.num_threads})
-        kw = dict(config=config, X_val=None if val is None else val.X, y_val=None if val is None else val.y,
-                  progress=self.progress, cancel=self.cancel)
+        config = T.PRETRAIN if req.mode == "pretrain" else T.FINETUNE
+        config = type(config)(
+            **{
+                **config.to_dict(),
+                "epochs": epochs,
+                "seed": req.seed,
+                "device": req.device or config.device,
+                "num_threads": req.num_threads,
+            }
+        )
+        kw = dict(
+            config=config,
+            X_val=None if val is None else val.X,
+            y_val=None if val is None else val.y,
+            progress=self.progress,
+            cancel=self.cancel,
+        )
         try:
             if req.mode == "pretrain":
                 folder = self.data_dir / "models" / req.participant
@@ -267,30 +323,57 @@ class TrainingJob:
         except T.TrainingError as e:
             raise TrainingJobError(f"the training data cannot be used: {e}") from e
         if result.cancelled:
-            return JobResult(None, None, None, f"training cancelled after {result.epochs_done} of {epochs} epochs"
-                             + (" (pre-training resumes from its checkpoint next time)" if req.mode == "pretrain" else ""),
-                             cancelled=True, seconds=result.seconds)
+            return JobResult(
+                None,
+                None,
+                None,
+                f"training cancelled after {result.epochs_done} of {epochs} epochs"
+                + (" (pre-training resumes from its checkpoint next time)" if req.mode == "pretrain" else ""),
+                cancelled=True,
+                seconds=result.seconds,
+            )
         evaluation = evaluate(val.y, predict(result.model, val.X)) if val is not None else None
         kind = "pretrained" if req.mode == "pretrain" else "finetuned"
         stamp = datetime.now().strftime("%Y%m%dT%H%M%S")
         rel = Path("models") / req.participant / f"{kind}-d{req.day_index}-{stamp}.pt"
-        meta = {"participants": trep.participants, "day_index": req.day_index, "mode": req.mode,
-                "train_windows": trep.n_windows, "parent_sha256": base_row["sha256"] if base_row else None}
+        meta = {
+            "participants": trep.participants,
+            "day_index": req.day_index,
+            "mode": req.mode,
+            "train_windows": trep.n_windows,
+            "parent_sha256": base_row["sha256"] if base_row else None,
+        }
         sha = save_model(self.data_dir / rel, result.model, channel_names=unicorn.CHANNEL_NAMES, meta=meta)
         days = sorted({int(d) for d in train.groups["day"]})
-        metrics = {"validation": evaluation.to_dict() if evaluation else None,
-                   "final_loss": result.history[-1].loss if result.history else None,
-                   "train_accuracy": result.history[-1].train_accuracy if result.history else None,
-                   "epochs_done": result.epochs_done, "seconds": result.seconds,
-                   "train_counts": trep.counts, "validation_counts": vrep.counts if vrep else None}
+        metrics = {
+            "validation": evaluation.to_dict() if evaluation else None,
+            "final_loss": result.history[-1].loss if result.history else None,
+            "train_accuracy": result.history[-1].train_accuracy if result.history else None,
+            "epochs_done": result.epochs_done,
+            "seconds": result.seconds,
+            "train_counts": trep.counts,
+            "validation_counts": vrep.counts if vrep else None,
+        }
         model_id = self.db.add_model(
-            kind=kind, path=str(rel), sha256=sha, arch=type(result.model).__name__,
-            participants=trep.participants, days=days, runs=[r["run_id"] for r in train_runs + val_runs],
-            sessions=sorted({r["session_id"] for r in train_runs}), hyperparameters={
-                **config.to_dict(), "model": result.model.hparams,
-                "trainable": "conv_block + max_norm_linears" if req.mode == "finetune" else "all"},
-            metrics=metrics, channel_names=unicorn.CHANNEL_NAMES, n_windows=trep.n_windows,
-            parent_id=base_row["id"] if base_row else None, session_id=req.session_id)
+            kind=kind,
+            path=str(rel),
+            sha256=sha,
+            arch=type(result.model).__name__,
+            participants=trep.participants,
+            days=days,
+            runs=[r["run_id"] for r in train_runs + val_runs],
+            sessions=sorted({r["session_id"] for r in train_runs}),
+            hyperparameters={
+                **config.to_dict(),
+                "model": result.model.hparams,
+                "trainable": "conv_block + max_norm_linears" if req.mode == "finetune" else "all",
+            },
+            metrics=metrics,
+            channel_names=unicorn.CHANNEL_NAMES,
+            n_windows=trep.n_windows,
+            parent_id=base_row["id"] if base_row else None,
+            session_id=req.session_id,
+        )
         if req.mode == "pretrain" and ckpt.exists():
             ckpt.unlink()
         msg = f"model {model_id} ({kind}, {trep.n_windows} windows, {result.seconds:.0f} s)"
@@ -299,8 +382,9 @@ class TrainingJob:
         return JobResult(model_id, self.data_dir / rel, evaluation, msg, seconds=result.seconds)
 
 
-def evaluate_model(db: Database, data_dir: str | Path, model_id: int, participant: str, day_index: int,
-                   phase_kind: str = "validation") -> tuple[Evaluation, DataReport]:
+def evaluate_model(
+    db: Database, data_dir: str | Path, model_id: int, participant: str, day_index: int, phase_kind: str = "validation"
+) -> tuple[Evaluation, DataReport]:
     """A registered model's accuracy on one participant's runs of one day (balanced windows)."""
     model = load_registered(db, data_dir, db.model(model_id))
     runs = select_runs(db, participant, day_index=day_index, phase_kind=phase_kind)

@@ -1,6 +1,7 @@
 """The study browser window (``mi-teleop browse --data-dir DIR``, whose options are in
 :mod:`app.cli.results_cmds`): a read-only look at a study's participants, days, sessions, runs,
 models and notes (it never writes the database)."""
+
 from __future__ import annotations
 
 import signal
@@ -10,9 +11,8 @@ from pathlib import Path
 
 from PySide6 import QtCore, QtGui, QtWidgets
 
-from widgets.study_browser import StudyBrowser
-
 from app.results.browser_model import StudyBrowserError, StudyCatalog
+from widgets.study_browser import StudyBrowser
 
 
 class BrowserWindow(QtWidgets.QMainWindow):
@@ -44,8 +44,13 @@ class BrowserWindow(QtWidgets.QMainWindow):
         self.browser.load(self.catalog)
 
 
-def show_browser(catalog: StudyCatalog, session: int | None = None, quit_after: float | None = None,
-                 screenshot: Path | None = None, warn: Callable[[str], None] | None = None) -> int:
+def show_browser(
+    catalog: StudyCatalog,
+    session: int | None = None,
+    quit_after: float | None = None,
+    screenshot: Path | None = None,
+    warn: Callable[[str], None] | None = None,
+) -> int:
     """Open the browser window on ``catalog`` and run Qt's event loop until it is closed (its exit
     code). ``session``: select this session first (when there is none, ``warn`` gets the message and
     the window opens anyway); ``quit_after`` seconds: close by itself, first saving the window to the
@@ -61,11 +66,13 @@ def show_browser(catalog: StudyCatalog, session: int | None = None, quit_after: 
                 warn(e.args[0])
     win.show()
     if quit_after:
+
         def finish():
             if screenshot:
                 screenshot.parent.mkdir(parents=True, exist_ok=True)
                 win.grab().save(str(screenshot))
             win.close()
+
         QtCore.QTimer.singleShot(int(quit_after * 1000), finish)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: win.close())

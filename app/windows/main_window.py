@@ -1,6 +1,7 @@
 """The researcher window: headset status, the 16-channel scope, signal quality on a head map,
 record/stop. It owns no data: QTimers on the GUI thread poll the live session (copies from the
 ring buffer), so nothing here ever runs in an acquisition thread."""
+
 from __future__ import annotations
 
 import logging
@@ -8,15 +9,14 @@ import logging
 from PySide6 import QtCore, QtGui, QtWidgets
 
 import resources
-from drivers.eeg.quality import bad_channels
+from app.session.live import LiveSession
+from app.storage.db import validate_code
 from drivers.eeg import unicorn
+from drivers.eeg.quality import bad_channels
 from widgets.headmap import HeadMap
 from widgets.participant import ParticipantScreen
 from widgets.scope import ScopeWidget
 from widgets.status import HeadsetStatusPanel
-
-from app.session.live import LiveSession
-from app.storage.db import validate_code
 
 log = logging.getLogger(__name__)
 
@@ -113,7 +113,8 @@ class ResearcherWindow(QtWidgets.QMainWindow):
         group = QtGui.QActionGroup(self)
         choices = [("a window", None)] + [
             (f"monitor {i + 1}: {s.name()} {s.geometry().width()}x{s.geometry().height()}", i)
-            for i, s in enumerate(QtGui.QGuiApplication.screens())]
+            for i, s in enumerate(QtGui.QGuiApplication.screens())
+        ]
         for label, index in choices:
             act = monitors.addAction(label)
             act.setCheckable(True)
@@ -167,8 +168,8 @@ class ResearcherWindow(QtWidgets.QMainWindow):
     # ---- results ------------------------------------------------------------------------
     def open_browser(self):
         """The study browser on this data folder (it only reads the database)."""
-        from app.windows.browser_window import BrowserWindow
         from app.results.browser_model import StudyBrowserError, StudyCatalog
+        from app.windows.browser_window import BrowserWindow
 
         try:
             catalog = StudyCatalog(self.session.data_dir)
@@ -253,7 +254,8 @@ class ResearcherWindow(QtWidgets.QMainWindow):
             self.rec_label.setText(f"recording failed: {result.error}")
         else:
             self.rec_label.setText(
-                f"saved {result.path.name}: {result.n_samples / unicorn.SFREQ:.1f} s, {len(result.gaps)} gap(s)")
+                f"saved {result.path.name}: {result.n_samples / unicorn.SFREQ:.1f} s, {len(result.gaps)} gap(s)"
+            )
         self.recording_stopped.emit(str(result.path))
 
     def _recording_failed(self, message: str) -> None:
@@ -262,8 +264,10 @@ class ResearcherWindow(QtWidgets.QMainWindow):
         self.rec_label.setText(f"recording stopped: {message}")
         self.statusBar().showMessage(f"recording stopped: {message}")
         QtWidgets.QMessageBox.critical(
-            self, "Recording stopped",
-            f"{message}\n\n{result.n_samples / unicorn.SFREQ:.1f} s are safely in {result.path}.")
+            self,
+            "Recording stopped",
+            f"{message}\n\n{result.n_samples / unicorn.SFREQ:.1f} s are safely in {result.path}.",
+        )
         self.recording_stopped.emit(str(result.path))
 
     def _reset_record_controls(self) -> None:

@@ -1,18 +1,18 @@
 """The researcher window in study mode: the live signal views plus the study panel, wired to a
 :class:`~app.session.controller.StudyController`; and the camera feed on the participant screen."""
+
 from __future__ import annotations
 
 import math
 
 from PySide6 import QtCore, QtGui, QtWidgets
 
-from protocols.study import DONE, ENDED, GET_READY, IDLE, PAUSED, READY, REST, RUNNING, SIGNAL_CHECK, TRAINING
-from widgets.study_panel import BLOCK_NAMES, PHASE_NAMES, StudyPanel
-from widgets.robot_panel import RobotPanel
-from widgets.training_view import TrainingView
-
 from app.storage import queries
 from app.windows.main_window import ResearcherWindow
+from protocols.study import DONE, ENDED, GET_READY, IDLE, PAUSED, READY, REST, RUNNING, SIGNAL_CHECK, TRAINING
+from widgets.robot_panel import RobotPanel
+from widgets.study_panel import BLOCK_NAMES, PHASE_NAMES, StudyPanel
+from widgets.training_view import TrainingView
 
 
 class StudyWindow(ResearcherWindow):
@@ -110,12 +110,17 @@ class StudyWindow(ResearcherWindow):
         self.robot_panel.set_estopped(latched)
         if self.robot is None:
             cmd, src = getattr(c.sink, "current", (None, ""))
-            self.robot_panel.show_status("no robot: commands are logged, not sent"
-                                         + (f" · intended {cmd.value} ({src})" if cmd else ""), alarm=latched)
+            self.robot_panel.show_status(
+                "no robot: commands are logged, not sent" + (f" · intended {cmd.value} ({src})" if cmd else ""),
+                alarm=latched,
+            )
             return
         st = self.robot.state()
-        parts = [f"robot {st.mode}", f"command {st.command.value} ({st.source})",
-                 "link ok" if st.link_ok else "NO LINK"]
+        parts = [
+            f"robot {st.mode}",
+            f"command {st.command.value} ({st.source})",
+            "link ok" if st.link_ok else "NO LINK",
+        ]
         if not math.isnan(st.battery):
             parts.append(f"battery {st.battery:.0f} %")
         lat = c.robot_control.latencies[-60:]
@@ -162,21 +167,25 @@ class StudyWindow(ResearcherWindow):
             name = PHASE_NAMES.get(pr.phase_kind, pr.phase_kind)
             where = f"phase {pr.phase_index + 1} of {pr.phase_count}: {name}"
             if pr.block is not None and pr.phase_kind in BLOCK_NAMES:
-                where += (f" · {BLOCK_NAMES[pr.phase_kind]} {pr.block + 1} of {pr.blocks}"
-                          f" · run {pr.run + 1} of {pr.runs_per_block}")
+                where += (
+                    f" · {BLOCK_NAMES[pr.phase_kind]} {pr.block + 1} of {pr.blocks}"
+                    f" · run {pr.run + 1} of {pr.runs_per_block}"
+                )
                 if pr.attempt:
                     where += f" (try {pr.attempt + 1})"
         else:
-            where = {IDLE: "not started", DONE: "day complete", ENDED: f"day ended: {st.end_reason}"}.get(pr.state, pr.state)
+            where = {IDLE: "not started", DONE: "day complete", ENDED: f"day ended: {st.end_reason}"}.get(
+                pr.state, pr.state
+            )
         where += f"\n{pr.runs_done} of {pr.runs_total} runs done · state: {pr.state.replace('_', ' ')}"
         if pr.pause_requested:
             where += " (pausing after this run)"
         clock = ""
         if c.run is not None:
-            clock = (f"cue {c.run.cue_index + 1} of {len(c.run.events) - 1} · "
-                     f"{c.run.time_left():.0f} s left in the run")
+            clock = f"cue {c.run.cue_index + 1} of {len(c.run.events) - 1} · {c.run.time_left():.0f} s left in the run"
         elif c.state_deadline is not None:
             import pylsl
+
             clock = f"{max(0, c.state_deadline - pylsl.local_clock()):.0f} s left"
         enabled = {
             "begin": pr.state in (READY, PAUSED, IDLE),
@@ -187,9 +196,19 @@ class StudyWindow(ResearcherWindow):
             "end": pr.state not in (DONE, ENDED),
         }
         self.panel.show_progress(head, where, clock, enabled)
-        rows = [{"phase": r["phase_kind"], "block": r["block"], "run": r["run"], "attempt": r["attempt"],
-                 "status": r["status"], "quality": r["quality"], "note": r["note"],
-                 "key": (r["phase_index"], r["block"], r["run"])} for r in c.store.runs()]
+        rows = [
+            {
+                "phase": r["phase_kind"],
+                "block": r["block"],
+                "run": r["run"],
+                "attempt": r["attempt"],
+                "status": r["status"],
+                "quality": r["quality"],
+                "note": r["note"],
+                "key": (r["phase_index"], r["block"], r["run"]),
+            }
+            for r in c.store.runs()
+        ]
         if rows != getattr(self, "_rows", None):  # rebuild the table only when a run changed
             self._rows = rows
             self.panel.show_runs(rows)

@@ -37,21 +37,29 @@ The max-norm constraint (each head output unit's weight row has L2 norm <= ``max
 is applied by :meth:`ATCNet.apply_constraints`, which the trainer calls after every optimizer
 step; ``forward`` never renormalises.
 """
+
 from __future__ import annotations
 
 import math
 import warnings
 
 import torch
-from torch import nn
 import torch.nn.functional as F
+from torch import nn
 
 #: torch's note on "same" padding with an even kernel (the 266- and 16-tap convolutions): it pads a
 #: copy of the input, which is what the network specifies and nothing for the user to act on
 _EVEN_SAME_PADDING = "Using padding='same' with even kernel lengths"
 
-__all__ = ["ATCNet", "MaxNormLinear", "CausalConv1d", "TCNResidualBlock", "TemporalConvNet",
-           "AttentionBlock", "ConvBlock"]
+__all__ = [
+    "ATCNet",
+    "MaxNormLinear",
+    "CausalConv1d",
+    "TCNResidualBlock",
+    "TemporalConvNet",
+    "AttentionBlock",
+    "ConvBlock",
+]
 
 
 class MaxNormLinear(nn.Linear):
@@ -94,8 +102,8 @@ class TCNResidualBlock(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         # x: (B, in, Tw)
-        out = self.drop1(F.elu(self.bn1(self.conv1(x))))      # (B, F_T, Tw)
-        out = self.drop2(F.elu(self.bn2(self.conv2(out))))    # (B, F_T, Tw)
+        out = self.drop1(F.elu(self.bn1(self.conv1(x))))  # (B, F_T, Tw)
+        out = self.drop2(F.elu(self.bn2(self.conv2(out))))  # (B, F_T, Tw)
         res = x if self.reshape is None else self.reshape(x)  # (B, F_T, Tw)
         return F.elu(res + out)
 
@@ -104,10 +112,12 @@ class TemporalConvNet(nn.Sequential):
     """``depth`` residual blocks with dilations 1, 2, 4, ..."""
 
     def __init__(self, in_channels: int, depth: int, kernel_size: int, n_filters: int, dropout: float):
-        super().__init__(*[
-            TCNResidualBlock(in_channels if i == 0 else n_filters, n_filters, kernel_size, 2 ** i, dropout)
-            for i in range(depth)
-        ])
+        super().__init__(
+            *[
+                TCNResidualBlock(in_channels if i == 0 else n_filters, n_filters, kernel_size, 2**i, dropout)
+                for i in range(depth)
+            ]
+        )
 
 
 class AttentionBlock(nn.Module):
@@ -133,15 +143,24 @@ class AttentionBlock(nn.Module):
         k = self.w_k(h).view(b, t, self.num_heads, self.head_dim).transpose(1, 2)  # (B, H, Tw, d)
         v = self.w_v(h).view(b, t, self.num_heads, self.head_dim).transpose(1, 2)  # (B, H, Tw, d)
         att = torch.softmax(q @ k.transpose(-2, -1) / math.sqrt(self.head_dim), dim=-1)  # (B, H, Tw, Tw)
-        out = (att @ v).transpose(1, 2).reshape(b, t, -1)                        # (B, Tw, H*d)
-        return x + self.dropout(self.w_o(out))                                   # (B, Tw, F2)
+        out = (att @ v).transpose(1, 2).reshape(b, t, -1)  # (B, Tw, H*d)
+        return x + self.dropout(self.w_o(out))  # (B, Tw, F2)
 
 
 class ConvBlock(nn.Module):
     """EEGNet-style convolutional (CV) block."""
 
-    def __init__(self, n_chans: int, n_filters: int, kernel_length_1: int, kernel_length_2: int,
-                 pool_size_1: int, pool_size_2: int, depth_mult: int, dropout: float):
+    def __init__(
+        self,
+        n_chans: int,
+        n_filters: int,
+        kernel_length_1: int,
+        kernel_length_2: int,
+        pool_size_1: int,
+        pool_size_2: int,
+        depth_mult: int,
+        dropout: float,
+    ):
         super().__init__()
         f2 = n_filters * depth_mult
         self.temporal_conv = nn.Conv2d(1, n_filters, (kernel_length_1, 1), padding="same", bias=False)
@@ -159,12 +178,12 @@ class ConvBlock(nn.Module):
         # x: (B, C, T)
         with warnings.catch_warnings():  # scoped: importing or using the model changes no global filter
             warnings.filterwarnings("ignore", message=_EVEN_SAME_PADDING, category=UserWarning)
-            x = x.transpose(1, 2).unsqueeze(1)                # (B, 1, T, C)
-            x = self.bn1(self.temporal_conv(x))               # (B, F1, T, C)
-            x = F.elu(self.bn2(self.spatial_conv(x)))         # (B, F2, T, 1)
-            x = self.drop1(self.pool1(x))                     # (B, F2, T//P1, 1)
-            x = F.elu(self.bn3(self.conv3(x)))                # (B, F2, T//P1, 1)
-            x = self.drop2(self.pool2(x))                     # (B, F2, Tc, 1)
+            x = x.transpose(1, 2).unsqueeze(1)  # (B, 1, T, C)
+            x = self.bn1(self.temporal_conv(x))  # (B, F1, T, C)
+            x = F.elu(self.bn2(self.spatial_conv(x)))  # (B, F2, T, 1)
+            x = self.drop1(self.pool1(x))  # (B, F2, T//P1, 1)
+            x = F.elu(self.bn3(self.conv3(x)))  # (B, F2, T//P1, 1)
+            x = self.drop2(self.pool2(x))  # (B, F2, Tc, 1)
         return x
 
 
@@ -230,27 +249,53 @@ class ATCNet(nn.Module):
         When ``n_times`` pools to fewer time steps than ``n_windows``.
     """
 
-    def __init__(self, n_chans: int = 16, n_outputs: int = 4, n_times: int = 1750, sfreq: float = 250,
-                 conv_block_n_filters: int = 8, conv_block_kernel_length_1: int = 266,
-                 conv_block_kernel_length_2: int = 16, conv_block_pool_size_1: int = 8,
-                 conv_block_pool_size_2: int = 7, conv_block_depth_mult: int = 2,
-                 conv_block_dropout: float = 0.3, n_windows: int = 15, att_head_dim: int = 8,
-                 att_num_heads: int = 2, att_dropout: float = 0.5, att_layer_norm: bool = False,
-                 tcn_depth: int = 3, tcn_kernel_size: int = 3, tcn_n_filters: int = 12,
-                 tcn_dropout: float = 0.3, max_norm_const: float = 0.25):
+    def __init__(
+        self,
+        n_chans: int = 16,
+        n_outputs: int = 4,
+        n_times: int = 1750,
+        sfreq: float = 250,
+        conv_block_n_filters: int = 8,
+        conv_block_kernel_length_1: int = 266,
+        conv_block_kernel_length_2: int = 16,
+        conv_block_pool_size_1: int = 8,
+        conv_block_pool_size_2: int = 7,
+        conv_block_depth_mult: int = 2,
+        conv_block_dropout: float = 0.3,
+        n_windows: int = 15,
+        att_head_dim: int = 8,
+        att_num_heads: int = 2,
+        att_dropout: float = 0.5,
+        att_layer_norm: bool = False,
+        tcn_depth: int = 3,
+        tcn_kernel_size: int = 3,
+        tcn_n_filters: int = 12,
+        tcn_dropout: float = 0.3,
+        max_norm_const: float = 0.25,
+    ):
         super().__init__()
         self.hparams = dict(
-            n_chans=int(n_chans), n_outputs=int(n_outputs), n_times=int(n_times), sfreq=float(sfreq),
+            n_chans=int(n_chans),
+            n_outputs=int(n_outputs),
+            n_times=int(n_times),
+            sfreq=float(sfreq),
             conv_block_n_filters=int(conv_block_n_filters),
             conv_block_kernel_length_1=int(conv_block_kernel_length_1),
             conv_block_kernel_length_2=int(conv_block_kernel_length_2),
             conv_block_pool_size_1=int(conv_block_pool_size_1),
             conv_block_pool_size_2=int(conv_block_pool_size_2),
-            conv_block_depth_mult=int(conv_block_depth_mult), conv_block_dropout=float(conv_block_dropout),
-            n_windows=int(n_windows), att_head_dim=int(att_head_dim), att_num_heads=int(att_num_heads),
-            att_dropout=float(att_dropout), att_layer_norm=bool(att_layer_norm), tcn_depth=int(tcn_depth),
-            tcn_kernel_size=int(tcn_kernel_size), tcn_n_filters=int(tcn_n_filters),
-            tcn_dropout=float(tcn_dropout), max_norm_const=float(max_norm_const),
+            conv_block_depth_mult=int(conv_block_depth_mult),
+            conv_block_dropout=float(conv_block_dropout),
+            n_windows=int(n_windows),
+            att_head_dim=int(att_head_dim),
+            att_num_heads=int(att_num_heads),
+            att_dropout=float(att_dropout),
+            att_layer_norm=bool(att_layer_norm),
+            tcn_depth=int(tcn_depth),
+            tcn_kernel_size=int(tcn_kernel_size),
+            tcn_n_filters=int(tcn_n_filters),
+            tcn_dropout=float(tcn_dropout),
+            max_norm_const=float(max_norm_const),
         )
         self.n_chans = int(n_chans)
         self.n_outputs = int(n_outputs)
@@ -260,26 +305,35 @@ class ATCNet(nn.Module):
         self.tc = n_times // conv_block_pool_size_1 // conv_block_pool_size_2
         self.tw = self.tc - n_windows + 1
         if self.tw < 1:
-            raise ValueError(f"n_times={n_times} gives Tc={self.tc} time steps after pooling, "
-                             f"fewer than n_windows={n_windows}")
+            raise ValueError(
+                f"n_times={n_times} gives Tc={self.tc} time steps after pooling, fewer than n_windows={n_windows}"
+            )
 
-        self.conv_block = ConvBlock(n_chans, conv_block_n_filters, conv_block_kernel_length_1,
-                                    conv_block_kernel_length_2, conv_block_pool_size_1,
-                                    conv_block_pool_size_2, conv_block_depth_mult, conv_block_dropout)
-        self.attention_blocks = nn.ModuleList([
-            AttentionBlock(self.f2, att_head_dim, att_num_heads, att_dropout, att_layer_norm)
-            for _ in range(n_windows)
-        ])
-        self.temporal_conv_nets = nn.ModuleList([
-            TemporalConvNet(self.f2, tcn_depth, tcn_kernel_size, tcn_n_filters, tcn_dropout)
-            for _ in range(n_windows)
-        ])
-        self.max_norm_linears = nn.ModuleList([
-            MaxNormLinear(tcn_n_filters, n_outputs, max_norm=max_norm_const) for _ in range(n_windows)
-        ])
+        self.conv_block = ConvBlock(
+            n_chans,
+            conv_block_n_filters,
+            conv_block_kernel_length_1,
+            conv_block_kernel_length_2,
+            conv_block_pool_size_1,
+            conv_block_pool_size_2,
+            conv_block_depth_mult,
+            conv_block_dropout,
+        )
+        self.attention_blocks = nn.ModuleList(
+            [
+                AttentionBlock(self.f2, att_head_dim, att_num_heads, att_dropout, att_layer_norm)
+                for _ in range(n_windows)
+            ]
+        )
+        self.temporal_conv_nets = nn.ModuleList(
+            [TemporalConvNet(self.f2, tcn_depth, tcn_kernel_size, tcn_n_filters, tcn_dropout) for _ in range(n_windows)]
+        )
+        self.max_norm_linears = nn.ModuleList(
+            [MaxNormLinear(tcn_n_filters, n_outputs, max_norm=max_norm_const) for _ in range(n_windows)]
+        )
 
     @classmethod
-    def original(cls, n_chans: int = 22, n_outputs: int = 4, n_times: int = 1125, **kwargs) -> "ATCNet":
+    def original(cls, n_chans: int = 22, n_outputs: int = 4, n_times: int = 1125, **kwargs) -> ATCNet:
         """Altaheri et al. 2022's configuration (BCI IV-2a): 113,732 parameters at the defaults.
 
         Parameters
@@ -294,11 +348,25 @@ class ATCNet(nn.Module):
         ATCNet
             F1 = 16, KC = 64, 5 windows, layer norm, TCN depth 2 with 4 taps and 32 filters.
         """
-        cfg = dict(conv_block_n_filters=16, conv_block_kernel_length_1=64, conv_block_kernel_length_2=16,
-                   conv_block_pool_size_1=8, conv_block_pool_size_2=7, conv_block_depth_mult=2,
-                   conv_block_dropout=0.3, n_windows=5, att_head_dim=8, att_num_heads=2, att_dropout=0.5,
-                   att_layer_norm=True, tcn_depth=2, tcn_kernel_size=4, tcn_n_filters=32, tcn_dropout=0.3,
-                   max_norm_const=0.25)
+        cfg = dict(
+            conv_block_n_filters=16,
+            conv_block_kernel_length_1=64,
+            conv_block_kernel_length_2=16,
+            conv_block_pool_size_1=8,
+            conv_block_pool_size_2=7,
+            conv_block_depth_mult=2,
+            conv_block_dropout=0.3,
+            n_windows=5,
+            att_head_dim=8,
+            att_num_heads=2,
+            att_dropout=0.5,
+            att_layer_norm=True,
+            tcn_depth=2,
+            tcn_kernel_size=4,
+            tcn_n_filters=32,
+            tcn_dropout=0.3,
+            max_norm_const=0.25,
+        )
         cfg.update(kwargs)
         return cls(n_chans=n_chans, n_outputs=n_outputs, n_times=n_times, **cfg)
 
@@ -310,12 +378,12 @@ class ATCNet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         # x: (B, C, T)
-        feats = self.conv_block(x)                        # (B, F2, Tc, 1)
-        feats = feats.squeeze(-1).transpose(1, 2)         # (B, Tc, F2)
+        feats = self.conv_block(x)  # (B, F2, Tc, 1)
+        feats = feats.squeeze(-1).transpose(1, 2)  # (B, Tc, F2)
         logits = []
         for w in range(self.n_windows):
-            win = feats[:, w:w + self.tw, :]              # (B, Tw, F2)
-            win = self.attention_blocks[w](win)           # (B, Tw, F2)
+            win = feats[:, w : w + self.tw, :]  # (B, Tw, F2)
+            win = self.attention_blocks[w](win)  # (B, Tw, F2)
             win = self.temporal_conv_nets[w](win.transpose(1, 2))  # (B, F_T, Tw)
             logits.append(self.max_norm_linears[w](win[:, :, -1]))  # (B, n_outputs)
-        return torch.stack(logits, dim=0).mean(dim=0)     # (B, n_outputs)
+        return torch.stack(logits, dim=0).mean(dim=0)  # (B, n_outputs)

@@ -27,11 +27,12 @@ converged to the input's scale (raw µV), and the eval-mode outputs are off
 The max-norm constraints are applied by :meth:`EEGNet.apply_constraints`, which the trainer
 calls after every optimizer step (as for ATCNet); ``forward`` never renormalises.
 """
+
 from __future__ import annotations
 
 import torch
-from torch import nn
 import torch.nn.functional as F
+from torch import nn
 
 __all__ = ["EEGNet"]
 
@@ -39,18 +40,38 @@ __all__ = ["EEGNet"]
 class EEGNet(nn.Module):
     """EEGNet-v4; ``self.hparams`` rebuilds the architecture: ``EEGNet(**m.hparams)``."""
 
-    def __init__(self, n_chans: int = 16, n_outputs: int = 4, n_times: int = 1750, F1: int = 8, D: int = 2,
-                 F2: int = 16, kernel_length: int = 64, drop_prob: float = 0.25,
-                 pool_size_1: int = 4, pool_size_2: int = 8, separable_kernel_length: int = 16,
-                 spatial_max_norm: float = 1.0, classifier_max_norm: float = 0.25,
-                 bn_momentum: float = 0.1):
+    def __init__(
+        self,
+        n_chans: int = 16,
+        n_outputs: int = 4,
+        n_times: int = 1750,
+        F1: int = 8,
+        D: int = 2,
+        F2: int = 16,
+        kernel_length: int = 64,
+        drop_prob: float = 0.25,
+        pool_size_1: int = 4,
+        pool_size_2: int = 8,
+        separable_kernel_length: int = 16,
+        spatial_max_norm: float = 1.0,
+        classifier_max_norm: float = 0.25,
+        bn_momentum: float = 0.1,
+    ):
         super().__init__()
         self.hparams = dict(
-            n_chans=int(n_chans), n_outputs=int(n_outputs), n_times=int(n_times), F1=int(F1), D=int(D),
-            F2=int(F2), kernel_length=int(kernel_length), drop_prob=float(drop_prob),
-            pool_size_1=int(pool_size_1), pool_size_2=int(pool_size_2),
+            n_chans=int(n_chans),
+            n_outputs=int(n_outputs),
+            n_times=int(n_times),
+            F1=int(F1),
+            D=int(D),
+            F2=int(F2),
+            kernel_length=int(kernel_length),
+            drop_prob=float(drop_prob),
+            pool_size_1=int(pool_size_1),
+            pool_size_2=int(pool_size_2),
             separable_kernel_length=int(separable_kernel_length),
-            spatial_max_norm=float(spatial_max_norm), classifier_max_norm=float(classifier_max_norm),
+            spatial_max_norm=float(spatial_max_norm),
+            classifier_max_norm=float(classifier_max_norm),
             bn_momentum=float(bn_momentum),
         )
         self.n_chans, self.n_outputs, self.n_times = int(n_chans), int(n_outputs), int(n_times)
@@ -82,16 +103,15 @@ class EEGNet(nn.Module):
         """Max-norm: each spatial filter <= 1, each classifier output unit's weights <= 0.25."""
         w = self.conv_spatial.weight  # (F1*D, 1, C, 1)
         w.copy_(torch.renorm(w, p=2, dim=0, maxnorm=self.spatial_max_norm))
-        self.classifier.weight.copy_(torch.renorm(self.classifier.weight, p=2, dim=0,
-                                                  maxnorm=self.classifier_max_norm))
+        self.classifier.weight.copy_(torch.renorm(self.classifier.weight, p=2, dim=0, maxnorm=self.classifier_max_norm))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         # x: (B, C, T)
-        x = x.unsqueeze(1)                                         # (B, 1, C, T)
+        x = x.unsqueeze(1)  # (B, 1, C, T)
         x = self.bn_temporal(self.conv_temporal(self.pad_temporal(x)))  # (B, F1, C, T)
-        x = F.elu(self.bn_spatial(self.conv_spatial(x)))           # (B, F1*D, 1, T)
-        x = self.drop1(self.pool1(x))                              # (B, F1*D, 1, T//4)
+        x = F.elu(self.bn_spatial(self.conv_spatial(x)))  # (B, F1*D, 1, T)
+        x = self.drop1(self.pool1(x))  # (B, F1*D, 1, T//4)
         x = self.conv_separable_point(self.conv_separable_depth(self.pad_separable(x)))  # (B, F2, 1, T//4)
         x = F.elu(self.bn_separable(x))
-        x = self.drop2(self.pool2(x))                              # (B, F2, 1, T//32)
-        return self.classifier(x.flatten(1))                       # (B, n_outputs)
+        x = self.drop2(self.pool2(x))  # (B, F2, 1, T//32)
+        return self.classifier(x.flatten(1))  # (B, n_outputs)

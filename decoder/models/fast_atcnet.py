@@ -44,13 +44,14 @@ Dropout uses the modules' current ``p``; its masks are drawn differently from th
 Inputs that need a gradient (saliency maps), window branches in mixed train/eval states and
 BatchNorm without running stats fall back to ``model(x)``.
 """
+
 from __future__ import annotations
 
 import math
 
 import torch
-from torch import nn
 import torch.nn.functional as F
+from torch import nn
 
 from .atcnet import ATCNet
 
@@ -69,7 +70,7 @@ def _dropout(x: torch.Tensor, p: float, training: bool) -> torch.Tensor:
         return x
     if p >= 1.0:
         return x * 0.0
-    return x * torch.rand_like(x).ge_(p).mul_(1.0 / (1.0 - p))         # keep with prob 1-p, scaled
+    return x * torch.rand_like(x).ge_(p).mul_(1.0 / (1.0 - p))  # keep with prob 1-p, scaled
 
 
 class _Conv1dFastGrad(torch.autograd.Function):
@@ -130,7 +131,9 @@ class FastATCNet(nn.Module):
         self._att_drops = [ab.dropout for ab in model.attention_blocks]
         self._tcn_layers = [[tcn[i] for tcn in model.temporal_conv_nets] for i in range(self.depth)]
         self._tcn_bns = [[getattr(blk, name) for blk in layer] for layer in self._tcn_layers for name in ("bn1", "bn2")]
-        self._tcn_drops = [[getattr(blk, name) for blk in layer] for layer in self._tcn_layers for name in ("drop1", "drop2")]
+        self._tcn_drops = [
+            [getattr(blk, name) for blk in layer] for layer in self._tcn_layers for name in ("drop1", "drop2")
+        ]
         self._fft_cache: dict = {}
         self._geom_cache: dict = {}
         self._cache: dict = {}
@@ -141,18 +144,24 @@ class FastATCNet(nn.Module):
         model = self.model
         cb = model.conv_block
         self._cb_tensors = [cb.temporal_conv.weight, cb.spatial_conv.weight, cb.conv3.weight] + [
-            t for bn in (cb.bn1, cb.bn2, cb.bn3)
-            for t in (bn.weight, bn.bias, bn.running_mean, bn.running_var, bn.num_batches_tracked)]
+            t
+            for bn in (cb.bn1, cb.bn2, cb.bn3)
+            for t in (bn.weight, bn.bias, bn.running_mean, bn.running_var, bn.num_batches_tracked)
+        ]
         self._cb_params = [t for t in self._cb_tensors if t.is_floating_point() and isinstance(t, nn.Parameter)]
         self._att_tensors = [t for ab in model.attention_blocks for t in ab.parameters()]
-        self._tcn_tensors = [t for tcn in model.temporal_conv_nets for t in list(tcn.parameters()) + list(tcn.buffers())]
+        self._tcn_tensors = [
+            t for tcn in model.temporal_conv_nets for t in list(tcn.parameters()) + list(tcn.buffers())
+        ]
         self._head_tensors = [t for lin in model.max_norm_linears for t in lin.parameters()]
         self._att_params = self._att_tensors
         self._tcn_params = [t for tcn in model.temporal_conv_nets for t in tcn.parameters()]
-        self._sentinels = (cb.temporal_conv, "weight", cb.temporal_conv.weight), \
-            (model.temporal_conv_nets[-1][-1].bn2, "running_var", model.temporal_conv_nets[-1][-1].bn2.running_var), \
-            (model.max_norm_linears[-1], "weight", model.max_norm_linears[-1].weight), \
-            (model.attention_blocks[-1].w_o, "bias", model.attention_blocks[-1].w_o.bias)
+        self._sentinels = (
+            (cb.temporal_conv, "weight", cb.temporal_conv.weight),
+            (model.temporal_conv_nets[-1][-1].bn2, "running_var", model.temporal_conv_nets[-1][-1].bn2.running_var),
+            (model.max_norm_linears[-1], "weight", model.max_norm_linears[-1].weight),
+            (model.attention_blocks[-1].w_o, "bias", model.attention_blocks[-1].w_o.bias),
+        )
 
     def _check_tensors(self) -> None:
         for mod, name, t in self._sentinels:
@@ -206,20 +215,20 @@ class FastATCNet(nn.Module):
         # s: (B, F2, T); kspec: (F2, n//2+1) -> "same" correlation with the Kc-tap kernels (B, F2, T)
         t = s.shape[-1]
         pr = self.kc - 1 - (self.kc - 1) // 2
-        full = torch.fft.irfft(torch.fft.rfft(s, n=n) * kspec, n=n)   # (B, F2, n), linear conv
-        return full[..., pr:pr + t]
+        full = torch.fft.irfft(torch.fft.rfft(s, n=n) * kspec, n=n)  # (B, F2, n), linear conv
+        return full[..., pr : pr + t]
 
     def _folded_cv(self):
         cb = self.model.conv_block
         bn1, bn2 = cb.bn1, cb.bn2
-        a1 = bn1.weight / torch.sqrt(bn1.running_var + bn1.eps)           # (F1,)
+        a1 = bn1.weight / torch.sqrt(bn1.running_var + bn1.eps)  # (F1,)
         b1 = bn1.bias - a1 * bn1.running_mean
-        a2 = bn2.weight / torch.sqrt(bn2.running_var + bn2.eps)           # (F2,)
+        a2 = bn2.weight / torch.sqrt(bn2.running_var + bn2.eps)  # (F2,)
         b2 = bn2.bias - a2 * bn2.running_mean
-        wsp = cb.spatial_conv.weight.reshape(self.f2, -1)                 # (F2, C)
-        fj = torch.arange(self.f2, device=wsp.device) // self.d           # filter of each F2 channel
+        wsp = cb.spatial_conv.weight.reshape(self.f2, -1)  # (F2, C)
+        fj = torch.arange(self.f2, device=wsp.device) // self.d  # filter of each F2 channel
         k = cb.temporal_conv.weight.reshape(self.f1, self.kc)[fj] * (a1[fj] * a2)[:, None]  # (F2, Kc)
-        bias = a2 * b1[fj] * wsp.sum(1) + b2                              # (F2,)
+        bias = a2 * b1[fj] * wsp.sum(1) + b2  # (F2,)
         bn3 = cb.bn3
         a3 = bn3.weight / torch.sqrt(bn3.running_var + bn3.eps)
         w3 = cb.conv3.weight.reshape(self.f2, self.f2, self.k3) * a3[:, None, None]
@@ -236,7 +245,7 @@ class FastATCNet(nn.Module):
             # window [tau, tau+T) of xp overlaps x (xp[pl:pl+T]) on x indices [lo1, hi1)
             lo1 = (tau - pl).clamp(min=0)
             hi1 = (tau - pl + t).clamp(max=t)
-            cnt1 = (hi1 - lo1).clamp(min=0).double()                      # E1[tau]
+            cnt1 = (hi1 - lo1).clamp(min=0).double()  # E1[tau]
             # for t in [0,T): e[t+tau'] = 1  <=>  t in [lo2, hi2)
             lo2 = (pl - tau).clamp(min=0)
             hi2 = (pl + t - tau).clamp(max=t)
@@ -254,11 +263,10 @@ class FastATCNet(nn.Module):
         need = rows + kc - 1
         if a.shape[1] < need:
             a = F.pad(a, (0, need - a.shape[1]))
-        e = a[:, :rows].T @ a[:, :need]                                   # (rows, rows + kc - 1)
+        e = a[:, :rows].T @ a[:, :need]  # (rows, rows + kc - 1)
         return e.as_strided((rows, kc), (need + 1, 1))
 
-    def _bn1_batch_stats(self, xc: torch.Tensor, mu: torch.Tensor, xf: torch.Tensor, n: int,
-                         k: torch.Tensor, shape):
+    def _bn1_batch_stats(self, xc: torch.Tensor, mu: torch.Tensor, xf: torch.Tensor, n: int, k: torch.Tensor, shape):
         """Mean and biased variance over (batch, time, channel) of conv1(x) per filter, without conv1.
 
         xc: (B*C, T) per-series centred data, mu: (B*C,) the series means (x = xc + mu),
@@ -280,31 +288,31 @@ class FastATCNet(nn.Module):
             pw = torch.view_as_real(xf).reshape(-1, 2 * nf).square().sum(0).view(nf, 2).sum(1)  # sum_m |X_m|^2
             r = torch.fft.irfft(pw, n=n)[:kc].double()
             # G[tau+1, tau'+1] - G[tau, tau'] = xp[T+tau] xp[T+tau'] - xp[tau] xp[tau'] (summed over m)
-            hd = xc.new_zeros(kc - 1, kc, dtype=torch.float64)           # H[s,l] = sum_m xp[s] xp[s+l]
+            hd = xc.new_zeros(kc - 1, kc, dtype=torch.float64)  # H[s,l] = sum_m xp[s] xp[s+l]
             if kc - 1 - pl > 0:
-                hd[pl:] = self._edge_gram(xc[:, :2 * kc], kc - 1 - pl, kc).double()
-            tl = xc.new_zeros(kc - 1, kc, dtype=torch.float64)           # Tl[s,l] = sum_m xp[T+s] xp[T+s+l]
+                hd[pl:] = self._edge_gram(xc[:, : 2 * kc], kc - 1 - pl, kc).double()
+            tl = xc.new_zeros(kc - 1, kc, dtype=torch.float64)  # Tl[s,l] = sum_m xp[T+s] xp[T+s+l]
             if pl > 0:
-                a = F.pad(xc[:, max(0, t - pl):], (max(0, pl - t), 0))   # a[:, i] = xp[T + i]
+                a = F.pad(xc[:, max(0, t - pl) :], (max(0, pl - t), 0))  # a[:, i] = xp[T + i]
                 tl[:pl] = self._edge_gram(a, pl, kc).double()
-            cum = F.pad(torch.cumsum(tl - hd, 0), (0, 0, 1, 0))           # C[tau] = sum_{s<tau} (Tl - H)[s]
-            dmat = r[None, :] + cum - cum[pl]                             # D[tau, l] = G[tau, tau+l]; tau=pl is R
+            cum = F.pad(torch.cumsum(tl - hd, 0), (0, 0, 1, 0))  # C[tau] = sum_{s<tau} (Tl - H)[s]
+            dmat = r[None, :] + cum - cum[pl]  # D[tau, l] = G[tau, tau+l]; tau=pl is R
             z = dmat.new_zeros(kc, 2 * kc)
             z.as_strided((kc, kc), (2 * kc + 1, 1)).copy_(dmat)
             up = z[:, :kc]
-            g = up + up.T - torch.diag(dmat[:, 0])                        # (Kc, Kc), centred data
+            g = up + up.T - torch.diag(dmat[:, 0])  # (Kc, Kc), centred data
             # window sums of the centred data
-            csx = F.pad(torch.cumsum(xc.sum(0).double(), 0), (1, 0))      # (T+1,)
-            s_win = csx[hi1] - csx[lo1]                                   # (Kc,)
+            csx = F.pad(torch.cumsum(xc.sum(0).double(), 0), (1, 0))  # (T+1,)
+            s_win = csx[hi1] - csx[lo1]  # (Kc,)
             # ---- mean terms, float64: xp = xcp + mu * e with e the indicator of x's support
-            y = torch.cumsum((mu @ xc).double(), 0)                       # y[t] = sum_m mu_m xc_m[t]
+            y = torch.cumsum((mu @ xc).double(), 0)  # y[t] = sum_m mu_m xc_m[t]
             csy = F.pad(y, (1, 0))
-            cross = torch.where(valid, csy[ia] - csy[ib], 0.0)            # A[tau,tau'] = sum_t ycp[t+tau] e[t+tau']
+            cross = torch.where(valid, csy[ia] - csy[ib], 0.0)  # A[tau,tau'] = sum_t ycp[t+tau] e[t+tau']
             g = g + cross + cross.T + mu64.square().sum() * ov
             s_win = s_win + mu64.sum() * cnt1
         kd = k.double()
         nel = b * c * t
-        mean = kd @ s_win / nel                                           # (F1,)
+        mean = kd @ s_win / nel  # (F1,)
         ex2 = ((kd @ g) * kd).sum(1) / nel
         return mean, ex2 - mean * mean, nel
 
@@ -320,21 +328,29 @@ class FastATCNet(nn.Module):
             if kspec is None:
                 with torch.inference_mode(False), torch.no_grad():
                     kspec = spec[n] = self._kernel_spectrum(k, n)
-            s = torch.matmul(wsp, x)                                      # (B, F2, T) spatial mix first
-            y = self._temporal_filter(s, kspec, n) + bias[:, None]        # (B, F2, T) = BN2(dw(BN1(conv1)))
-            y = F.avg_pool1d(F.elu(y), self.p1)                           # (B, F2, T//P1)
+            s = torch.matmul(wsp, x)  # (B, F2, T) spatial mix first
+            y = self._temporal_filter(s, kspec, n) + bias[:, None]  # (B, F2, T) = BN2(dw(BN1(conv1)))
+            y = F.avg_pool1d(F.elu(y), self.p1)  # (B, F2, T//P1)
         else:
-            y = self._cv_front_live(x, n)                                 # (F2, B, T)
-            y = F.avg_pool1d(F.elu(y), self.p1).transpose(0, 1)           # (B, F2, T//P1)
+            y = self._cv_front_live(x, n)  # (F2, B, T)
+            y = F.avg_pool1d(F.elu(y), self.p1).transpose(0, 1)  # (B, F2, T//P1)
         y = _dropout(y, cb.drop1.p, cb.drop1.training)
         pad3 = ((self.k3 - 1) // 2, self.k3 - 1 - (self.k3 - 1) // 2)
         if folded:
-            y = F.conv1d(F.pad(y, pad3), w3, b3)                          # (B, F2, T//P1) conv3 + BN3
+            y = F.conv1d(F.pad(y, pad3), w3, b3)  # (B, F2, T//P1) conv3 + BN3
         else:
             y = _Conv1dFastGrad.apply(F.pad(y, pad3), cb.conv3.weight.squeeze(-1))
             bn3 = cb.bn3
-            y = F.batch_norm(y, bn3.running_mean, bn3.running_var, bn3.weight, bn3.bias,
-                             bn3.training, _bn_factor(bn3) if bn3.training else 0.0, bn3.eps)
+            y = F.batch_norm(
+                y,
+                bn3.running_mean,
+                bn3.running_var,
+                bn3.weight,
+                bn3.bias,
+                bn3.training,
+                _bn_factor(bn3) if bn3.training else 0.0,
+                bn3.eps,
+            )
         y = _dropout(F.avg_pool1d(F.elu(y), self.p2), cb.drop2.p, cb.drop2.training)  # (B, F2, Tc)
         return y
 
@@ -354,23 +370,23 @@ class FastATCNet(nn.Module):
         cb = self.model.conv_block
         bn1, bn2 = cb.bn1, cb.bn2
         b, c, t = x.shape
-        k = cb.temporal_conv.weight.reshape(self.f1, self.kc)             # (F1, Kc)
-        wsp = cb.spatial_conv.weight.reshape(self.f2, c)                  # (F2, C)
+        k = cb.temporal_conv.weight.reshape(self.f1, self.kc)  # (F1, Kc)
+        wsp = cb.spatial_conv.weight.reshape(self.f2, c)  # (F2, C)
         fj = torch.arange(self.f2, device=x.device) // self.d
-        with torch.no_grad():                                             # the data needs no grad
-            mu = x.detach().mean(2).T.contiguous().unsqueeze(2)           # (C, B, 1) series means
+        with torch.no_grad():  # the data needs no grad
+            mu = x.detach().mean(2).T.contiguous().unsqueeze(2)  # (C, B, 1) series means
             xc = torch.empty(c, b, t, dtype=x.dtype, device=x.device)
-            torch.sub(x.detach().transpose(0, 1), mu, out=xc)             # (C, B, T) centred series
-            xf = torch.fft.rfft(xc, n=n)                                  # (C, B, nf)
+            torch.sub(x.detach().transpose(0, 1), mu, out=xc)  # (C, B, T) centred series
+            xf = torch.fft.rfft(xc, n=n)  # (C, B, nf)
         if bn1.training:
-            mean, var, nel = self._bn1_batch_stats(xc.view(c * b, t), mu.view(c * b), xf.view(c * b, -1), n,
-                                                   k, (b, c, t))
+            mean, var, nel = self._bn1_batch_stats(
+                xc.view(c * b, t), mu.view(c * b), xf.view(c * b, -1), n, k, (b, c, t)
+            )
             with torch.no_grad():
                 mom = _bn_factor(bn1)
                 bn1.running_mean.mul_(1 - mom).add_(mean.to(bn1.running_mean.dtype), alpha=mom)
-                bn1.running_var.mul_(1 - mom).add_((var * (nel / max(nel - 1, 1))).to(bn1.running_var.dtype),
-                                                   alpha=mom)
-            a1 = (bn1.weight.double() / torch.sqrt(var + bn1.eps))
+                bn1.running_var.mul_(1 - mom).add_((var * (nel / max(nel - 1, 1))).to(bn1.running_var.dtype), alpha=mom)
+            a1 = bn1.weight.double() / torch.sqrt(var + bn1.eps)
             b1 = (bn1.bias.double() - a1 * mean).to(x.dtype)
             a1 = a1.to(x.dtype)
         else:
@@ -379,14 +395,14 @@ class FastATCNet(nn.Module):
         # s = W x (spatial mix first) in the frequency domain: x = xc + mu, so
         # corr(k, s) = irfft(K * W rfft(xc)) + (W mu) * h with h = corr(k, 1_T) (the filter's DC response)
         nf = xf.shape[-1]
-        sspec = torch.mm(wsp.to(xf.dtype), xf.view(c, b * nf)).view(self.f2, b, nf)    # (F2, B, nf)
-        kspec = self._kernel_spectrum(k[fj] * a1[fj, None], n)            # (F2, nf) BN1 scale folded in
+        sspec = torch.mm(wsp.to(xf.dtype), xf.view(c, b * nf)).view(self.f2, b, nf)  # (F2, B, nf)
+        kspec = self._kernel_spectrum(k[fj] * a1[fj, None], n)  # (F2, nf) BN1 scale folded in
         pr = self.kc - 1 - (self.kc - 1) // 2
-        y = torch.fft.irfft(sspec * kspec.unsqueeze(1), n=n)[..., pr:pr + t]   # (F2, B, T) "same" correlation
-        h = torch.fft.irfft(kspec * self._ones_spectrum(t, n, x.dtype, x.device), n=n)[:, pr:pr + t]  # (F2, T)
-        wmu = torch.mm(wsp, mu.view(c, b))                                # (F2, B)
-        y = torch.addcmul(y, wmu.unsqueeze(2), h.unsqueeze(1))            # (F2, B, T) contiguous
-        shift1 = b1[fj] * wsp.sum(1)                                      # (F2,) BN1 shift through the mix
+        y = torch.fft.irfft(sspec * kspec.unsqueeze(1), n=n)[..., pr : pr + t]  # (F2, B, T) "same" correlation
+        h = torch.fft.irfft(kspec * self._ones_spectrum(t, n, x.dtype, x.device), n=n)[:, pr : pr + t]  # (F2, T)
+        wmu = torch.mm(wsp, mu.view(c, b))  # (F2, B)
+        y = torch.addcmul(y, wmu.unsqueeze(2), h.unsqueeze(1))  # (F2, B, T) contiguous
+        shift1 = b1[fj] * wsp.sum(1)  # (F2,) BN1 shift through the mix
         if bn2.training:
             # BN over (B, T) per channel: native kernel on a (1, F2, B, T) view. A per-channel shift
             # cancels in train-mode BN, so shift1 only enters the running mean (and, times 0, the graph):
@@ -395,8 +411,16 @@ class FastATCNet(nn.Module):
             if mom < 1.0:
                 with torch.no_grad():
                     bn2.running_mean.add_(shift1.detach(), alpha=mom / (1.0 - mom))
-                return F.batch_norm(y.unsqueeze(0), bn2.running_mean, bn2.running_var, bn2.weight,
-                                    bn2.bias + 0.0 * shift1, True, mom, bn2.eps).squeeze(0)  # (F2, B, T)
+                return F.batch_norm(
+                    y.unsqueeze(0),
+                    bn2.running_mean,
+                    bn2.running_var,
+                    bn2.weight,
+                    bn2.bias + 0.0 * shift1,
+                    True,
+                    mom,
+                    bn2.eps,
+                ).squeeze(0)  # (F2, B, T)
             var2, mean2 = torch.var_mean(y, dim=(1, 2), unbiased=False)
             with torch.no_grad():
                 cnt = y.shape[1] * y.shape[2]
@@ -406,21 +430,29 @@ class FastATCNet(nn.Module):
             return torch.addcmul((bn2.bias - a2 * mean2 + 0.0 * shift1)[:, None, None], y, a2[:, None, None])
         a2 = bn2.weight / torch.sqrt(bn2.running_var + bn2.eps)
         c2 = bn2.bias + a2 * (shift1 - bn2.running_mean)
-        return torch.addcmul(c2[:, None, None], y, a2[:, None, None])    # (F2, B, T)
+        return torch.addcmul(c2[:, None, None], y, a2[:, None, None])  # (F2, B, T)
 
     # ------------------------------------------------------------------ window branches
     def _stack_att(self):
         abs_ = self.model.attention_blocks
         wqkv = torch.stack([torch.cat([ab.w_q.weight, ab.w_k.weight, ab.w_v.weight], 0) for ab in abs_])  # (W, 3I, F2)
-        bqkv = torch.stack([torch.cat([ab.w_q.bias, ab.w_k.bias, ab.w_v.bias], 0) for ab in abs_])        # (W, 3I)
-        wo = torch.stack([ab.w_o.weight for ab in abs_])                                                  # (W, F2, I)
-        bo = torch.stack([ab.w_o.bias for ab in abs_])                                                    # (W, F2)
+        bqkv = torch.stack([torch.cat([ab.w_q.bias, ab.w_k.bias, ab.w_v.bias], 0) for ab in abs_])  # (W, 3I)
+        wo = torch.stack([ab.w_o.weight for ab in abs_])  # (W, F2, I)
+        bo = torch.stack([ab.w_o.bias for ab in abs_])  # (W, F2)
         ln = None
         if abs_[0].layer_norm is not None:
-            ln = (torch.stack([ab.layer_norm.weight for ab in abs_]), torch.stack([ab.layer_norm.bias for ab in abs_]),
-                  abs_[0].layer_norm.eps)
-        return wqkv.transpose(1, 2).contiguous(), bqkv[:, None, :].contiguous(), \
-            wo.transpose(1, 2).contiguous(), bo[:, None, :].contiguous(), ln
+            ln = (
+                torch.stack([ab.layer_norm.weight for ab in abs_]),
+                torch.stack([ab.layer_norm.bias for ab in abs_]),
+                abs_[0].layer_norm.eps,
+            )
+        return (
+            wqkv.transpose(1, 2).contiguous(),
+            bqkv[:, None, :].contiguous(),
+            wo.transpose(1, 2).contiguous(),
+            bo[:, None, :].contiguous(),
+            ln,
+        )
 
     def _stack_tcn(self):
         """Stacked TCN weights for the train-mode path (grouped conv1d, BN over W*F_T channels)."""
@@ -429,13 +461,22 @@ class FastATCNet(nn.Module):
             blk = []
             for cname, bname in (("conv1", "bn1"), ("conv2", "bn2")):
                 bns = [getattr(m, bname) for m in layer]
-                blk.append((torch.cat([getattr(m, cname).weight for m in layer]),    # (W*F_T, in, k)
-                            torch.cat([getattr(m, cname).bias for m in layer]),
-                            torch.cat([bn.weight for bn in bns]), torch.cat([bn.bias for bn in bns]),
-                            torch.cat([bn.running_mean for bn in bns]), torch.cat([bn.running_var for bn in bns]),
-                            bns))
-            blk.append(None if layer[0].reshape is None else
-                       (torch.cat([m.reshape.weight for m in layer]), torch.cat([m.reshape.bias for m in layer])))
+                blk.append(
+                    (
+                        torch.cat([getattr(m, cname).weight for m in layer]),  # (W*F_T, in, k)
+                        torch.cat([getattr(m, cname).bias for m in layer]),
+                        torch.cat([bn.weight for bn in bns]),
+                        torch.cat([bn.bias for bn in bns]),
+                        torch.cat([bn.running_mean for bn in bns]),
+                        torch.cat([bn.running_var for bn in bns]),
+                        bns,
+                    )
+                )
+            blk.append(
+                None
+                if layer[0].reshape is None
+                else (torch.cat([m.reshape.weight for m in layer]), torch.cat([m.reshape.bias for m in layer]))
+            )
             out.append(blk)
         return out
 
@@ -448,16 +489,17 @@ class FastATCNet(nn.Module):
         for layer in self._tcn_layers:
             blk = []
             for cname, bname in (("conv1", "bn1"), ("conv2", "bn2")):
-                w = torch.stack([getattr(m, cname).weight for m in layer])              # (W, F_o, F_i, k)
-                bias = torch.stack([getattr(m, cname).bias for m in layer])             # (W, F_o)
+                w = torch.stack([getattr(m, cname).weight for m in layer])  # (W, F_o, F_i, k)
+                bias = torch.stack([getattr(m, cname).bias for m in layer])  # (W, F_o)
                 bns = [getattr(m, bname) for m in layer]
-                a = torch.stack([bn.weight / torch.sqrt(bn.running_var + bn.eps) for bn in bns])   # (W, F_o)
-                shift = torch.stack([bn.bias - bn.weight / torch.sqrt(bn.running_var + bn.eps) * bn.running_mean
-                                     for bn in bns])
+                a = torch.stack([bn.weight / torch.sqrt(bn.running_var + bn.eps) for bn in bns])  # (W, F_o)
+                shift = torch.stack(
+                    [bn.bias - bn.weight / torch.sqrt(bn.running_var + bn.eps) * bn.running_mean for bn in bns]
+                )
                 wm = (w * a[:, :, None, None]).permute(0, 3, 2, 1).reshape(self.W, -1, w.shape[1])  # (W, k*F_i, F_o)
-                blk.append((wm.contiguous(), (bias * a + shift).unsqueeze(1).contiguous()))          # bias (W, 1, F_o)
+                blk.append((wm.contiguous(), (bias * a + shift).unsqueeze(1).contiguous()))  # bias (W, 1, F_o)
             if layer[0].reshape is not None:
-                rw = torch.stack([m.reshape.weight.squeeze(-1) for m in layer]).transpose(1, 2)     # (W, F_i, F_o)
+                rw = torch.stack([m.reshape.weight.squeeze(-1) for m in layer]).transpose(1, 2)  # (W, F_i, F_o)
                 rb = torch.stack([m.reshape.bias for m in layer]).unsqueeze(1)
                 blk.append((rw.contiguous(), rb.contiguous()))
             else:
@@ -468,33 +510,33 @@ class FastATCNet(nn.Module):
     def _tcn_eval(self, x: torch.Tensor, blocks) -> torch.Tensor:
         """Eval-mode TCNs. x: (W, B, Tw, F2) -> last time step (W, B, F_T)."""
         wn, bsz, tw, _ = x.shape
-        h = x                                                             # (W, B, Tw, F)
+        h = x  # (W, B, Tw, F)
         k = self.tk
         for i, blk in enumerate(blocks):
-            dil = 2 ** i
+            dil = 2**i
             last = i == len(blocks) - 1
             out = h
             for j in range(2):
                 wm, bias = blk[j]
-                hp = F.pad(out, (0, 0, (k - 1) * dil, 0))                 # (W, B, (k-1)d + Tw, F) causal pad
-                if last and j == 1:                                       # only the final step is used
-                    col = torch.cat([hp[:, :, tw - 1 + q * dil] for q in range(k)], -1)   # (W, B, k*F)
-                    out = torch.baddbmm(bias, col, wm)                    # (W, B, F_T)
+                hp = F.pad(out, (0, 0, (k - 1) * dil, 0))  # (W, B, (k-1)d + Tw, F) causal pad
+                if last and j == 1:  # only the final step is used
+                    col = torch.cat([hp[:, :, tw - 1 + q * dil] for q in range(k)], -1)  # (W, B, k*F)
+                    out = torch.baddbmm(bias, col, wm)  # (W, B, F_T)
                 else:
-                    col = torch.cat([hp[:, :, q * dil:q * dil + tw] for q in range(k)], -1)  # (W, B, Tw, k*F)
+                    col = torch.cat([hp[:, :, q * dil : q * dil + tw] for q in range(k)], -1)  # (W, B, Tw, k*F)
                     out = torch.baddbmm(bias, col.view(wn, bsz * tw, -1), wm).view(wn, bsz, tw, -1)
                 out = F.elu(out)
-            res = h[:, :, -1] if last else h                              # (W, B, [Tw,] F)
+            res = h[:, :, -1] if last else h  # (W, B, [Tw,] F)
             if blk[2] is not None:
                 rw, rb = blk[2]
                 res = torch.baddbmm(rb, res.reshape(wn, -1, res.shape[-1]), rw).view(out.shape)
-            h = F.elu(res + out)                                          # (W, B, [Tw,] F_T)
-        return h                                                          # (W, B, F_T)
+            h = F.elu(res + out)  # (W, B, [Tw,] F_T)
+        return h  # (W, B, F_T)
 
     def _stack_heads(self):
         lins = self.model.max_norm_linears
-        w = torch.stack([lin.weight for lin in lins])                     # (W, O, F_T)
-        b = torch.stack([lin.bias for lin in lins])                       # (W, O)
+        w = torch.stack([lin.weight for lin in lins])  # (W, O, F_T)
+        b = torch.stack([lin.bias for lin in lins])  # (W, O)
         return w.transpose(1, 2).reshape(self.W * self.ft, -1) / self.W, b.mean(0)
 
     def _windows(self, feats: torch.Tensor, att_flag, tcn_bn_flags, tcn_drop_flags) -> torch.Tensor:
@@ -511,33 +553,35 @@ class FastATCNet(nn.Module):
         h = xw
         if ln is not None:
             h = F.layer_norm(xw, (self.f2,), eps=ln[2]) * ln[0][:, None, :] + ln[1][:, None, :]
-        qkv = torch.baddbmm(bqkv, h, wqkv)                                # (W, B*Tw, 3*H*d)
+        qkv = torch.baddbmm(bqkv, h, wqkv)  # (W, B*Tw, 3*H*d)
         qkv = qkv.view(wn, bsz, tw, 3, self.heads, self.hdim).permute(3, 0, 1, 4, 2, 5)  # (3, W, B, H, Tw, d)
         q, k, v = qkv[0], qkv[1], qkv[2]
-        att = torch.softmax(torch.matmul(q, k.transpose(-2, -1)) * (1.0 / math.sqrt(self.hdim)), dim=-1)  # (W,B,H,Tw,Tw)
-        o = torch.matmul(att, v).transpose(2, 3).reshape(wn, bsz * tw, -1)   # (W, B*Tw, H*d)
-        o = torch.baddbmm(bo, o, wo)                                      # (W, B*Tw, F2)
+        att = torch.softmax(
+            torch.matmul(q, k.transpose(-2, -1)) * (1.0 / math.sqrt(self.hdim)), dim=-1
+        )  # (W,B,H,Tw,Tw)
+        o = torch.matmul(att, v).transpose(2, 3).reshape(wn, bsz * tw, -1)  # (W, B*Tw, H*d)
+        o = torch.baddbmm(bo, o, wo)  # (W, B*Tw, F2)
         x = (xw + _dropout(o, att_flag[1], att_flag[0])).view(wn, bsz, tw, self.f2)  # (W, B, Tw, F2)
         fold = not any(tcn_bn_flags) and not self._needs_grad(self._tcn_params)
         if fold and not any(f[0] and f[1] > 0 for f in tcn_drop_flags):
             blocks = self._cached("tcn", self._tcn_tensors, self._stack_tcn_folded)
-            last = self._tcn_eval(x, blocks).transpose(0, 1).reshape(bsz, wn * ft)   # (B, W*F_T)
+            last = self._tcn_eval(x, blocks).transpose(0, 1).reshape(bsz, wn * ft)  # (B, W*F_T)
         else:
-            last = self._tcn_train(x, tcn_bn_flags, tcn_drop_flags)     # (B, W*F_T)
+            last = self._tcn_train(x, tcn_bn_flags, tcn_drop_flags)  # (B, W*F_T)
         # ---- heads: mean_w (W_w h_w + b_w) as one matmul
         if self._needs_grad(self._head_tensors):
             hw, hb = self._stack_heads()
         else:
             hw, hb = self._cached("heads", self._head_tensors, self._stack_heads)
-        return torch.addmm(hb, last, hw)                                  # (B, n_outputs)
+        return torch.addmm(hb, last, hw)  # (B, n_outputs)
 
     def _tcn_train(self, x: torch.Tensor, tcn_bn_flags, tcn_drop_flags) -> torch.Tensor:
         """TCNs as grouped convs (channel index w * F + f), BN in either mode. Returns (B, W*F_T)."""
-        wn, bsz, tw, _ = x.shape                                          # x: (W, B, Tw, F2)
+        wn, bsz, tw, _ = x.shape  # x: (W, B, Tw, F2)
         ft = self.ft
-        h = x.permute(1, 0, 3, 2).reshape(bsz, wn * self.f2, tw)          # (B, W*F2, Tw)
+        h = x.permute(1, 0, 3, 2).reshape(bsz, wn * self.f2, tw)  # (B, W*F2, Tw)
         for i, blk in enumerate(self._stack_tcn()):
-            dil = 2 ** i
+            dil = 2**i
             pad = (self.tk - 1) * dil
             out = h
             for j in range(2):
@@ -559,8 +603,8 @@ class FastATCNet(nn.Module):
                 dtr, dp = tcn_drop_flags[2 * i + j]
                 out = _dropout(F.elu(out), dp, dtr)
             res = h if blk[2] is None else F.conv1d(h, blk[2][0], blk[2][1], groups=wn)
-            h = F.elu(res + out)                                          # (B, W*F_T, Tw)
-        return h[:, :, -1]                                                # (B, W*F_T)
+            h = F.elu(res + out)  # (B, W*F_T, Tw)
+        return h[:, :, -1]  # (B, W*F_T)
 
     # ------------------------------------------------------------------ forward
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -572,12 +616,18 @@ class FastATCNet(nn.Module):
         att_flag = self._uniform(self._att_drops)
         tcn_bn = [self._uniform(bns) for bns in self._tcn_bns]
         tcn_drop = [self._uniform(ds) for ds in self._tcn_drops]
-        if att_flag is None or any(f is None for f in tcn_bn) or any(f is None for f in tcn_drop) \
-                or not all(bn.track_running_stats and bn.running_mean is not None
-                           for bn in (m.conv_block.bn1, m.conv_block.bn2, m.conv_block.bn3)):
+        if (
+            att_flag is None
+            or any(f is None for f in tcn_bn)
+            or any(f is None for f in tcn_drop)
+            or not all(
+                bn.track_running_stats and bn.running_mean is not None
+                for bn in (m.conv_block.bn1, m.conv_block.bn2, m.conv_block.bn3)
+            )
+        ):
             return m(x)
         self._check_tensors()
-        feats = self._conv_block(x)                                       # (B, F2, Tc)
+        feats = self._conv_block(x)  # (B, F2, Tc)
         return self._windows(feats, att_flag, tuple(f[0] for f in tcn_bn), tcn_drop)
 
 

@@ -4,6 +4,7 @@ Importing the package changes nothing in the process: the entry points that use 
 ``mi-teleop`` command, ``python -m drivers.eeg.simulator``, the test suite, the benchmarks) call
 :func:`quiet_liblsl` first.
 """
+
 import os
 
 __all__ = ["quiet_liblsl"]

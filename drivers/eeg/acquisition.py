@@ -11,12 +11,13 @@ Listener contract (``add_listener``): ``listener.on_block(block, filtered)`` and
 acquisition lock held; they must be fast and must not block (the recorder hands blocks to its
 own writer thread).
 """
+
 from __future__ import annotations
 
 import logging
 import threading
-from collections import deque
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -41,7 +42,9 @@ PROCESSING = pylsl.proc_clocksync | pylsl.proc_monotonize
 
 
 def describe(info: pylsl.StreamInfo) -> unicorn.StreamDescription:
-    fmt = {pylsl.cf_float32: "float32", pylsl.cf_double64: "double64"}.get(info.channel_format(), str(info.channel_format()))
+    fmt = {pylsl.cf_float32: "float32", pylsl.cf_double64: "double64"}.get(
+        info.channel_format(), str(info.channel_format())
+    )
     return unicorn.StreamDescription(
         name=info.name(),
         type=info.type(),
@@ -81,8 +84,9 @@ class HeadsetReader(threading.Thread):
     """Finds the headset's stream by serial, checks it, pulls it, and finds it again when it
     comes back after being lost."""
 
-    def __init__(self, device: int, serial: str, on_chunk, finder: StreamFinder, lost_after: float = 0.3,
-                 poll: float = 0.05):
+    def __init__(
+        self, device: int, serial: str, on_chunk, finder: StreamFinder, lost_after: float = 0.3, poll: float = 0.05
+    ):
         super().__init__(name=f"lsl-headset-{device + 1}", daemon=True)
         self.finder = finder
         self.device = device
@@ -160,8 +164,9 @@ class HeadsetReader(threading.Thread):
         silent_since = time.monotonic()
         while not self._stop_event.is_set():
             try:
-                data, ts = inlet.pull_chunk(timeout=self.poll, max_samples=1024, dest_obj=buf,
-                                            min_samples=1, as_numpy=True)
+                data, ts = inlet.pull_chunk(
+                    timeout=self.poll, max_samples=1024, dest_obj=buf, min_samples=1, as_numpy=True
+                )
             except LostError:
                 self.state, self.message = "lost", f"stream {self.serial!r} disappeared; waiting for it to come back"
                 return
@@ -174,7 +179,10 @@ class HeadsetReader(threading.Thread):
                     self.state, self.message = "connected", f"stream {self.serial!r} is back"
                 self.on_chunk(self.device, data.copy(), np.asarray(ts, dtype=np.float64))
             elif now - self.last_arrival > self.lost_after and self.state == "connected":
-                self.state, self.message = "lost", f"no samples from {self.serial!r} for {now - self.last_arrival:.1f} s"
+                self.state, self.message = (
+                    "lost",
+                    f"no samples from {self.serial!r} for {now - self.last_arrival:.1f} s",
+                )
             if now - silent_since > 3.0:
                 # silent for long: look the stream up again (it may have been restarted)
                 return
@@ -183,8 +191,14 @@ class HeadsetReader(threading.Thread):
 class MarkerReader(threading.Thread):
     """Reads the app's marker stream (type Markers) with clock correction."""
 
-    def __init__(self, on_marker, finder: StreamFinder, name: str | None = MARKER_STREAM_NAME, poll: float = 0.5,
-                 source_id: str | None = None):
+    def __init__(
+        self,
+        on_marker,
+        finder: StreamFinder,
+        name: str | None = MARKER_STREAM_NAME,
+        poll: float = 0.5,
+        source_id: str | None = None,
+    ):
         super().__init__(name="lsl-markers", daemon=True)
         self.finder = finder
         self.source_id = source_id
@@ -203,8 +217,9 @@ class MarkerReader(threading.Thread):
             if not infos:
                 self._stop_event.wait(0.1)
                 continue
-            inlet = pylsl.StreamInlet(infos[0], max_buflen=60, recover=False,
-                                      processing_flags=pylsl.proc_clocksync | pylsl.proc_monotonize)
+            inlet = pylsl.StreamInlet(
+                infos[0], max_buflen=60, recover=False, processing_flags=pylsl.proc_clocksync | pylsl.proc_monotonize
+            )
             try:
                 inlet.open_stream(timeout=2.0)
                 self.connected = True
@@ -250,8 +265,9 @@ class Acquisition:
         # one ring for both signals (one write per block): columns 0-15 high-passed, 16-31 raw
         self.buffer = RingBuffer(int(buffer_seconds * self.sfreq), 2 * unicorn.N_CHANNELS)
         self.finder = StreamFinder()
-        self.readers = [HeadsetReader(i, s, self._on_chunk, self.finder, lost_after=lost_after)
-                        for i, s in enumerate(self.serials)]
+        self.readers = [
+            HeadsetReader(i, s, self._on_chunk, self.finder, lost_after=lost_after) for i, s in enumerate(self.serials)
+        ]
         self.marker_reader = MarkerReader(self._on_marker, self.finder, source_id=marker_source_id) if markers else None
         self._lock = threading.RLock()
         self._listeners: list[Listener] = []
@@ -261,7 +277,7 @@ class Acquisition:
         self._started = False
 
     # ---- lifecycle --------------------------------------------------------------------
-    def start(self) -> "Acquisition":
+    def start(self) -> Acquisition:
         for r in self.readers:
             r.start()
         if self.marker_reader:
@@ -283,7 +299,7 @@ class Acquisition:
                 self._deliver(block)
         self.finder.close()
 
-    def __enter__(self) -> "Acquisition":
+    def __enter__(self) -> Acquisition:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -304,12 +320,22 @@ class Acquisition:
         now = time.monotonic()
         for r in self.readers:
             st = self.aligner.stats(r.device)
-            out.append(HeadsetStatus(
-                device=r.device, serial=r.serial, state=r.state, message=r.message,
-                rate_hz=r.measured_rate(), received=st.received, dropped=st.dropped, late=st.late,
-                slips=st.slips, battery=st.battery, since_last_sample_s=now - r.last_arrival,
-                reconnects=r.reconnects,
-            ))
+            out.append(
+                HeadsetStatus(
+                    device=r.device,
+                    serial=r.serial,
+                    state=r.state,
+                    message=r.message,
+                    rate_hz=r.measured_rate(),
+                    received=st.received,
+                    dropped=st.dropped,
+                    late=st.late,
+                    slips=st.slips,
+                    battery=st.battery,
+                    since_last_sample_s=now - r.last_arrival,
+                    reconnects=r.reconnects,
+                )
+            )
         return out
 
     def latest(self, n: int, raw: bool = False) -> tuple[np.ndarray, int]:

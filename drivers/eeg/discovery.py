@@ -5,6 +5,7 @@ of an acquisition: liblsl's one-shot ``resolve_*`` calls interfere when several 
 process (measured here: a second concurrent 0.5 s resolve took 5.5 s), which delayed the second
 headset by seconds. Readers poll :meth:`StreamFinder.find` instead, which returns at once.
 """
+
 from __future__ import annotations
 
 import threading
@@ -17,13 +18,16 @@ class StreamFinder:
         self._resolver = pylsl.ContinuousResolver(forget_after=forget_after)
         self._lock = threading.Lock()
 
-    def find(self, source_id: str | None = None, type: str | None = None, name: str | None = None) -> list[pylsl.StreamInfo]:
+    def find(
+        self, source_id: str | None = None, type: str | None = None, name: str | None = None
+    ) -> list[pylsl.StreamInfo]:
         """Streams visible now that match every given property, the most recently created first
         (a restarted outlet shadows the one it replaced until that one is forgotten)."""
         with self._lock:
             infos = self._resolver.results()
         out = [
-            i for i in infos
+            i
+            for i in infos
             if (source_id is None or i.source_id() == source_id)
             and (type is None or i.type() == type)
             and (name is None or i.name() == name)

@@ -21,6 +21,7 @@ for the first 0.26 s. NaN samples (dropped samples, a lost headset) make that ch
 NaN for the 64 samples in which they are still inside the filter's memory, then the output is
 the exact filter of the valid samples again: nothing is interpolated.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

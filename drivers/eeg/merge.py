@@ -23,8 +23,10 @@ Slots are handed out in order by :meth:`PairAligner.pop` once every headset has 
 or, for a headset that has delivered nothing for ``max_lag``, without it (its channels NaN, gap
 reason ``lost``; the newest ``holdback`` slots are then held back so that the headset's first
 samples after a return still find their slots: a new LSL inlet delivers its first samples in one
-burst about 0.65 s after it opens, so the default holdback is 1 s). Samples that arrive for slots already handed out are dropped and counted (``late``).
+burst about 0.65 s after it opens, so the default holdback is 1 s). Samples that arrive for slots
+already handed out are dropped and counted (``late``).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -270,7 +272,7 @@ class PairAligner:
         if stop <= start:
             return
         self._ensure(stop)
-        self._why[self._row(start): self._row(stop), device] = reason
+        self._why[self._row(start) : self._row(stop), device] = reason
 
     def _place_run(self, device: int, first: int, eeg: np.ndarray) -> None:
         """Place consecutive samples starting at slot ``first``."""
@@ -282,8 +284,8 @@ class PairAligner:
             if self._row(stop) > len(self._buf):
                 self._ensure(stop)
             r = first - self.next_emit + self._off
-            self._buf[r:r + n, device * self.n_eeg:(device + 1) * self.n_eeg] = eeg
-            self._have[r:r + n, device] = True
+            self._buf[r : r + n, device * self.n_eeg : (device + 1) * self.n_eeg] = eeg
+            self._have[r : r + n, device] = True
             dev.filled_until = stop
         else:
             self._place(device, np.arange(first, first + n), eeg)
@@ -297,8 +299,8 @@ class PairAligner:
         if first >= lowest and last - first == n - 1:  # consecutive and all new: one slice
             self._ensure(last + 1)
             r = self._row(first)
-            self._buf[r:r + n, cols] = eeg
-            self._have[r:r + n, device] = True
+            self._buf[r : r + n, cols] = eeg
+            self._have[r : r + n, device] = True
             dev.filled_until = last + 1
             return
         # a slot written already (fast clock after a slip) or handed out is not written again;
@@ -360,12 +362,12 @@ class PairAligner:
             return None
         self._ensure(stop)
         start, a = self.next_emit, self._off
-        eeg = self._buf[a:a + n].copy()
-        have = self._have[a:a + n]
-        gaps = self._gaps(start, have, self._why[a:a + n])
-        self._buf[a:a + n] = np.nan
-        self._have[a:a + n] = False
-        self._why[a:a + n] = _LOST
+        eeg = self._buf[a : a + n].copy()
+        have = self._have[a : a + n]
+        gaps = self._gaps(start, have, self._why[a : a + n])
+        self._buf[a : a + n] = np.nan
+        self._have[a : a + n] = False
+        self._why[a : a + n] = _LOST
         self.next_emit = stop
         self._off = a + n
         if self._off > len(self._buf) // 2:

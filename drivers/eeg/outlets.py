@@ -1,9 +1,10 @@
 """LSL outlets that look exactly like the Unicorn LSL app's streams (used by the simulated
 participant, replay and the tests)."""
+
 from __future__ import annotations
 
 import threading
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import pylsl
@@ -57,7 +58,7 @@ class RealtimePusher:
         self._thread = threading.Thread(target=self._run, name="lsl-pusher", daemon=True)
         self.finished = threading.Event()
 
-    def start(self) -> "RealtimePusher":
+    def start(self) -> RealtimePusher:
         self._thread.start()
         return self
 

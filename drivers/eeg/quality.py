@@ -6,6 +6,7 @@ line (electrode or channel dead), line-noise dominance (poor contact picks up th
 gaps (dropped samples or a lost headset). One verdict per electrode, worst first:
 ``gaps`` > ``flat`` > ``out_of_range`` > ``line_noise`` > ``good``.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -70,7 +71,7 @@ def assess(filtered: np.ndarray, channel_names, sfreq: float = 250.0) -> list[Ch
             out.append(ChannelQuality(name, "gaps", float("nan"), float("nan"), float("nan"), 1.0))
             continue
         peak = float(np.abs(valid).max())
-        rms = float(np.sqrt(np.mean(valid ** 2)))
+        rms = float(np.sqrt(np.mean(valid**2)))
         std = float(valid.std())
         ratio = _line_ratio(valid, sfreq) if std > 0 else 0.0
         if nan_fraction > 0:

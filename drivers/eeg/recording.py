@@ -55,6 +55,7 @@ count cannot be written (or the fsync at close fails), the header keeps ``-1`` a
 Values are quantised to the 24-bit grid (error <= half a step, 0.045 uV at +-750 mV); values
 beyond the physical range are clipped and counted (:attr:`RecordingWriter.n_clipped`).
 """
+
 from __future__ import annotations
 
 import errno
@@ -62,10 +63,10 @@ import hashlib
 import logging
 import os
 import threading
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -247,7 +248,6 @@ def file_sha256(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
-
 # ----------------------------------------------------------------------------- header
 
 
@@ -307,8 +307,9 @@ def _parse_header(fd: int, path: Path) -> _Header:
     starts = np.concatenate(([0], np.cumsum(widths)))
 
     def fields(k: int) -> list[str]:
-        return [sig_text[starts[k] * ns + i * widths[k]: starts[k] * ns + (i + 1) * widths[k]].strip()
-                for i in range(ns)]
+        return [
+            sig_text[starts[k] * ns + i * widths[k] : starts[k] * ns + (i + 1) * widths[k]].strip() for i in range(ns)
+        ]
 
     labels = fields(0)
     units = fields(2)
@@ -329,11 +330,10 @@ def _parse_header(fd: int, path: Path) -> _Header:
             year = datetime.strptime(rec[1], "%d-%b-%Y").year
         else:
             year = int(yy) + (2000 if int(yy) < 85 else 1900)
-        start = datetime(year, int(month), int(day), hour, minute, second, tzinfo=timezone.utc)
+        start = datetime(year, int(month), int(day), hour, minute, second, tzinfo=UTC)
     except ValueError:
         pass
-    return _Header(header_bytes, n_records, record_duration, labels, units, pmin, pmax, dmin,
-                   dmax, n_samps, start)
+    return _Header(header_bytes, n_records, record_duration, labels, units, pmin, pmax, dmin, dmax, n_samps, start)
 
 
 # ----------------------------------------------------------------------------- writer
@@ -358,7 +358,7 @@ def _utc_whole_seconds(start: datetime) -> datetime:
     """A timezone-aware start time in UTC without its fraction of a second."""
     if start.tzinfo is None:
         raise ValueError("start_time must be timezone-aware (UTC)")
-    return start.astimezone(timezone.utc).replace(microsecond=0)
+    return start.astimezone(UTC).replace(microsecond=0)
 
 
 class RecordingWriter:
@@ -387,7 +387,7 @@ class RecordingWriter:
         self._set_timing(sfreq, record_duration)
         _check_ascii_token(subject_code, "subject code")
         self.subject_code = subject_code
-        self.start_time = _utc_whole_seconds(start_time or datetime.now(timezone.utc))
+        self.start_time = _utc_whole_seconds(start_time or datetime.now(UTC))
         self._set_physical_range(physical_range_uv)
         self._set_gap_groups(gap_groups or {})
         self._set_annotation_bytes(annotation_bytes)
@@ -491,8 +491,10 @@ class RecordingWriter:
             except OSError:  # pragma: no cover - best effort
                 pass
             if disk_full(exc):
-                msg = (f"the disk holding {self.path} is full: cannot write the header of the recording "
-                       f"({exc.strerror or exc}); nothing is recorded")
+                msg = (
+                    f"the disk holding {self.path} is full: cannot write the header of the recording "
+                    f"({exc.strerror or exc}); nothing is recorded"
+                )
             else:
                 msg = f"cannot write the header of recording {self.path}: {exc.strerror or exc}; nothing is recorded"
             raise RecordingError(msg) from exc
@@ -505,8 +507,7 @@ class RecordingWriter:
         general = (
             _VERSION
             + _field(f"{self.subject_code} X X X", 80, "patient field")
-            + _field(f"Startdate {st.day:02d}-{_MONTHS[st.month - 1]}-{st.year} X X {EQUIPMENT}", 80,
-                     "recording field")
+            + _field(f"Startdate {st.day:02d}-{_MONTHS[st.month - 1]}-{st.year} X X {EQUIPMENT}", 80, "recording field")
             + _field(f"{st.day:02d}.{st.month:02d}.{yy}", 8, "start date")
             + _field(f"{st.hour:02d}.{st.minute:02d}.{st.second:02d}", 8, "start time")
             + _field(str(256 * (ns + 1)), 8, "header size")
@@ -526,8 +527,7 @@ class RecordingWriter:
             ([str(DIGITAL_MIN)] * ns, 8, "digital minimum"),
             ([str(DIGITAL_MAX)] * ns, 8, "digital maximum"),
             ([""] * ns, 80, "prefiltering"),
-            ([str(self.samples_per_record)] * self._n_ch + [str(self.annotation_bytes // 3)], 8,
-             "samples per record"),
+            ([str(self.samples_per_record)] * self._n_ch + [str(self.annotation_bytes // 3)], 8, "samples per record"),
             ([""] * ns, 32, "reserved"),
         ]
         signal = b"".join(_field(v, w, what) for values, w, what in cols for v in values)
@@ -575,12 +575,12 @@ class RecordingWriter:
             i, n = 0, len(data)
             while i < n:
                 if self._nbuf == 0 and n - i >= spr:
-                    self._write_record(data[i:i + spr], spr)
+                    self._write_record(data[i : i + spr], spr)
                     i += spr
                     self._n_appended += spr
                     continue
                 take = min(spr - self._nbuf, n - i)
-                self._buf[self._nbuf:self._nbuf + take] = data[i:i + take]
+                self._buf[self._nbuf : self._nbuf + take] = data[i : i + take]
                 self._nbuf += take
                 self._n_appended += take
                 i += take
@@ -633,8 +633,10 @@ class RecordingWriter:
                     _write_all(self._fd, f"{self._records:<8d}".encode(), _N_RECORDS_OFFSET)
                     os.fsync(self._fd)
                 except OSError as exc:
-                    self._error += (f"; the record count in the header could not be written either "
-                                    f"({exc.strerror or exc}): the next start repairs it")
+                    self._error += (
+                        f"; the record count in the header could not be written either "
+                        f"({exc.strerror or exc}): the next start repairs it"
+                    )
                     log.error("%s: header count not written: %s", self.path, exc)
             try:
                 os.close(self._fd)
@@ -656,7 +658,7 @@ class RecordingWriter:
                 raise raise_exc
             return self._summary
 
-    def __enter__(self) -> "RecordingWriter":
+    def __enter__(self) -> RecordingWriter:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -710,9 +712,11 @@ class RecordingWriter:
 
     def _fit_runs(self, runs: dict[str, list[list[int]]], budget: int, start: int) -> list[bytes]:
         """TALs for the runs of one record; merge the closest runs of a kind until they fit."""
+
         def tals() -> list[bytes]:
-            return [_tal((start + s) / self.sfreq, (e - s) / self.sfreq, text)
-                    for text, rs in runs.items() for s, e in rs]
+            return [
+                _tal((start + s) / self.sfreq, (e - s) / self.sfreq, text) for text, rs in runs.items() for s, e in rs
+            ]
 
         out = tals()
         while sum(map(len, out)) > budget:
@@ -726,7 +730,7 @@ class RecordingWriter:
                 raise RecordingError(f"recording {self.path}: gap annotations do not fit a record")
             _, text, j = best
             rs = runs[text]
-            rs[j:j + 2] = [[rs[j][0], rs[j + 1][1]]]
+            rs[j : j + 2] = [[rs[j][0], rs[j + 1][1]]]
             out = tals()
         return out
 
@@ -772,8 +776,12 @@ class RecordingWriter:
         self._records += 1
         self._n_padding += spr - n_real
         if clipped and not self._n_clipped:
-            log.warning("%s: values beyond +-%g uV are clipped (first at sample %d); see n_clipped",
-                        self.path, self.physical_range_uv, start)
+            log.warning(
+                "%s: values beyond +-%g uV are clipped (first at sample %d); see n_clipped",
+                self.path,
+                self.physical_range_uv,
+                start,
+            )
         self._n_clipped += clipped
         self._pending = keep
         for g, text, _ in self._kinds:
@@ -820,9 +828,13 @@ def recover(path: str | os.PathLike) -> RecoveryResult:
                 raise RecordingError(f"cannot repair recording {path}: {exc.strerror}") from exc
             changed = True
         return RecoveryResult(
-            path=path, n_records=n_complete, n_samples=n_complete * spr,
-            duration=n_complete * spr / sfreq, changed=changed,
-            header_count_before=hdr.n_records, truncated_bytes=size - good,
+            path=path,
+            n_records=n_complete,
+            n_samples=n_complete * spr,
+            duration=n_complete * spr / sfreq,
+            changed=changed,
+            header_count_before=hdr.n_records,
+            truncated_bytes=size - good,
             sha256=file_sha256(path),
         )
     finally:
@@ -886,9 +898,17 @@ def read_recording(path: str | os.PathLike) -> Recording:
     _blank_gaps(data, gaps, groups, names)
     data, n_pad = _cut_padding(data, pads)
     return Recording(
-        path=path, data=data, sfreq=sfreq, channel_names=names, annotations=markers,
-        start_time=hdr.start_time, n_padding=n_pad, gap_groups=groups, gaps=gaps,
-        n_records=n_rec, complete=complete,
+        path=path,
+        data=data,
+        sfreq=sfreq,
+        channel_names=names,
+        annotations=markers,
+        start_time=hdr.start_time,
+        n_padding=n_pad,
+        gap_groups=groups,
+        gaps=gaps,
+        n_records=n_rec,
+        complete=complete,
     )
 
 
@@ -902,8 +922,9 @@ def _eeg_signals(hdr: _Header, path: Path) -> tuple[list[int], int]:
     return eeg_idx, (spr_set.pop() if spr_set else 0)
 
 
-def _read_records(path: Path, hdr: _Header, n_rec: int, eeg_idx: list[int],
-                  spr: int) -> tuple[np.ndarray, list[tuple[float, float, str]]]:
+def _read_records(
+    path: Path, hdr: _Header, n_rec: int, eeg_idx: list[int], spr: int
+) -> tuple[np.ndarray, list[tuple[float, float, str]]]:
     """The first ``n_rec`` records: the data signals in uV ``(n_rec * spr, channels)`` and the TALs."""
     rb = hdr.record_bytes
     ann_idx = hdr.annotation_index
@@ -912,12 +933,13 @@ def _read_records(path: Path, hdr: _Header, n_rec: int, eeg_idx: list[int],
     offsets = np.concatenate(([0], np.cumsum(hdr.n_samps * 3)))
     data = np.empty((n_rec * spr, len(eeg_idx)))
     for j, i in enumerate(eeg_idx):
-        dig = _decode24(raw[:, offsets[i]:offsets[i + 1]].reshape(n_rec, spr, 3)).reshape(-1)
+        dig = _decode24(raw[:, offsets[i] : offsets[i + 1]].reshape(n_rec, spr, 3)).reshape(-1)
         gain = (hdr.phys_max[i] - hdr.phys_min[i]) / (hdr.dig_max[i] - hdr.dig_min[i])
         scale = _UNIT_TO_UV.get(hdr.units[i], 1.0)
         data[:, j] = ((dig - hdr.dig_min[i]) * gain + hdr.phys_min[i]) * scale
-    tal_bytes = (np.concatenate([raw[:, offsets[i]:offsets[i + 1]] for i in ann_idx], axis=1).tobytes()
-                 if ann_idx else b"")
+    tal_bytes = (
+        np.concatenate([raw[:, offsets[i] : offsets[i + 1]] for i in ann_idx], axis=1).tobytes() if ann_idx else b""
+    )
     return data, _parse_tals(tal_bytes)
 
 
@@ -926,7 +948,7 @@ def _gap_groups_of(tals: list[tuple[float, float, str]]) -> dict[str, list[str]]
     groups: dict[str, list[str]] = {}
     for _, _, text in tals:
         if text.startswith(GROUPS_PREFIX):
-            for item in text[len(GROUPS_PREFIX):].split(";"):
+            for item in text[len(GROUPS_PREFIX) :].split(";"):
                 g, _, members = item.partition("=")
                 groups[g] = [m for m in members.split(",") if m]
             break
@@ -946,7 +968,7 @@ def _sort_annotations(tals: list[tuple[float, float, str]], sfreq: float):
         elif text == GAP_PREFIX:
             spans.setdefault(UNGROUPED, []).append((s, n))
         elif text.startswith(GAP_PREFIX + "_"):
-            spans.setdefault(text[len(GAP_PREFIX) + 1:], []).append((s, n))
+            spans.setdefault(text[len(GAP_PREFIX) + 1 :], []).append((s, n))
         elif not text.startswith(GROUPS_PREFIX):
             markers.append((onset, duration, text))
     gaps = {g: _merge_spans(v) for g, v in spans.items()}
@@ -954,8 +976,9 @@ def _sort_annotations(tals: list[tuple[float, float, str]], sfreq: float):
     return gaps, pads, markers
 
 
-def _blank_gaps(data: np.ndarray, gaps: dict[str, list[tuple[int, int]]], groups: dict[str, list[str]],
-                names: list[str]) -> None:
+def _blank_gaps(
+    data: np.ndarray, gaps: dict[str, list[tuple[int, int]]], groups: dict[str, list[str]], names: list[str]
+) -> None:
     """Set the samples of each gap to NaN in its group's channels (in place)."""
     grouped = {m for ms in groups.values() for m in ms}
     ungrouped = [j for j, n in enumerate(names) if n not in grouped]
@@ -967,7 +990,7 @@ def _blank_gaps(data: np.ndarray, gaps: dict[str, list[tuple[int, int]]], groups
         else:  # a group the file does not describe: blank every channel
             cols = list(range(len(names)))
         for s, n in sp:
-            data[s:s + n, cols] = np.nan
+            data[s : s + n, cols] = np.nan
 
 
 def _cut_padding(data: np.ndarray, pads: list[tuple[int, int]]) -> tuple[np.ndarray, int]:
@@ -979,5 +1002,5 @@ def _cut_padding(data: np.ndarray, pads: list[tuple[int, int]]) -> tuple[np.ndar
     if pad_spans and sum(pad_spans[-1]) >= n_total:
         n_pad = n_total - min(pad_spans.pop()[0], n_total)
     for s, n in pad_spans:
-        data[s:s + n] = np.nan
-    return data[:n_total - n_pad], n_pad
+        data[s : s + n] = np.nan
+    return data[: n_total - n_pad], n_pad

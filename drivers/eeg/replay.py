@@ -16,14 +16,15 @@ Sources
 With ``loop=True`` the source restarts at its end; counters keep increasing across loops
 (each loop adds the source's length), as a real headset's counter never goes back.
 """
+
 from __future__ import annotations
 
 import argparse
 import sys
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -73,8 +74,11 @@ def read_unicorn_csv(path: str | Path) -> np.ndarray:
     if header != expected:
         missing = [c for c in expected if c not in header]
         extra = [c for c in header if c not in expected]
-        detail = (f"missing {missing}" if missing else "") + ("; " if missing and extra else "") + (
-            f"unexpected {extra}" if extra else "")
+        detail = (
+            (f"missing {missing}" if missing else "")
+            + ("; " if missing and extra else "")
+            + (f"unexpected {extra}" if extra else "")
+        )
         raise ReplayError(
             f"{path} is not a Unicorn Recorder CSV: its header row has {len(header)} comma-separated "
             f"columns {detail or 'in another order'}; expected the {n_col} columns "
@@ -95,8 +99,7 @@ def read_unicorn_csv(path: str | Path) -> np.ndarray:
                 try:
                     float(cell)
                 except ValueError:
-                    raise ReplayError(
-                        f"{path}, line {no}, column {name!r}: {cell!r} is not a number") from None
+                    raise ReplayError(f"{path}, line {no}, column {name!r}: {cell!r} is not a number") from None
         raise  # pragma: no cover
     bad = ~np.isfinite(data)
     if bad.any():
@@ -143,11 +146,11 @@ class ReplaySource:
                 self.position, self.laps = 0, self.laps + 1
             a = self.position
             k = min(n - done, self.n_slots - a)
-            out = rows[done:done + k]
-            out[..., :unicorn.N_EEG_PER_DEVICE] = self.eeg[a:a + k]
-            out[..., unicorn.N_EEG_PER_DEVICE:] = self.aux[a:a + k] if len(self.aux) > 1 else self.aux
-            out[..., unicorn.COUNTER_INDEX] = self.counter[a:a + k] + self.laps * self.n_slots
-            delivered[done:done + k] = self.delivered[a:a + k]
+            out = rows[done : done + k]
+            out[..., : unicorn.N_EEG_PER_DEVICE] = self.eeg[a : a + k]
+            out[..., unicorn.N_EEG_PER_DEVICE :] = self.aux[a : a + k] if len(self.aux) > 1 else self.aux
+            out[..., unicorn.COUNTER_INDEX] = self.counter[a : a + k] + self.laps * self.n_slots
+            delivered[done : done + k] = self.delivered[a : a + k]
             done += k
             self.position += k
         if done == 0:
@@ -161,7 +164,8 @@ def source_from_recording(path: str | Path, loop: bool = False) -> ReplaySource:
     per = unicorn.N_EEG_PER_DEVICE
     if n_ch not in (per, 2 * per):
         raise ReplayError(
-            f"{path}: a replayed recording needs 8 or 16 EEG channels (one or two Unicorns); it has {n_ch}")
+            f"{path}: a replayed recording needs 8 or 16 EEG channels (one or two Unicorns); it has {n_ch}"
+        )
     if abs(rec.sfreq - unicorn.SFREQ) > 1e-9:
         raise ReplayError(f"{path}: recorded at {rec.sfreq:g} Hz; a Unicorn stream is {unicorn.SFREQ:g} Hz")
     n, s = len(rec.data), n_ch // per
@@ -193,7 +197,7 @@ def source_from_csvs(paths: Sequence[str | Path], loop: bool = False) -> ReplayS
     delivered = np.zeros((n, s), bool)
     for k, (t, slots) in enumerate(tables):
         eeg[slots, k] = t[:, unicorn.EEG_SLICE]
-        aux[slots, k] = t[:, unicorn.N_EEG_PER_DEVICE:]
+        aux[slots, k] = t[:, unicorn.N_EEG_PER_DEVICE :]
         counter[:, k] = t[0, unicorn.COUNTER_INDEX] + np.arange(n)
         delivered[slots, k] = True
     return ReplaySource(eeg, aux, counter, delivered, loop)
@@ -219,7 +223,8 @@ def load_source(files: Sequence[str | Path], loop: bool = False) -> ReplaySource
         return source_from_csvs(files, loop)
     raise ReplayError(
         f"cannot replay {', '.join(map(str, files))}: expected one .bdf recording or one or two "
-        f"Unicorn Recorder .csv files")
+        f"Unicorn Recorder .csv files"
+    )
 
 
 # ----------------------------------------------------------------------------- replay
@@ -252,13 +257,13 @@ class Replay:
         self.pusher: outlets.RealtimePusher | None = None
         self._lock = threading.Lock()
 
-    def open(self) -> "Replay":
+    def open(self) -> Replay:
         with self._lock:
             if not self.outlets:
                 self.outlets = [outlets.open_unicorn_outlet(s) for s in self.serials]
         return self
 
-    def start(self) -> "Replay":
+    def start(self) -> Replay:
         self.open()
         with self._lock:
             if self.pusher is None:
@@ -279,7 +284,7 @@ class Replay:
     def finished(self) -> bool:
         return self.pusher is not None and self.pusher.finished.is_set()
 
-    def __enter__(self) -> "Replay":
+    def __enter__(self) -> Replay:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -291,15 +296,21 @@ class Replay:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``mi-teleop replay FILE [FILE2] [--headsets S1,S2] [--speed X] [--loop]``."""
-    parser.add_argument("file", metavar="FILE",
-                        help="a BDF recording (both headsets) or a Unicorn Recorder CSV (headset 1)")
-    parser.add_argument("file2", metavar="FILE2", nargs="?",
-                        help="a second Unicorn Recorder CSV (headset 2)")
-    parser.add_argument("--headsets", metavar="S1,S2",
-                        help="serials (LSL source_id) to publish, device 1 first "
-                             f"(default {','.join(unicorn.DEFAULT_SIM_SERIALS)})")
-    parser.add_argument("--speed", type=finite_float(0.0, MAX_SPEED, lo_open=True), default=1.0,
-                        help=f"replay speed (2 = twice real time; at most {MAX_SPEED:g})")
+    parser.add_argument(
+        "file", metavar="FILE", help="a BDF recording (both headsets) or a Unicorn Recorder CSV (headset 1)"
+    )
+    parser.add_argument("file2", metavar="FILE2", nargs="?", help="a second Unicorn Recorder CSV (headset 2)")
+    parser.add_argument(
+        "--headsets",
+        metavar="S1,S2",
+        help=f"serials (LSL source_id) to publish, device 1 first (default {','.join(unicorn.DEFAULT_SIM_SERIALS)})",
+    )
+    parser.add_argument(
+        "--speed",
+        type=finite_float(0.0, MAX_SPEED, lo_open=True),
+        default=1.0,
+        help=f"replay speed (2 = twice real time; at most {MAX_SPEED:g})",
+    )
     parser.add_argument("--loop", action="store_true", help="restart at the end of the file")
 
 

@@ -1,6 +1,7 @@
 """A fixed ``(n_samples, n_channels)`` ring buffer shared between the acquisition thread (one
 writer) and any number of readers (scope, signal quality, decoder). Every access holds the lock;
 readers always get copies, indexed by the absolute sample index of the merged 250 Hz grid."""
+
 from __future__ import annotations
 
 import threading
@@ -50,7 +51,7 @@ class RingBuffer:
                 start_eff = start
             i = start_eff % cap
             k = min(len(block), cap - i)
-            self._data[i:i + k] = block[:k]
+            self._data[i : i + k] = block[:k]
             self._data[: len(block) - k] = block[k:]
             self._end = start + n
             self._writes.append((self._end, time.monotonic()))
@@ -102,5 +103,5 @@ class RingBuffer:
         n = stop - start
         i = start % cap
         if i + n <= cap:
-            return self._data[i:i + n, cols].copy()
+            return self._data[i : i + n, cols].copy()
         return np.concatenate([self._data[i:, cols], self._data[: n - (cap - i), cols]])

@@ -14,6 +14,7 @@ index  content
 16     validation indicator
 ====== =====================================
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -32,6 +32,7 @@ Sources (``command(cmd, source)``) are those of :class:`~protocols.commands.Comm
 for the stand it decides on after a command timeout and ``"estop"`` for an emergency stop,
 so logged trajectories say why the robot stopped.
 """
+
 from __future__ import annotations
 
 import math
@@ -79,8 +80,7 @@ class RobotLimits:
                 raise ValueError(f"RobotLimits.{name} must be a finite number >= 0, not {value!r}")
             if value > hard:
                 unit = "m/s" if name == "forward" else "rad/s"
-                raise ValueError(f"RobotLimits.{name} {value:g} {unit} is above the hard limit of "
-                                 f"{hard:g} {unit}")
+                raise ValueError(f"RobotLimits.{name} {value:g} {unit} is above the hard limit of {hard:g} {unit}")
             object.__setattr__(self, name, value)
 
     def velocity(self, command: RobotCommand) -> tuple[float, float]:

@@ -132,6 +132,7 @@ the address and port the HighCmds come from; the local port defaults to 8090, th
 SDK's Go1 examples bind (``UDP(HIGHLEVEL, 8090, "192.168.123.161", 8082)``). A port already
 in use or an invalid address raises :class:`Go1LinkError` / ``ValueError`` naming it.
 """
+
 from __future__ import annotations
 
 import errno
@@ -141,12 +142,11 @@ import socket
 import struct
 import threading
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Iterable
 
 from protocols.commands import RobotCommand
 
-from .base import wrap_angle
 from .base import (
     DEFAULT_COMMAND_TIMEOUT,
     ESTOP_SOURCE,
@@ -154,6 +154,7 @@ from .base import (
     Robot,
     RobotLimits,
     RobotState,
+    wrap_angle,
 )
 
 # ----------------------------------------------------------------------------- constants
@@ -167,13 +168,13 @@ SDK_LOCAL_PORT = 8090
 HEAD = (0xFE, 0xEF)
 HIGHLEVEL = 0xEE
 
-MODE_IDLE = 0          # idle, default stand
-MODE_FORCE_STAND = 1   # forced stand (body height + euler)
-MODE_WALK = 2          # walk continuously (velocity + yawSpeed)
-MODE_STAND_DOWN = 5    # position stand down
-MODE_STAND_UP = 6      # position stand up
-MODE_DAMPING = 7       # damping: all motors soft
-MODE_RECOVERY = 8      # recovery stand
+MODE_IDLE = 0  # idle, default stand
+MODE_FORCE_STAND = 1  # forced stand (body height + euler)
+MODE_WALK = 2  # walk continuously (velocity + yawSpeed)
+MODE_STAND_DOWN = 5  # position stand down
+MODE_STAND_UP = 6  # position stand up
+MODE_DAMPING = 7  # damping: all motors soft
+MODE_RECOVERY = 8  # recovery stand
 
 GAIT_IDLE = 0
 GAIT_TROT = 1
@@ -185,26 +186,26 @@ _M32 = 0xFFFFFFFF
 #: the packed HighCmd (see the module docstring); 129 bytes
 HIGH_CMD_FORMAT = (
     "<"
-    "2B"    # head
-    "B"     # levelFlag
-    "B"     # frameReserve
-    "2I"    # SN
-    "2I"    # version
-    "H"     # bandWidth
-    "B"     # mode
-    "B"     # gaitType
-    "B"     # speedLevel
-    "f"     # footRaiseHeight
-    "f"     # bodyHeight
-    "2f"    # position
-    "3f"    # euler
-    "2f"    # velocity
-    "f"     # yawSpeed
-    "B3B"   # BmsCmd: off, reserve[3]
-    "12B"   # led[4] x (r, g, b)
-    "40B"   # wirelessRemote
-    "I"     # reserve
-    "I"     # crc
+    "2B"  # head
+    "B"  # levelFlag
+    "B"  # frameReserve
+    "2I"  # SN
+    "2I"  # version
+    "H"  # bandWidth
+    "B"  # mode
+    "B"  # gaitType
+    "B"  # speedLevel
+    "f"  # footRaiseHeight
+    "f"  # bodyHeight
+    "2f"  # position
+    "3f"  # euler
+    "2f"  # velocity
+    "f"  # yawSpeed
+    "B3B"  # BmsCmd: off, reserve[3]
+    "12B"  # led[4] x (r, g, b)
+    "40B"  # wirelessRemote
+    "I"  # reserve
+    "I"  # crc
 )
 HIGH_CMD_LEN = struct.calcsize(HIGH_CMD_FORMAT)
 assert HIGH_CMD_LEN == 129, HIGH_CMD_LEN
@@ -214,8 +215,8 @@ HIGH_STATE_LEN = 1087
 HS_IMU = 22
 HS_IMU_GYRO = HS_IMU + 16
 HS_IMU_RPY = HS_IMU + 40
-HS_MOTOR_STATE = 75            # 20 x 38 bytes
-HS_BMS = 835                   # 34 bytes
+HS_MOTOR_STATE = 75  # 20 x 38 bytes
+HS_BMS = 835  # 34 bytes
 HS_BMS_SOC = HS_BMS + 3
 HS_BMS_CURRENT = HS_BMS + 4
 HS_MODE = 885
@@ -291,7 +292,7 @@ def crc_span(length: int) -> int:
 
 def packet_crc(packet: bytes) -> int:
     """The CRC a packet of this length must carry in its last 4 bytes."""
-    return unitree_crc(bytes(packet[:crc_span(len(packet))]))
+    return unitree_crc(bytes(packet[: crc_span(len(packet))]))
 
 
 def packet_crc_ok(packet: bytes) -> bool:
@@ -323,24 +324,38 @@ class HighCmd:
     def pack(self) -> bytes:
         """The 129-byte packet, CRC included."""
         fields = (
-            *HEAD, self.level_flag, 0,
-            0, 0, 0, 0,                      # SN[2], version[2]
-            0,                               # bandWidth
-            self.mode, self.gait_type, self.speed_level,
-            self.foot_raise_height, self.body_height,
-            *self.position, *self.euler, *self.velocity, self.yaw_speed,
-            0, 0, 0, 0,                      # BmsCmd: off (never 0xA5), reserve[3]
-            *([0] * 12),                     # led
-            *([0] * 40),                     # wirelessRemote
-            0,                               # reserve
-            0,                               # crc placeholder
+            *HEAD,
+            self.level_flag,
+            0,
+            0,
+            0,
+            0,
+            0,  # SN[2], version[2]
+            0,  # bandWidth
+            self.mode,
+            self.gait_type,
+            self.speed_level,
+            self.foot_raise_height,
+            self.body_height,
+            *self.position,
+            *self.euler,
+            *self.velocity,
+            self.yaw_speed,
+            0,
+            0,
+            0,
+            0,  # BmsCmd: off (never 0xA5), reserve[3]
+            *([0] * 12),  # led
+            *([0] * 40),  # wirelessRemote
+            0,  # reserve
+            0,  # crc placeholder
         )
         raw = bytearray(struct.pack(HIGH_CMD_FORMAT, *fields))
         struct.pack_into("<I", raw, HIGH_CMD_LEN - 4, packet_crc(raw))
         return bytes(raw)
 
     @classmethod
-    def unpack(cls, data: bytes, check_crc: bool = True) -> "HighCmd":
+    def unpack(cls, data: bytes, check_crc: bool = True) -> HighCmd:
         """Decode a HighCmd packet (``ValueError`` on a wrong length, head or CRC)."""
         if len(data) != HIGH_CMD_LEN:
             raise ValueError(f"a HighCmd is {HIGH_CMD_LEN} bytes, got {len(data)}")
@@ -350,10 +365,16 @@ class HighCmd:
         if check_crc and not packet_crc_ok(data):
             raise ValueError("HighCmd CRC mismatch")
         return cls(
-            mode=v[9], gait_type=v[10], speed_level=v[11],
-            foot_raise_height=v[12], body_height=v[13],
-            position=(v[14], v[15]), euler=(v[16], v[17], v[18]),
-            velocity=(v[19], v[20]), yaw_speed=v[21], level_flag=v[2],
+            mode=v[9],
+            gait_type=v[10],
+            speed_level=v[11],
+            foot_raise_height=v[12],
+            body_height=v[13],
+            position=(v[14], v[15]),
+            euler=(v[16], v[17], v[18]),
+            velocity=(v[19], v[20]),
+            yaw_speed=v[21],
+            level_flag=v[2],
         )
 
 
@@ -366,13 +387,13 @@ class HighState:
 
     mode: int
     gait_type: int
-    soc: int                                   # battery state of charge, %
-    bms_current: int                           # mA, negative = discharging
-    velocity: tuple[float, float, float]       # forward, side, rotate (body frame)
-    yaw_speed: float                           # rad/s
-    position: tuple[float, float, float]       # odometry (m), drifts
-    rpy: tuple[float, float, float]            # imu roll, pitch, yaw (rad)
-    gyro: tuple[float, float, float]           # imu angular velocity (rad/s), raw
+    soc: int  # battery state of charge, %
+    bms_current: int  # mA, negative = discharging
+    velocity: tuple[float, float, float]  # forward, side, rotate (body frame)
+    yaw_speed: float  # rad/s
+    position: tuple[float, float, float]  # odometry (m), drifts
+    rpy: tuple[float, float, float]  # imu roll, pitch, yaw (rad)
+    gyro: tuple[float, float, float]  # imu angular velocity (rad/s), raw
     body_height: float
     length: int
 
@@ -513,8 +534,11 @@ class Go1Robot(Robot):
             self._sock.close()
             where = f"{self.local[0] or '0.0.0.0'}:{self.local[1]}"
             if exc.errno == errno.EADDRINUSE:
-                raise Go1LinkError(exc.errno, f"cannot bind the Go1 UDP port {where}: address already in use "
-                                   "(is another Go1 client or SDK program running?)") from exc
+                raise Go1LinkError(
+                    exc.errno,
+                    f"cannot bind the Go1 UDP port {where}: address already in use "
+                    "(is another Go1 client or SDK program running?)",
+                ) from exc
             raise Go1LinkError(exc.errno, f"cannot bind the Go1 UDP port {where}: {exc.strerror or exc}") from exc
         self._sock.setblocking(False)
         self.local = self._sock.getsockname()[:2]
@@ -575,9 +599,19 @@ class Go1Robot(Robot):
                 x = y = heading = v = w = 0.0
                 battery = math.nan
             return RobotState(
-                x=x, y=y, heading=heading, v=v, yaw_rate=w, mode=mode, command=self._cmd,
-                estopped=self._estopped, link_ok=link_ok, battery=battery, bumped=False,
-                t=now, source=self._source,
+                x=x,
+                y=y,
+                heading=heading,
+                v=v,
+                yaw_rate=w,
+                mode=mode,
+                command=self._cmd,
+                estopped=self._estopped,
+                link_ok=link_ok,
+                battery=battery,
+                bumped=False,
+                t=now,
+                source=self._source,
             )
 
     def close(self) -> None:
@@ -622,8 +656,7 @@ class Go1Robot(Robot):
     # ----------------------------------------------------------------- internals
 
     def _apply_timeout(self, now: float) -> None:
-        if not self._estopped and self._cmd is not RobotCommand.STAND \
-                and now - self._t_cmd > self.command_timeout:
+        if not self._estopped and self._cmd is not RobotCommand.STAND and now - self._t_cmd > self.command_timeout:
             self._cmd, self._source = RobotCommand.STAND, TIMEOUT_SOURCE
 
     def _stand_cmd(self) -> HighCmd:
@@ -702,10 +735,30 @@ class Go1Robot(Robot):
 
 
 __all__ = [
-    "GO1_WIFI_HOST", "GO1_WIRED_HOST", "GO1_HIGH_PORT", "SDK_LOCAL_PORT",
-    "HIGH_CMD_FORMAT", "HIGH_CMD_LEN", "HIGH_STATE_LEN", "HS_MIN_LEN",
-    "MODE_IDLE", "MODE_FORCE_STAND", "MODE_WALK", "MODE_STAND_DOWN", "MODE_STAND_UP",
-    "MODE_DAMPING", "MODE_RECOVERY", "GAIT_TROT",
-    "Go1LinkError", "Go1Robot", "HighCmd", "HighState",
-    "crc32_core", "unitree_crc", "crc_span", "packet_crc", "packet_crc_ok", "parse_high_state",
+    "GO1_WIFI_HOST",
+    "GO1_WIRED_HOST",
+    "GO1_HIGH_PORT",
+    "SDK_LOCAL_PORT",
+    "HIGH_CMD_FORMAT",
+    "HIGH_CMD_LEN",
+    "HIGH_STATE_LEN",
+    "HS_MIN_LEN",
+    "MODE_IDLE",
+    "MODE_FORCE_STAND",
+    "MODE_WALK",
+    "MODE_STAND_DOWN",
+    "MODE_STAND_UP",
+    "MODE_DAMPING",
+    "MODE_RECOVERY",
+    "GAIT_TROT",
+    "Go1LinkError",
+    "Go1Robot",
+    "HighCmd",
+    "HighState",
+    "crc32_core",
+    "unitree_crc",
+    "crc_span",
+    "packet_crc",
+    "packet_crc_ok",
+    "parse_high_state",
 ]

@@ -45,6 +45,7 @@ Trajectory
 one every ``log_interval`` (50 ms) of simulated time and one at every change of command, at
 most ``max_trajectory`` (100 000, over an hour at 20 Hz) of the most recent.
 """
+
 from __future__ import annotations
 
 import math
@@ -55,7 +56,6 @@ from dataclasses import dataclass
 
 from protocols.commands import RobotCommand
 
-from .base import wrap_angle
 from .base import (
     DEFAULT_COMMAND_TIMEOUT,
     ESTOP_SOURCE,
@@ -63,6 +63,7 @@ from .base import (
     Robot,
     RobotLimits,
     RobotState,
+    wrap_angle,
 )
 
 Color = tuple[int, int, int]
@@ -132,7 +133,7 @@ class Arena:
         object.__setattr__(self, "obstacles", tuple(self.obstacles))
 
     @classmethod
-    def empty(cls, width: float = 6.0, height: float = 4.0, **kw) -> "Arena":
+    def empty(cls, width: float = 6.0, height: float = 4.0, **kw) -> Arena:
         """A room without obstacles."""
         kw.setdefault("start", (0.6, height / 2, 0.0))
         return cls(width=width, height=height, obstacles=(), **kw)
@@ -185,17 +186,17 @@ class SimulatedRobot(Robot):
         x, y, h = pose if pose is not None else self.arena.start
         self._check_free(x, y)
         self._x, self._y, self._h = float(x), float(y), wrap_angle(float(h))
-        self._v_gait = 0.0       # the gait's speed (follows the command's target)
-        self._w = 0.0            # yaw rate
-        self._v_meas = 0.0       # measured speed along the heading
+        self._v_gait = 0.0  # the gait's speed (follows the command's target)
+        self._w = 0.0  # yaw rate
+        self._v_meas = 0.0  # measured speed along the heading
         self._cmd = RobotCommand.STAND
         self._source = "idle"
-        self._t_cmd = self._t    # when the command in force was last refreshed
+        self._t_cmd = self._t  # when the command in force was last refreshed
         self._estopped = False
         self._link_ok = True
         self._closed = False
         self._bumped = False
-        self.bump_count = 0      # sub-steps that were blocked
+        self.bump_count = 0  # sub-steps that were blocked
         self.ignored_commands = 0
         self._battery = float(battery)
         self._traj: deque = deque(maxlen=int(max_trajectory))
@@ -245,10 +246,19 @@ class SimulatedRobot(Robot):
             else:
                 mode = "stand"
             return RobotState(
-                x=self._x, y=self._y, heading=self._h, v=self._v_meas, yaw_rate=self._w,
-                mode=mode, command=self._cmd, estopped=self._estopped,
-                link_ok=self._link_ok and not self._closed, battery=self._battery,
-                bumped=self._bumped, t=self._t, source=self._source,
+                x=self._x,
+                y=self._y,
+                heading=self._h,
+                v=self._v_meas,
+                yaw_rate=self._w,
+                mode=mode,
+                command=self._cmd,
+                estopped=self._estopped,
+                link_ok=self._link_ok and not self._closed,
+                battery=self._battery,
+                bumped=self._bumped,
+                t=self._t,
+                source=self._source,
             )
 
     def close(self) -> None:
@@ -355,8 +365,11 @@ class SimulatedRobot(Robot):
 
     def _substep(self, h: float) -> None:
         self._t += h
-        if not self._estopped and self._cmd is not RobotCommand.STAND \
-                and self._t - self._t_cmd > self.command_timeout + 1e-9:
+        if (
+            not self._estopped
+            and self._cmd is not RobotCommand.STAND
+            and self._t - self._t_cmd > self.command_timeout + 1e-9
+        ):
             self._cmd, self._source = RobotCommand.STAND, TIMEOUT_SOURCE
             self._log(force=True)
         if self._estopped:

@@ -12,6 +12,7 @@ decision is due, so a stalled or dead decoder thread makes the robot stand (sour
 counted in :attr:`CommandStreamer.expired`) within ``hold`` of its last decision, even while the
 GUI thread is alive and beating.
 """
+
 from __future__ import annotations
 
 import threading

@@ -51,6 +51,7 @@ Rules
 The fake Go1 camera that the tests and ``benchmarks/camera_decode.py`` stream to it (a test
 pattern sent as RTP/H.264) lives in ``tests/fakes/camera.py``.
 """
+
 from __future__ import annotations
 
 import collections
@@ -60,14 +61,13 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 from urllib.parse import urlsplit, urlunsplit
-
-import numpy as np
 
 import av
 import av.error
+import numpy as np
 
 from .source import Frame, VideoSource
 
@@ -120,8 +120,7 @@ def go1_sdp(port: int = GO1_PORT, payload_type: int = 96, address: str = "0.0.0.
     )
 
 
-def write_sdp(path: str | os.PathLike, port: int = GO1_PORT, payload_type: int = 96,
-              address: str = "0.0.0.0") -> Path:
+def write_sdp(path: str | os.PathLike, port: int = GO1_PORT, payload_type: int = 96, address: str = "0.0.0.0") -> Path:
     """Write :func:`go1_sdp` to ``path`` (atomically) and return the path."""
     path = Path(path)
     text = go1_sdp(port, payload_type, address)
@@ -272,7 +271,7 @@ class StreamCamera(VideoSource):
     # ----------------------------------------------------------------- constructors
 
     @classmethod
-    def from_sdp(cls, path: str | os.PathLike, **kw) -> "StreamCamera":
+    def from_sdp(cls, path: str | os.PathLike, **kw) -> StreamCamera:
         """An RTP stream described by an SDP file (which must exist)."""
         path = Path(path)
         if not path.is_file():
@@ -280,15 +279,22 @@ class StreamCamera(VideoSource):
         return cls(str(path), format="sdp", **kw)
 
     @classmethod
-    def go1(cls, port: int = GO1_PORT, payload_type: int = 96, address: str = "0.0.0.0", **kw) -> "StreamCamera":
+    def go1(cls, port: int = GO1_PORT, payload_type: int = 96, address: str = "0.0.0.0", **kw) -> StreamCamera:
         """The Go1 head camera: H.264 over RTP on UDP ``port`` (a generated SDP in the temp dir)."""
         sdp = _temp_sdp(port, payload_type, address)
         kw.setdefault("name", f"Go1 camera (RTP/H.264 on UDP port {port})")
         return cls(str(sdp), format="sdp", **kw)
 
     @classmethod
-    def webcam(cls, device: str | int = 0, *, size: tuple[int, int] | None = None, fps: float | None = None,
-               input_format: str | None = None, **kw) -> "StreamCamera":
+    def webcam(
+        cls,
+        device: str | int = 0,
+        *,
+        size: tuple[int, int] | None = None,
+        fps: float | None = None,
+        input_format: str | None = None,
+        **kw,
+    ) -> StreamCamera:
         """A local webcam: ``/dev/videoN`` or an index (Video4Linux2 on Linux, AVFoundation on
         macOS). ``size``, ``fps`` and ``input_format`` (e.g. ``"mjpeg"``) are requested from
         the device when given."""
@@ -305,8 +311,10 @@ class StreamCamera(VideoSource):
             if input_format:
                 options.setdefault("pixel_format", input_format)
         else:
-            raise ValueError(f"webcam {dev!r}: only Linux (v4l2) and macOS (avfoundation) are supported; "
-                             f"on Windows pass a DirectShow URL, e.g. StreamCamera('video=Name', format='dshow')")
+            raise ValueError(
+                f"webcam {dev!r}: only Linux (v4l2) and macOS (avfoundation) are supported; "
+                f"on Windows pass a DirectShow URL, e.g. StreamCamera('video=Name', format='dshow')"
+            )
         if size is not None:
             options.setdefault("video_size", f"{int(size[0])}x{int(size[1])}")
         if fps is not None:
@@ -340,8 +348,9 @@ class StreamCamera(VideoSource):
             self._stop = threading.Event()
             self._state, self._message = "connecting", f"connecting to {self.name}"
             self._last_video = time.monotonic()
-            self._thread = threading.Thread(target=self._run, args=(self._stop, previous),
-                                            name=f"StreamCamera {self.name}", daemon=True)
+            self._thread = threading.Thread(
+                target=self._run, args=(self._stop, previous), name=f"StreamCamera {self.name}", daemon=True
+            )
             self._thread.start()
 
     def stop(self) -> None:
@@ -385,11 +394,18 @@ class StreamCamera(VideoSource):
             return float(np.percentile(a, q)) if a.size else float("nan")
 
         return {
-            "state": self._state, "frames": self._count, "decode_errors": self.decode_errors,
-            "reconnects": self.reconnects, "packets": self.packets, "fps": fps,
-            "age_ms_median": pct(ages, 50), "age_ms_p99": pct(ages, 99),
-            "decode_ms_median": pct(dec, 50), "decode_ms_p99": pct(dec, 99),
-            "decode_cpu_s": self.decode_cpu_s, "thread_cpu_s": self.thread_cpu_s,
+            "state": self._state,
+            "frames": self._count,
+            "decode_errors": self.decode_errors,
+            "reconnects": self.reconnects,
+            "packets": self.packets,
+            "fps": fps,
+            "age_ms_median": pct(ages, 50),
+            "age_ms_p99": pct(ages, 99),
+            "decode_ms_median": pct(dec, 50),
+            "decode_ms_p99": pct(dec, 99),
+            "decode_cpu_s": self.decode_cpu_s,
+            "thread_cpu_s": self.thread_cpu_s,
         }
 
     def _set(self, state: str, message: str, exc: BaseException | None = None) -> None:
@@ -416,8 +432,13 @@ class StreamCamera(VideoSource):
         try:
             while not stop.is_set():
                 try:
-                    container = av.open(self.url, "r", format=self.format, options=self.options,
-                                        timeout=(self._open_timeout, self._read_timeout))
+                    container = av.open(
+                        self.url,
+                        "r",
+                        format=self.format,
+                        options=self.options,
+                        timeout=(self._open_timeout, self._read_timeout),
+                    )
                 except av.error.ExitError:  # nothing arrived within the open slice / timeout
                     self._check_silence()
                     continue
@@ -586,5 +607,7 @@ def open_camera(spec: str, robot=None, **kw) -> VideoSource:
         return StreamCamera(str(path), **kw)
     if os.sep in s or "." in s:
         raise FileNotFoundError(f"camera {spec!r}: no such file {path}")
-    raise ValueError(f"camera {spec!r}: not 'sim', 'go1', an .sdp file, a webcam (/dev/videoN or an index), "
-                     f"a URL (scheme://...) or a video file")
+    raise ValueError(
+        f"camera {spec!r}: not 'sim', 'go1', an .sdp file, a webcam (/dev/videoN or an index), "
+        f"a URL (scheme://...) or a video file"
+    )

@@ -27,12 +27,14 @@ Rendering (Wolfenstein-style, vectorised over columns)
 
 A 640 x 360 frame takes ~3-4 ms on a 2-core laptop-class CPU (see ``benchmark``).
 """
+
 from __future__ import annotations
 
 import math
 import threading
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -104,7 +106,7 @@ class SimulatedCamera(VideoSource):
         self._prepare()
 
     @classmethod
-    def for_robot(cls, robot, **kw) -> "SimulatedCamera":
+    def for_robot(cls, robot, **kw) -> SimulatedCamera:
         """The head camera of a :class:`~drivers.robot.sim.SimulatedRobot` (its arena, its pose)."""
         kw.setdefault("arena", robot.arena)
         return cls(robot.pose, **kw)
@@ -124,8 +126,7 @@ class SimulatedCamera(VideoSource):
             if self._thread is not None and self._thread.is_alive():
                 return
             self._stop = threading.Event()
-            self._thread = threading.Thread(target=self._run, args=(self._stop,), name="SimulatedCamera",
-                                            daemon=True)
+            self._thread = threading.Thread(target=self._run, args=(self._stop,), name="SimulatedCamera", daemon=True)
             self._thread.start()
 
     def stop(self) -> None:
@@ -190,8 +191,9 @@ class SimulatedCamera(VideoSource):
         mean, half = (light + dark) / 2, (light - dark) / 2
         k = np.clip(np.exp(-(self._floor_dist - 1.0) / 2.5), 0, 1)[:, None]
         b = _brightness(self._floor_dist)[:, None]
-        self._bg_palette = np.clip(np.concatenate([ceil, (mean + half * k) * b, (mean - half * k) * b]),
-                                   0, 255).astype(np.uint8)
+        self._bg_palette = np.clip(np.concatenate([ceil, (mean + half * k) * b, (mean - half * k) * b]), 0, 255).astype(
+            np.uint8
+        )
         self._n_floor = n_floor = H - n_top
         self._ceil_index = np.broadcast_to(np.arange(n_top)[:, None], (n_top, W))
         self._floor_index = (n_top + np.arange(n_floor))[:, None]
@@ -208,8 +210,9 @@ class SimulatedCamera(VideoSource):
             self._bcol = np.array([o.color for o in obs], float)
         self._wall_col = np.asarray(a.wall_color, float)
 
-    def _paint(self, idx: np.ndarray, top: np.ndarray, bot: np.ndarray, offset: int,
-               valid: np.ndarray | None = None) -> None:
+    def _paint(
+        self, idx: np.ndarray, top: np.ndarray, bot: np.ndarray, offset: int, valid: np.ndarray | None = None
+    ) -> None:
         """Point the column spans ``[top, bot)`` (row coordinates) of the index image at palette
         entries ``offset + column``; only columns where ``valid`` (default all)."""
         c0, c1 = 0, idx.shape[1]

@@ -19,6 +19,7 @@ Rules for implementations
 * ``start()`` and ``stop()`` are idempotent; ``latest()`` is ``None`` until the first frame.
   After ``stop()`` the last frame stays available.
 """
+
 from __future__ import annotations
 
 import time
@@ -39,8 +40,10 @@ class Frame:
     def __post_init__(self):
         img = self.image
         if not (isinstance(img, np.ndarray) and img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3):
-            raise ValueError(f"Frame.image must be a uint8 (h, w, 3) RGB array, not {getattr(img, 'dtype', type(img))} "
-                             f"{getattr(img, 'shape', '')}")
+            raise ValueError(
+                f"Frame.image must be a uint8 (h, w, 3) RGB array, not {getattr(img, 'dtype', type(img))} "
+                f"{getattr(img, 'shape', '')}"
+            )
         if not img.flags.c_contiguous:
             img = np.ascontiguousarray(img)
         if img.flags.writeable:

@@ -1,4 +1,5 @@
 """ATCNet (decoder/models/atcnet.py) and its accelerated path (decoder/models/fast_atcnet.py)."""
+
 import copy
 import json
 
@@ -91,12 +92,15 @@ def test_hparams_round_trip():
 
 
 # ---------------------------------------------------------------------------- accelerated path
-@pytest.mark.parametrize("make, shape", [
-    (lambda: ATCNet(), (3, 16, 1750)),
-    (lambda: ATCNet.original(), (2, 22, 1125)),
-    (lambda: ATCNet(n_chans=8, n_times=1000), (2, 8, 1000)),
-    (lambda: ATCNet(n_chans=3, n_times=1130, conv_block_kernel_length_1=65), (2, 3, 1130)),
-])
+@pytest.mark.parametrize(
+    "make, shape",
+    [
+        (lambda: ATCNet(), (3, 16, 1750)),
+        (lambda: ATCNet.original(), (2, 22, 1125)),
+        (lambda: ATCNet(n_chans=8, n_times=1000), (2, 8, 1000)),
+        (lambda: ATCNet(n_chans=3, n_times=1130, conv_block_kernel_length_1=65), (2, 3, 1130)),
+    ],
+)
 def test_accelerated_equals_plain_in_eval(make, shape):
     m = randomise_bn(make()).eval()
     f = accelerate(m)
@@ -127,10 +131,13 @@ def _step(net, model, x, y):
     return out, grads
 
 
-@pytest.mark.parametrize("make, shape", [
-    (lambda: ATCNet(**no_dropout()), (6, 16, 1750)),
-    (lambda: ATCNet.original(**no_dropout()), (6, 22, 1125)),
-])
+@pytest.mark.parametrize(
+    "make, shape",
+    [
+        (lambda: ATCNet(**no_dropout()), (6, 16, 1750)),
+        (lambda: ATCNet.original(**no_dropout()), (6, 22, 1125)),
+    ],
+)
 def test_accelerated_equals_plain_in_train_mode(make, shape):
     m, m2, f = _train_pair(make)
     x = torch.randn(*shape) * 4 + 2  # channel offsets exercise the BN1 statistics

@@ -1,14 +1,14 @@
 """EDF/BDF import (decoder.edf_import) on real PhysioNet eegmmidb files, and EEGNet's shapes."""
+
 from __future__ import annotations
 
 import collections
 
+import mne
 import numpy as np
 import pytest
-from scipy import signal
-
-import mne
 import torch
+from scipy import signal
 
 from decoder import edf_import
 from drivers.eeg.unicorn import CHANNEL_NAMES
@@ -66,8 +66,9 @@ def test_values_in_microvolts_and_resampled_faithfully(imported, source):
 
 
 def test_unmapped_events_are_noted():
-    run = edf_import.read_labelled_edf(EEGMMIDB / "S001" / "S001R06.edf", edf_import.eegmmidb_event_map(6),
-                                       describe=edf_import.eegmmidb_describe(6))
+    run = edf_import.read_labelled_edf(
+        EEGMMIDB / "S001" / "S001R06.edf", edf_import.eegmmidb_event_map(6), describe=edf_import.eegmmidb_describe(6)
+    )
     texts = collections.Counter(t for _, _, t in run.annotations)
     assert texts["cue/K"] > 0 and texts["cue/N"] > 0 and "cue/L" not in texts and "cue/R" not in texts
     assert any("T1" in n and "not mapped" in n and "run 6" in n for n in run.notes), run.notes
@@ -76,9 +77,9 @@ def test_unmapped_events_are_noted():
 def test_missing_channel_names_it(tmp_path):
     raw = bytearray(R04.read_bytes())
     ns = int(raw[252:256].decode())
-    labels = [raw[256 + 16 * i: 256 + 16 * (i + 1)].decode().strip() for i in range(ns)]
+    labels = [raw[256 + 16 * i : 256 + 16 * (i + 1)].decode().strip() for i in range(ns)]
     i = labels.index("C3..")
-    raw[256 + 16 * i: 256 + 16 * (i + 1)] = b"Xx1.".ljust(16)
+    raw[256 + 16 * i : 256 + 16 * (i + 1)] = b"Xx1.".ljust(16)
     bad = tmp_path / "no_c3.edf"
     bad.write_bytes(bytes(raw))
     with pytest.raises(edf_import.EdfImportError) as exc:

@@ -3,6 +3,7 @@ ATCNet file: every answer is the one for its own window (compared with the same 
 in this process), a late answer is never used, a stopped or killed child never blocks its
 caller and is restarted in the background, and the app's side (RobotControl on the GUI thread)
 never waits on a stopped child."""
+
 from __future__ import annotations
 
 import os
@@ -28,9 +29,11 @@ from tests.app.session.test_online_control import protocol_text, register_model
 
 pytestmark = pytest.mark.timeout(240)
 
-POSIX_ONLY = pytest.mark.skipif(sys.platform == "win32",
-                                reason="SIGSTOP/SIGKILL of a child are POSIX signals; Windows has no way to "
-                                       "stop a process from outside (TerminateProcess is covered by close())")
+POSIX_ONLY = pytest.mark.skipif(
+    sys.platform == "win32",
+    reason="SIGSTOP/SIGKILL of a child are POSIX signals; Windows has no way to "
+    "stop a process from outside (TerminateProcess is covered by close())",
+)
 START_S = 120.0  # a spawn child importing torch on a loaded 2-core machine
 
 
@@ -65,8 +68,9 @@ def windows(model_file):
 
 def own_answer(p, k, ref) -> bool:
     """``p`` is window k's answer and no other window's."""
-    return (np.allclose(p, ref[k], atol=1e-5)
-            and all(not np.allclose(p, r, atol=1e-5) for j, r in enumerate(ref) if j != k))
+    return np.allclose(p, ref[k], atol=1e-5) and all(
+        not np.allclose(p, r, atol=1e-5) for j, r in enumerate(ref) if j != k
+    )
 
 
 def started(path, sha, **kw) -> InferenceProcess:
@@ -258,8 +262,9 @@ def test_a_model_the_child_cannot_load_is_an_error_not_a_restart_loop(model_file
 
 
 @POSIX_ONLY
-def test_robot_control_on_the_gui_thread_never_waits_on_a_stopped_decoder_process(qtbot, tmp_path, serials,
-                                                                                  monkeypatch):
+def test_robot_control_on_the_gui_thread_never_waits_on_a_stopped_decoder_process(
+    qtbot, tmp_path, serials, monkeypatch
+):
     import app.training.job as training_job
 
     checks = []  # load_model checks the file in this process first (seconds on a loaded machine): not timed

@@ -1,5 +1,5 @@
 """Model files and the registry: a wrong, changed or damaged model is refused with a reason."""
-import numpy as np
+
 import pytest
 import torch
 
@@ -64,13 +64,33 @@ def test_model_of_another_montage_is_refused(tmp_path):
 
 def test_registry_keeps_lineage_and_metrics(tmp_path):
     db = Database(tmp_path / "s.db")
-    a = db.add_model(kind="pretrained", path="models/A01/p.pt", sha256="ab" * 32, arch="ATCNet",
-                     participants=["B02", "A01"], days=[0], runs=[1, 2], hyperparameters={"epochs": 500},
-                     metrics={"validation": {"balanced_accuracy": 0.8}}, channel_names=CHANNEL_NAMES,
-                     n_windows=8640)
-    b = db.add_model(kind="finetuned", path="models/A01/f.pt", sha256="cd" * 32, arch="ATCNet",
-                     participants=["A01"], days=[1], runs=[3], hyperparameters={"epochs": 15}, metrics={},
-                     channel_names=CHANNEL_NAMES, n_windows=1296, parent_id=a)
+    a = db.add_model(
+        kind="pretrained",
+        path="models/A01/p.pt",
+        sha256="ab" * 32,
+        arch="ATCNet",
+        participants=["B02", "A01"],
+        days=[0],
+        runs=[1, 2],
+        hyperparameters={"epochs": 500},
+        metrics={"validation": {"balanced_accuracy": 0.8}},
+        channel_names=CHANNEL_NAMES,
+        n_windows=8640,
+    )
+    b = db.add_model(
+        kind="finetuned",
+        path="models/A01/f.pt",
+        sha256="cd" * 32,
+        arch="ATCNet",
+        participants=["A01"],
+        days=[1],
+        runs=[3],
+        hyperparameters={"epochs": 15},
+        metrics={},
+        channel_names=CHANNEL_NAMES,
+        n_windows=1296,
+        parent_id=a,
+    )
     db.close()
     db = Database(tmp_path / "s.db")
     assert [m["id"] for m in db.models("A01")] == [a, b]
@@ -79,7 +99,18 @@ def test_registry_keeps_lineage_and_metrics(tmp_path):
     assert row["parent_id"] == a and row["participants"] == ["A01"] and row["hyperparameters"] == {"epochs": 15}
     assert db.model(a)["participants"] == ["A01", "B02"] and row["created_at"]
     with pytest.raises(ValueError, match="pseudonymous|code"):
-        db.add_model(kind="pretrained", path="x", sha256="", arch="ATCNet", participants=["Jane Doe"], days=[],
-                     runs=[], hyperparameters={}, metrics={}, channel_names=[], n_windows=0)
+        db.add_model(
+            kind="pretrained",
+            path="x",
+            sha256="",
+            arch="ATCNet",
+            participants=["Jane Doe"],
+            days=[],
+            runs=[],
+            hyperparameters={},
+            metrics={},
+            channel_names=[],
+            n_windows=0,
+        )
     with pytest.raises(KeyError, match="no model 99"):
         db.model(99)

@@ -3,6 +3,7 @@
 Tiny ATCNets (4 channels, 1 s windows, 2 sliding windows) on a synthetic problem: noise plus a
 10 Hz sine on the channel numbered like the class.
 """
+
 from __future__ import annotations
 
 import os
@@ -10,7 +11,6 @@ import socket
 import subprocess
 import sys
 import threading
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,13 +18,22 @@ import torch
 from torch import nn
 
 from decoder.models.atcnet import ATCNet
-from decoder.training import (FINETUNE, PRETRAIN, Progress, TrainConfig, TrainingError,
-                              check_training_data, finetune, freeze_for_finetuning, predict_proba,
-                              pretrain, train)
-
+from decoder.training import (
+    FINETUNE,
+    PRETRAIN,
+    Progress,
+    TrainConfig,
+    TrainingError,
+    check_training_data,
+    finetune,
+    freeze_for_finetuning,
+    predict_proba,
+    pretrain,
+    train,
+)
 from tests import REPO as ROOT
-TINY = dict(n_chans=4, n_times=250, conv_block_kernel_length_1=33, conv_block_kernel_length_2=15,
-            n_windows=2)
+
+TINY = dict(n_chans=4, n_times=250, conv_block_kernel_length_1=33, conv_block_kernel_length_2=15, n_windows=2)
 
 
 def make_data(n: int, seed: int, C: int = 4, T: int = 250):
@@ -72,9 +81,14 @@ def test_paper_configs():
 def test_learns_an_easy_separable_problem():
     X, y = make_data(128, 0)
     Xv, yv = make_data(64, 1)
-    res = pretrain(X, y, config=cfg(epochs=10), hparams={k: v for k, v in TINY.items()
-                                                          if k not in ("n_chans", "n_times")},
-                   X_val=Xv, y_val=yv)
+    res = pretrain(
+        X,
+        y,
+        config=cfg(epochs=10),
+        hparams={k: v for k, v in TINY.items() if k not in ("n_chans", "n_times")},
+        X_val=Xv,
+        y_val=yv,
+    )
     assert not res.cancelled and res.epochs_done == 10
     assert res.model.hparams["n_chans"] == 4 and res.model.hparams["n_times"] == 250
     assert not res.model.training
@@ -83,6 +97,7 @@ def test_learns_an_easy_separable_problem():
     assert p.shape == (64, 4) and p.dtype == np.float32
     np.testing.assert_allclose(p.sum(1), 1.0, atol=1e-5)
     from decoder.metrics import balanced_accuracy
+
     bacc = balanced_accuracy(yv, p.argmax(1))
     assert bacc > 0.7, bacc  # chance is 0.25
     assert res.history[-1].val_accuracy == pytest.approx(bacc)
@@ -100,8 +115,7 @@ def test_same_seed_gives_identical_weights(data):
 def test_progress_callback_every_epoch(data):
     X, y = data
     seen: list[Progress] = []
-    res = train(tiny(), X, y, config=cfg(epochs=3), X_val=X[:16], y_val=y[:16],
-                progress=seen.append, phase="finetune")
+    res = train(tiny(), X, y, config=cfg(epochs=3), X_val=X[:16], y_val=y[:16], progress=seen.append, phase="finetune")
     assert [p.epoch for p in seen] == [1, 2, 3] and all(p.epochs == 3 for p in seen)
     assert seen == res.history
     for p in seen:
@@ -196,8 +210,7 @@ def test_cancel_with_an_event_keeps_the_last_completed_epoch(data):
     assert all(torch.equal(before[k], v) for k, v in res.model.state_dict().items())
 
     ev2 = threading.Event()
-    res = train(tiny(), X, y, config=cfg(epochs=5), cancel=ev2,
-                progress=lambda p: ev2.set() if p.epoch == 1 else None)
+    res = train(tiny(), X, y, config=cfg(epochs=5), cancel=ev2, progress=lambda p: ev2.set() if p.epoch == 1 else None)
     assert res.cancelled and res.epochs_done == 1
     assert same_weights(res.model, train(tiny(), X, y, config=cfg(epochs=1)).model)
 
@@ -267,8 +280,12 @@ def test_finetune_updates_only_the_conv_block_and_the_heads(data):
         assert p.requires_grad == name.startswith(trainable_prefix)
         if p.requires_grad and name != "conv_block.bn1.bias":
             assert name in changed, name
-    for k in ("conv_block.bn1.running_mean", "conv_block.bn2.running_var", "conv_block.bn3.running_mean",
-              "conv_block.bn1.num_batches_tracked"):
+    for k in (
+        "conv_block.bn1.running_mean",
+        "conv_block.bn2.running_var",
+        "conv_block.bn3.running_mean",
+        "conv_block.bn1.num_batches_tracked",
+    ):
         assert k in changed
     frozen_bn = [k for k in original if k.startswith("temporal_conv_nets.") and ".bn" in k]
     assert frozen_bn and not (set(frozen_bn) & changed)
@@ -292,11 +309,37 @@ def test_data_parallel_pretraining_with_two_processes(tmp_path):
     hp = '{"conv_block_kernel_length_1": 33, "conv_block_kernel_length_2": 15, "n_windows": 2}'
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.run(
-        [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
-         "--master_port", str(_free_port()), "-m", "decoder.train_dist", "--windows", str(windows),
-         "--out", str(out), "--epochs", "8", "--lr", "3e-3", "--seed", "0", "--hparams", hp,
-         "--device", "cpu"],
-        cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--nproc_per_node",
+            "2",
+            "--master_port",
+            str(_free_port()),
+            "-m",
+            "decoder.train_dist",
+            "--windows",
+            str(windows),
+            "--out",
+            str(out),
+            "--epochs",
+            "8",
+            "--lr",
+            "3e-3",
+            "--seed",
+            "0",
+            "--hparams",
+            hp,
+            "--device",
+            "cpu",
+        ],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     log = proc.stdout + proc.stderr
     assert proc.returncode == 0, log
     assert "rank 0/2: 64 of 128 windows" in log and "rank 1/2: 64 of 128 windows" in log
@@ -309,6 +352,7 @@ def test_data_parallel_pretraining_with_two_processes(tmp_path):
     hist = info.meta["history"]
     assert len(hist) == 8 and hist[-1]["loss"] < hist[0]["loss"]
     from decoder.metrics import balanced_accuracy
+
     bacc = balanced_accuracy(yv, predict_proba(model, Xv).argmax(1))
     assert bacc > 0.7, (bacc, log)
 
@@ -320,8 +364,21 @@ def test_train_dist_runs_without_a_launcher_and_refuses_bad_data(tmp_path):
     hp = '{"conv_block_kernel_length_1": 33, "conv_block_kernel_length_2": 15, "n_windows": 2}'
     env = {k: v for k, v in os.environ.items() if k not in ("RANK", "WORLD_SIZE", "LOCAL_RANK")}
     env["OMP_NUM_THREADS"] = "1"
-    cmd = [sys.executable, "-m", "decoder.train_dist", "--windows", str(windows), "--out", str(out),
-           "--epochs", "1", "--hparams", hp, "--device", "cpu"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "decoder.train_dist",
+        "--windows",
+        str(windows),
+        "--out",
+        str(out),
+        "--epochs",
+        "1",
+        "--hparams",
+        hp,
+        "--device",
+        "cpu",
+    ]
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "rank 0/1: 32 of 32 windows" in proc.stdout and out.exists()

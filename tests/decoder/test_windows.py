@@ -1,4 +1,5 @@
 """Windows and labels: the paper's counts, the labelling rule, splits that never share EEG."""
+
 import numpy as np
 import pytest
 
@@ -58,8 +59,9 @@ def test_balance_keeps_the_rarest_class_count_per_run():
 
 
 def test_split_by_run_never_puts_one_run_on_both_sides():
-    ws = W.WindowSet(np.zeros((6, 1, 3), np.float32), np.array([0, 1, 2, 3, 0, 1]),
-                     {"run": np.array([0, 0, 1, 1, 2, 2])})
+    ws = W.WindowSet(
+        np.zeros((6, 1, 3), np.float32), np.array([0, 1, 2, 3, 0, 1]), {"run": np.array([0, 0, 1, 1, 2, 2])}
+    )
     train, test = ws.split("run", [1])
     assert set(train.groups["run"]) == {0, 2} and set(test.groups["run"]) == {1}
     with pytest.raises(KeyError, match="day"):

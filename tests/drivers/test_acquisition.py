@@ -1,4 +1,5 @@
 """Acquisition over real LSL outlets and inlets on this machine."""
+
 import time
 
 import numpy as np
@@ -58,8 +59,8 @@ def test_counter_gap_is_filled_with_nan_and_recorded(serials, headsets):
     gaps = [g for g in acq.stats.gaps if g.reason == "dropout"]
     assert [(g.device, g.length) for g in gaps] == [(1, 3)]
     g = gaps[0]
-    assert np.isnan(raw[g.start:g.stop, 8:]).all()
-    assert not np.isnan(raw[g.start:g.stop, :8]).any()
+    assert np.isnan(raw[g.start : g.stop, 8:]).all()
+    assert not np.isnan(raw[g.start : g.stop, :8]).any()
     assert acq.status()[1].dropped == 3
     assert acq.status()[1].slips == 0  # the dropout does not shift the clock
     # the samples on either side of the gap are 3 counters apart

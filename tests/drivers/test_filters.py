@@ -22,7 +22,7 @@ def test_tens_of_millivolts_of_offset_leave_nothing_but_eeg():
     eeg = 10 * np.sin(2 * np.pi * 10 * t)  # 10 uV alpha
     x = np.stack([eeg + 35_000, eeg - 22_000 + 3 * t], axis=1)  # 35 mV offset, drifting -22 mV
     y = highpass(x)
-    steady = y[2 * fs:]
+    steady = y[2 * fs :]
     assert np.abs(steady).max() < 11.5
     # and the alpha passes: amplitude near 10 uV
     assert 8.5 < np.abs(steady[:, 0]).max() < 11.5
@@ -39,8 +39,16 @@ def test_matches_scipy_lfilter_of_the_whole_signal():  # independent reference i
     np.testing.assert_allclose(highpass(x), ref, rtol=0, atol=1e-9)
 
 
-@pytest.mark.parametrize("sizes", [[1] * 300, [7, 1, 64, 65, 66, 2, 95], [250, 50], [3] * 100,
-                                   list(np.random.default_rng(9).integers(1, 40, 40)) + [300]])
+@pytest.mark.parametrize(
+    "sizes",
+    [
+        [1] * 300,
+        [7, 1, 64, 65, 66, 2, 95],
+        [250, 50],
+        [3] * 100,
+        list(np.random.default_rng(9).integers(1, 40, 40)) + [300],
+    ],
+)
 def test_any_chunking_gives_the_same_output_as_one_pass(sizes):
     rng = np.random.default_rng(1)
     x = rng.normal(size=(300, 16)) * 15 + rng.uniform(-40_000, 40_000, size=16)
@@ -49,7 +57,7 @@ def test_any_chunking_gives_the_same_output_as_one_pass(sizes):
     parts, i = [], 0
     for n in sizes:
         n = min(int(n), len(x) - i)
-        parts.append(f.process(x[i:i + n]))
+        parts.append(f.process(x[i : i + n]))
         i += n
     np.testing.assert_array_equal(np.concatenate(parts), whole)
 
@@ -59,12 +67,12 @@ def test_nan_gap_blanks_only_the_filter_memory_then_recovers_exactly():
     x = rng.normal(size=(1000, 2)) * 10
     x[400:410, 0] = np.nan  # a 10-sample Bluetooth dropout on channel 0
     y = highpass(x)
-    assert np.isnan(y[400:410 + NUMTAPS - 1, 0]).all()
-    assert not np.isnan(y[410 + NUMTAPS - 1:, 0]).any()
+    assert np.isnan(y[400 : 410 + NUMTAPS - 1, 0]).all()
+    assert not np.isnan(y[410 + NUMTAPS - 1 :, 0]).any()
     assert not np.isnan(y[:, 1]).any()  # the other channel is untouched
     # after the gap the output is exactly the filter of the valid samples
-    clean = highpass(x[410 - NUMTAPS:])  # any start that fills the memory with valid data
-    np.testing.assert_allclose(y[500:, 0], clean[500 - 410 + NUMTAPS:, 0], atol=1e-9)
+    clean = highpass(x[410 - NUMTAPS :])  # any start that fills the memory with valid data
+    np.testing.assert_allclose(y[500:, 0], clean[500 - 410 + NUMTAPS :, 0], atol=1e-9)
 
 
 def test_wrong_shape_is_rejected_with_the_expected_shape():

@@ -3,6 +3,7 @@
 The fake decodes every HighCmd with its own ctypes mirror of the SDK's comm.h and checks its
 length and CRC with its own CRC (derived from zlib, see ``ref_unitree_crc``); it answers each
 HighCmd with a HighState built the same independent way."""
+
 from __future__ import annotations
 
 import ctypes
@@ -52,9 +53,15 @@ def test_struct_layout_matches_comm_h():
     assert go1.HS_MOTOR_STATE == off["motorState"]
     assert go1.HS_BMS == off["bms"] and go1.HS_BMS_SOC == off["bms"] + BmsState.SOC.offset
     assert go1.HS_BMS_CURRENT == off["bms"] + BmsState.current.offset
-    for const, name in ((go1.HS_MODE, "mode"), (go1.HS_GAIT, "gaitType"), (go1.HS_POSITION, "position"),
-                        (go1.HS_BODY_HEIGHT, "bodyHeight"), (go1.HS_VELOCITY, "velocity"),
-                        (go1.HS_YAW_SPEED, "yawSpeed"), (go1.HS_CRC, "crc")):
+    for const, name in (
+        (go1.HS_MODE, "mode"),
+        (go1.HS_GAIT, "gaitType"),
+        (go1.HS_POSITION, "position"),
+        (go1.HS_BODY_HEIGHT, "bodyHeight"),
+        (go1.HS_VELOCITY, "velocity"),
+        (go1.HS_YAW_SPEED, "yawSpeed"),
+        (go1.HS_CRC, "crc"),
+    ):
         assert const == off[name], name
 
 
@@ -67,8 +74,9 @@ def test_high_cmd_packs_as_the_sdk_struct():
     assert tuple(c.velocity) == (0.25, 0.0) and c.yawSpeed == -0.5
     assert c.euler[0] == pytest.approx(0.1) and c.bms.off == 0  # 0xA5 would switch the battery off
     assert c.crc == ref_unitree_crc(raw[:124])
-    assert HighCmd.unpack(raw) == HighCmd(mode=2, gait_type=1, velocity=(0.25, 0.0), yaw_speed=-0.5,
-                                          euler=(c.euler[0], 0.0, 0.0))
+    assert HighCmd.unpack(raw) == HighCmd(
+        mode=2, gait_type=1, velocity=(0.25, 0.0), yaw_speed=-0.5, euler=(c.euler[0], 0.0, 0.0)
+    )
     bad = bytearray(raw)
     bad[53] ^= 0x01
     with pytest.raises(ValueError, match="CRC"):

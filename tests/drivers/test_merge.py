@@ -1,4 +1,5 @@
 """The two-headset merge on the 250 Hz grid (pure logic; LSL round trips are in test_acquisition)."""
+
 import numpy as np
 import pytest
 
@@ -27,7 +28,7 @@ def feed(aligner, streams, chunk=5):
     chunks = []
     for d, (rows, ts) in enumerate(streams):
         for a in range(0, len(rows), chunk):
-            chunks.append((ts[min(a + chunk, len(rows)) - 1], d, a, rows[a:a + chunk], ts[a:a + chunk]))
+            chunks.append((ts[min(a + chunk, len(rows)) - 1], d, a, rows[a : a + chunk], ts[a : a + chunk]))
     chunks.sort(key=lambda c: (c[0], c[1], c[2]))
     blocks = []
     for _, d, _, rows, ts in chunks:
@@ -145,7 +146,7 @@ def test_bluetooth_jitter_and_dropouts_cause_no_slips_and_markers_stay_on_their_
         rows, ts = stream(d, n, skip=range(3000 + 700 * d, 3015 + 700 * d))  # a 15-sample dropout each
         # chunks of 5 arrive with up to 30 ms of Bluetooth jitter; LSL dates a chunk by its arrival
         # and back-fills its samples at the nominal rate
-        jitter = np.repeat(rng.uniform(0, 0.03, len(ts) // 5 + 1), 5)[:len(ts)]
+        jitter = np.repeat(rng.uniform(0, 0.03, len(ts) // 5 + 1), 5)[: len(ts)]
         arrival = np.maximum.accumulate(ts + jitter)  # a stream arrives in order
         streams.append((rows, arrival))
         latency.append(np.mean((arrival - ts)[-2500:]))
@@ -157,8 +158,7 @@ def test_bluetooth_jitter_and_dropouts_cause_no_slips_and_markers_stay_on_their_
     # (whichever chunk arrives first opens the grid and a slip shifts device 2 by a slot, so the
     # very first and last slots may lack a headset)
     inner = [g for g in gaps if g.reason != "slip" and 0 < g.start and g.stop < len(eeg)]
-    assert sorted((g.device, g.length, g.reason) for g in inner) == [
-        (0, 15, "dropout"), (1, 15, "dropout")]
+    assert sorted((g.device, g.length, g.reason) for g in inner) == [(0, 15, "dropout"), (1, 15, "dropout")]
     assert all(g.start < 5 * 250 + 100 for g in gaps if g.reason == "slip")
     # a marker stamped when device 1's sample with counter c arrived (on average) maps to the slot
     # that holds that sample, despite the jitter

@@ -4,6 +4,7 @@ A PatternSender (tests/fakes/camera.py) encodes frames with libx264 (zerolatency
 30 fps) whose picture carries the frame number, and sends them as RTP to a free UDP port; a
 StreamCamera opened from a generated SDP file receives them.
 """
+
 import time
 
 import numpy as np
@@ -224,7 +225,7 @@ def test_video_file_plays_at_its_frame_rate(tmp_path, cameras):
         cam = open_camera(spec)
         cameras.append(cam)
         cam.start()
-        assert wait_for(lambda: cam.latest() is not None, 5.0), cam.message
+        assert wait_for(lambda cam=cam: cam.latest() is not None, 5.0), cam.message
         t0, n0 = time.monotonic(), cam.frames_decoded
         time.sleep(0.5)
         rate = (cam.frames_decoded - n0) / (time.monotonic() - t0)
@@ -258,7 +259,7 @@ def test_the_rtp_stream_is_shown_on_the_participant_screen_under_the_cue(qtbot, 
         screen.set_cue("R")  # the arrow for right-hand imagery
         qtbot.waitUntil(lambda: win._frame_index >= 10, timeout=10000)
         img = screen.grab().toImage().convertToFormat(QtGui.QImage.Format.Format_RGB888)
-        arr = np.frombuffer(img.constBits(), np.uint8).reshape(img.height(), img.bytesPerLine())[:, :640 * 3]
+        arr = np.frombuffer(img.constBits(), np.uint8).reshape(img.height(), img.bytesPerLine())[:, : 640 * 3]
         arr = arr.reshape(img.height(), 640, 3)
         shown = read_pattern(arr)
         assert shown is not None and abs(shown - sender.last_index) <= 3  # the newest frame, not a backlog

@@ -1,4 +1,5 @@
 """The BDF+ recording file: round trip, MNE as an external reader, crash safety, recovery."""
+
 from __future__ import annotations
 
 import errno
@@ -9,8 +10,7 @@ import subprocess
 import sys
 import textwrap
 import time
-from datetime import datetime, timezone
-from pathlib import Path
+from datetime import UTC, datetime
 
 import numpy as np
 import pytest
@@ -18,10 +18,10 @@ import pytest
 from drivers.eeg import recording as rec
 from drivers.eeg import unicorn
 from drivers.eeg.recording import RecordingError, RecordingWriter, read_recording, recover
-
 from tests import REPO
+
 GROUPS = {"D1": list(range(8)), "D2": list(range(8, 16))}
-START = datetime(2025, 3, 4, 5, 6, 7, tzinfo=timezone.utc)
+START = datetime(2025, 3, 4, 5, 6, 7, tzinfo=UTC)
 STEP = 2 * unicorn.INPUT_RANGE_UV / (2**24 - 1)  # uV per digital step
 HALF_STEP = STEP / 2 * (1 + 1e-9)
 SPR = 125
@@ -34,7 +34,11 @@ def signal_block(start: int, n: int) -> np.ndarray:
 
     i = np.arange(start, start + n)[:, None]
     ch = np.arange(16)[None, :]
-    x = 30_000.0 * np.sin(ch + 1.0) + 40.0 * np.sin(2 * np.pi * (i / 250.0) * (3 + ch)) + 0.37 * ((i * 7 + ch * 13) % 11)
+    x = (
+        30_000.0 * np.sin(ch + 1.0)
+        + 40.0 * np.sin(2 * np.pi * (i / 250.0) * (3 + ch))
+        + 0.37 * ((i * 7 + ch * 13) % 11)
+    )
     x[(i[:, 0] >= 480) & (i[:, 0] < 550), :8] = np.nan
     x[(i[:, 0] >= 1240) & (i[:, 0] < 1260), 8:] = np.nan
     return x
@@ -94,7 +98,7 @@ def test_round_trip_values_gaps_markers(tmp_path):
 def test_header_fields(tmp_path):
     path = tmp_path / "h.bdf"
     write_file(path, n=500, markers=())
-    head = path.read_bytes()[:256 * 18]
+    head = path.read_bytes()[: 256 * 18]
     assert head[:8] == b"\xffBIOSEMI"
     assert head[8:88].decode().rstrip() == "P07 X X X"
     assert head[88:168].decode().rstrip() == "Startdate 04-MAR-2025 X X mi-teleop"
@@ -104,18 +108,19 @@ def test_header_fields(tmp_path):
     assert head[236:244].decode().strip() == "4"
     assert head[244:252].decode().strip() == "0.5"
     assert head[252:256].decode().strip() == "17"
-    labels = [head[256 + 16 * i:256 + 16 * (i + 1)].decode().strip() for i in range(17)]
+    labels = [head[256 + 16 * i : 256 + 16 * (i + 1)].decode().strip() for i in range(17)]
     assert labels == [*unicorn.CHANNEL_NAMES, "BDF Annotations"]
     sig = head[256:]
-    units = [sig[17 * 96 + 8 * i:17 * 96 + 8 * (i + 1)].decode().strip() for i in range(17)]
+    units = [sig[17 * 96 + 8 * i : 17 * 96 + 8 * (i + 1)].decode().strip() for i in range(17)]
     assert units[:16] == ["uV"] * 16
-    pmin = [sig[17 * 104 + 8 * i:17 * 104 + 8 * (i + 1)].decode().strip() for i in range(16)]
-    dmin = [sig[17 * 120 + 8 * i:17 * 120 + 8 * (i + 1)].decode().strip() for i in range(16)]
+    pmin = [sig[17 * 104 + 8 * i : 17 * 104 + 8 * (i + 1)].decode().strip() for i in range(16)]
+    dmin = [sig[17 * 120 + 8 * i : 17 * 120 + 8 * (i + 1)].decode().strip() for i in range(16)]
     assert set(pmin) == {"-750000"} and set(dmin) == {"-8388608"}
 
 
 def test_mne_reads_the_finished_file(tmp_path):
     import mne  # the external reference reader (a test extra)
+
     path = tmp_path / "m.bdf"
     write_file(path)
     raw = mne.io.read_raw(path, preload=True, verbose="error")
@@ -402,9 +407,11 @@ while True:
 
 def test_kill_9_during_recording_then_recover(tmp_path):
     import mne  # the external reference reader (a test extra)
+
     path = tmp_path / "killed.bdf"
-    code = CHILD.format(repo=str(REPO), source=textwrap.dedent(inspect.getsource(signal_block)),
-                        path=str(path), groups=GROUPS)
+    code = CHILD.format(
+        repo=str(REPO), source=textwrap.dedent(inspect.getsource(signal_block)), path=str(path), groups=GROUPS
+    )
     child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     reported = 0
     deadline = time.monotonic() + 30

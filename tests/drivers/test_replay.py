@@ -1,9 +1,10 @@
 """Replay: Unicorn Recorder CSV parsing, replay sources, a real LSL round trip, the CLI."""
+
 from __future__ import annotations
 
 import argparse
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,6 @@ import pytest
 
 from drivers.eeg import unicorn
 from drivers.eeg.recording import RecordingWriter, read_recording
-from tests import SHARED_DATA
 from drivers.eeg.replay import (
     Replay,
     ReplayError,
@@ -21,6 +21,7 @@ from drivers.eeg.replay import (
     read_unicorn_csv,
     run,
 )
+from tests import SHARED_DATA
 
 GTEC_DIR = SHARED_DATA / "unicorn_recorder_gtec"
 GTEC_FILES = sorted(GTEC_DIR.glob("*.csv"))
@@ -38,9 +39,13 @@ def make_bdf(path: Path, n: int = 500, gap=(200, 250)) -> np.ndarray:
     """A 16-channel recording with a device-1 dropout; returns what was appended."""
     i = np.arange(n)[:, None]
     x = 20_000.0 * np.cos(np.arange(16))[None, :] + 10 * np.sin(i / 7.0 + np.arange(16)) + i * 0.01
-    x[gap[0]:gap[1], :8] = np.nan
-    with RecordingWriter(path, unicorn.CHANNEL_NAMES, gap_groups={"D1": range(8), "D2": range(8, 16)},
-                         start_time=datetime(2025, 1, 2, tzinfo=timezone.utc)) as w:
+    x[gap[0] : gap[1], :8] = np.nan
+    with RecordingWriter(
+        path,
+        unicorn.CHANNEL_NAMES,
+        gap_groups={"D1": range(8), "D2": range(8, 16)},
+        start_time=datetime(2025, 1, 2, tzinfo=UTC),
+    ) as w:
         w.append(x)
     return x
 

@@ -1,4 +1,5 @@
 """The simulated Go1: kinematics, safety semantics (timeout, emergency stop, close), collisions."""
+
 import math
 import time
 
@@ -176,8 +177,9 @@ def test_slides_along_a_wall():
 
 def test_obstacle_blocks_without_tunnelling():
     box = Box(2.0, 1.9, 2.05, 2.1, name="thin")  # 5 cm thick, straight ahead
-    robot = SimulatedRobot(Arena(obstacles=(box,)), realtime=False, t0=0.0, pose=(1.0, 2.0, 0.0),
-                           limits=RobotLimits(forward=0.5))
+    robot = SimulatedRobot(
+        Arena(obstacles=(box,)), realtime=False, t0=0.0, pose=(1.0, 2.0, 0.0), limits=RobotLimits(forward=0.5)
+    )
     for _ in range(20):  # big steps too
         robot.command(F, "decoder")
         robot.step(0.3)
@@ -220,8 +222,13 @@ def test_limits_refuse_speeds_above_the_hard_limits_and_validate():
         RobotLimits(forward=2.0)
     with pytest.raises(ValueError, match=r"yaw_rate 1.01 rad/s is above the hard limit of 1 rad/s"):
         RobotLimits(yaw_rate=1.01)
-    for bad in ({"forward": -0.1}, {"yaw_rate": -1}, {"forward": float("nan")}, {"yaw_rate": "fast"},
-                {"forward": float("inf")}):
+    for bad in (
+        {"forward": -0.1},
+        {"yaw_rate": -1},
+        {"forward": float("nan")},
+        {"yaw_rate": "fast"},
+        {"forward": float("inf")},
+    ):
         with pytest.raises(ValueError):
             RobotLimits(**bad)
     assert lim.velocity(L) == (0.0, 1.0) and lim.velocity(R) == (0.0, -1.0) and lim.velocity(S) == (0, 0)
@@ -260,6 +267,7 @@ def test_deterministic():
         for cmd, secs in ((F, 2.0), (L, 1.3), (F, 4.0), (R, 0.7), (F, 3.0)):
             drive(robot, cmd, secs)
         return robot.state()
+
     assert run() == run()
 
 

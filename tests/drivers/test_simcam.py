@@ -1,4 +1,5 @@
 """The simulated head camera: the rendered view and the real-time frame source."""
+
 import math
 import time
 
@@ -79,9 +80,11 @@ def test_turning_changes_the_image_and_turns_the_right_way():
     a = cam.render(1.0, 2.0, 0.0)
     b = cam.render(1.0, 2.0, 0.1)
     assert np.abs(a.astype(int) - b.astype(int)).mean() > 3
+
     # the box is ahead-left: turning left (counter-clockwise) moves it towards the centre
     def box_centre_column(img):
         return np.flatnonzero(is_red(img).any(axis=0)).mean()
+
     c0 = box_centre_column(a)
     c1 = box_centre_column(cam.render(1.0, 2.0, 0.3))
     assert c0 < 320 and c1 > c0 + 50

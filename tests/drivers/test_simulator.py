@@ -1,4 +1,5 @@
 """The simulated participant (drivers/eeg/simulator/): what a user of the simulator notices."""
+
 from __future__ import annotations
 
 import time
@@ -61,7 +62,7 @@ def paper_sequence(n_per_class: int, seed: int = 5) -> list[str]:
 def trial_mu_power_matrix(eeg, onsets, start_s=1.0, end_s=7.0) -> np.ndarray:
     """(n_cues, 16) mean 8-12 Hz power over [start_s, end_s) after each cue onset."""
     p = mu_power(eeg)
-    return np.array([p[o + int(start_s * FS): o + int(end_s * FS)].mean(axis=0) for o in onsets])
+    return np.array([p[o + int(start_s * FS) : o + int(end_s * FS)].mean(axis=0) for o in onsets])
 
 
 def trial_mu_power(eeg, sequence, onsets, start_s=1.0, end_s=7.0):
@@ -217,8 +218,8 @@ def test_imagery_desynchronises_the_contralateral_mu_rhythm(skilled):
 def test_erd_sets_in_after_the_onset_delay(skilled):
     eeg, seq, onsets, unskilled = skilled
     r_onsets = [o for o, c in zip(onsets, seq) if c == "R"]
-    skilled_c3 = np.mean([mu_power(eeg)[o - FS: o + 3 * FS, ch("C3")] for o in r_onsets], axis=0)
-    baseline_c3 = np.mean([mu_power(unskilled)[o - FS: o + 3 * FS, ch("C3")] for o in r_onsets], axis=0)
+    skilled_c3 = np.mean([mu_power(eeg)[o - FS : o + 3 * FS, ch("C3")] for o in r_onsets], axis=0)
+    baseline_c3 = np.mean([mu_power(unskilled)[o - FS : o + 3 * FS, ch("C3")] for o in r_onsets], axis=0)
     # smooth over 0.2 s and find when the ERD is half developed
     kernel = np.ones(FS // 5) / (FS // 5)
     ratio = np.convolve(skilled_c3, kernel, "same") / np.convolve(baseline_c3, kernel, "same")
@@ -233,7 +234,7 @@ def test_erd_sets_in_after_the_onset_delay(skilled):
 def decode_accuracy(eeg, seq, onsets) -> float:
     """Mean per-class recall of a nearest-class-mean classifier on log mu power (5-fold CV)."""
     power = mu_power(eeg)
-    feats = np.log(np.array([power[o + FS: o + CUE].mean(axis=0) for o in onsets]))
+    feats = np.log(np.array([power[o + FS : o + CUE].mean(axis=0) for o in onsets]))
     labels = np.array(seq)
     folds = np.arange(len(seq)) % 5
     correct = {c: [] for c in "RLKN"}
@@ -286,7 +287,7 @@ def test_fatigue_weakens_the_erd_and_rest_restores_it():
     power, p = c3_mu_power(0.6)
 
     def mean(a, b, x=power):
-        return x[int(a * FS): int(b * FS)].mean()
+        return x[int(a * FS) : int(b * FS)].mean()
 
     baseline = mean(460, 550)  # resting mu
     fresh, tired, rested = mean(2, 40) / baseline, mean(212, 250) / baseline, mean(554, 592) / baseline
@@ -361,7 +362,9 @@ def test_line_noise_at_the_mains_frequency():
 
 @pytest.mark.parametrize("kind", ["noisy", "flat", "line"])
 def test_bad_electrode(kind):
-    rows, _ = SimulatedParticipant(SimSettings(seed=11, bad_electrode="C4", bad_kind=kind, blink_rate_per_min=0)).generate(30 * FS)
+    rows, _ = SimulatedParticipant(
+        SimSettings(seed=11, bad_electrode="C4", bad_kind=kind, blink_rate_per_min=0)
+    ).generate(30 * FS)
     x = highpass(eeg_of(rows))
     bad = ch("C4")
     good = np.delete(np.arange(16), bad)
@@ -432,8 +435,27 @@ def test_cli_options_reach_the_settings_and_work_as_a_subparser():
     top = argparse.ArgumentParser(prog="mi-teleop")
     add_arguments(top.add_subparsers(dest="cmd").add_parser("sim-eeg"))
     args = top.parse_args(
-        ["sim-eeg", "--headsets", "A1,A2", "--seed", "4", "--skill", "0.3", "--day", "2", "--fatigue", "0.2",
-         "--bad-electrode", "cp3", "--bad-kind", "flat", "--dropouts", "2", "--line-freq", "60"]
+        [
+            "sim-eeg",
+            "--headsets",
+            "A1,A2",
+            "--seed",
+            "4",
+            "--skill",
+            "0.3",
+            "--day",
+            "2",
+            "--fatigue",
+            "0.2",
+            "--bad-electrode",
+            "cp3",
+            "--bad-kind",
+            "flat",
+            "--dropouts",
+            "2",
+            "--line-freq",
+            "60",
+        ]
     )
     s = settings_from_args(args)
     assert (s.serials, s.seed, s.skill, s.day, s.fatigue_per_run) == (("A1", "A2"), 4, 0.3, 2, 0.2)
@@ -492,7 +514,7 @@ def test_lsl_streams_and_marker_following(serials):  # serials: unique per test 
         pushed_at = pylsl.local_clock()
         outlet.push_sample(["cue/R"], pushed_at)
         assert wait_for(lambda: sim.participant.current_class == "R", 5)
-        (marker, ts, at), = sim.markers_received
+        ((marker, ts, at),) = sim.markers_received
         assert marker == "cue/R" and abs(ts - pushed_at) < 0.005
         assert abs(at - (pushed_at - sim.pusher.t0) * FS) <= 2
         outlet.push_sample(["run/start"])  # not a cue: ignored

@@ -11,6 +11,7 @@
 * ``python -m tests.fakes.camera send --port 9201`` fakes the robot's camera by hand
   (``sdp --port 9201`` prints the SDP to receive it).
 """
+
 from __future__ import annotations
 
 import fractions
@@ -19,16 +20,24 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import av
 import numpy as np
 
 from drivers.video.network import GO1_PORT, go1_sdp
 
-__all__ = ["camera_texture", "draw_pattern", "read_pattern", "pattern_colours", "write_pattern_video",
-           "free_rtp_port", "PatternSender"]
+__all__ = [
+    "camera_texture",
+    "draw_pattern",
+    "read_pattern",
+    "pattern_colours",
+    "write_pattern_video",
+    "free_rtp_port",
+    "PatternSender",
+]
+
 
 def _cells(w: int, h: int) -> tuple[int, int]:
     return w // 16, max(8, h // 12)
@@ -74,13 +83,13 @@ def draw_pattern(index: int, size: tuple[int, int] = (640, 480), background: np.
     index = int(index) & 0xFFFF
     for b in range(16):
         bit = (index >> b) & 1
-        img[:ch, b * cw:(b + 1) * cw] = 255 * bit
-        img[ch:2 * ch, b * cw:(b + 1) * cw] = 255 * (1 - bit)
+        img[:ch, b * cw : (b + 1) * cw] = 255 * bit
+        img[ch : 2 * ch, b * cw : (b + 1) * cw] = 255 * (1 - bit)
     y0 = 2 * ch + ch // 2
     for k, rgb in enumerate(((255, 0, 0), (0, 255, 0), (0, 0, 255))):
-        img[y0:y0 + ch, k * cw:(k + 1) * cw] = rgb
+        img[y0 : y0 + ch, k * cw : (k + 1) * cw] = rgb
     x = (index * 8) % (w - 16)
-    img[y0 + ch + ch // 2:, x:x + 16] = 255
+    img[y0 + ch + ch // 2 :, x : x + 16] = 255
     return img
 
 
@@ -92,8 +101,8 @@ def read_pattern(img: np.ndarray) -> int | None:
     value = 0
     for b in range(16):
         x = b * cw
-        on = img[cy0:cy1, x + cx0:x + cx1].mean() > 128
-        off = img[ch + cy0:ch + cy1, x + cx0:x + cx1].mean() > 128
+        on = img[cy0:cy1, x + cx0 : x + cx1].mean() > 128
+        off = img[ch + cy0 : ch + cy1, x + cx0 : x + cx1].mean() > 128
         if on == off:
             return None
         value |= int(on) << b
@@ -105,8 +114,15 @@ def pattern_colours(img: np.ndarray) -> list[tuple[int, int, int]]:
     h, w = img.shape[:2]
     cw, ch = _cells(w, h)
     y0 = 2 * ch + ch // 2
-    return [tuple(int(v) for v in img[y0 + ch // 4:y0 + ch - ch // 4, k * cw + cw // 4:(k + 1) * cw - cw // 4]
-                  .reshape(-1, 3).mean(axis=0)) for k in range(3)]
+    return [
+        tuple(
+            int(v)
+            for v in img[y0 + ch // 4 : y0 + ch - ch // 4, k * cw + cw // 4 : (k + 1) * cw - cw // 4]
+            .reshape(-1, 3)
+            .mean(axis=0)
+        )
+        for k in range(3)
+    ]
 
 
 def _h264_stream(container, size: tuple[int, int], fps: float, gop: int, bit_rate: int | None = None):
@@ -120,8 +136,9 @@ def _h264_stream(container, size: tuple[int, int], fps: float, gop: int, bit_rat
     return s
 
 
-def write_pattern_video(path: str | os.PathLike, frames: int = 60, size: tuple[int, int] = (640, 480),
-                        fps: float = 30.0, gop: int = 15) -> Path:
+def write_pattern_video(
+    path: str | os.PathLike, frames: int = 60, size: tuple[int, int] = (640, 480), fps: float = 30.0, gop: int = 15
+) -> Path:
     """Write ``frames`` pattern pictures (0, 1, ...) as an H.264 video file (mp4, mkv, ...)."""
     path = Path(path)
     with av.open(str(path), "w") as out:
@@ -164,10 +181,26 @@ class PatternSender:
     instead of flat grey; ``bit_rate`` (bit/s) asks x264 for an average rate instead of its
     constant quality."""
 
-    def __init__(self, url: str, *, size: tuple[int, int] = (640, 480), fps: float = 30.0, gop: int = 15,
-                 format: str = "rtp", first_index: int = 0, texture: bool = False, bit_rate: int | None = None,
-                 on_send: Callable[[int, float], None] | None = None):
-        self.url, self.size, self.fps, self.gop, self.format = url, (int(size[0]), int(size[1])), float(fps), gop, format
+    def __init__(
+        self,
+        url: str,
+        *,
+        size: tuple[int, int] = (640, 480),
+        fps: float = 30.0,
+        gop: int = 15,
+        format: str = "rtp",
+        first_index: int = 0,
+        texture: bool = False,
+        bit_rate: int | None = None,
+        on_send: Callable[[int, float], None] | None = None,
+    ):
+        self.url, self.size, self.fps, self.gop, self.format = (
+            url,
+            (int(size[0]), int(size[1])),
+            float(fps),
+            gop,
+            format,
+        )
         self.first_index = int(first_index)
         self.texture = bool(texture)
         self.bit_rate = bit_rate
@@ -180,7 +213,7 @@ class PatternSender:
         self._thread: threading.Thread | None = None
         self._opened = threading.Event()
 
-    def start(self) -> "PatternSender":
+    def start(self) -> PatternSender:
         if self._thread is None or not self._thread.is_alive():
             self._stop = threading.Event()
             self._thread = threading.Thread(target=self._run, name="PatternSender", daemon=True)
@@ -220,7 +253,7 @@ class PatternSender:
                 bg = None
                 if tex is not None:  # pan 2 px/frame along a circle-ish path, plus sensor noise
                     dx, dy = int(32 + 31 * np.sin(n / 40)), int(32 + 31 * np.cos(n / 55))
-                    bg = tex[dy:dy + h, dx:dx + w] + rng.integers(0, 6, (h, w, 3), dtype=np.uint8)
+                    bg = tex[dy : dy + h, dx : dx + w] + rng.integers(0, 6, (h, w, 3), dtype=np.uint8)
                 vf = av.VideoFrame.from_ndarray(draw_pattern(index, self.size, bg), format="rgb24")
                 vf.pts = n
                 if self.on_send is not None:
@@ -248,9 +281,10 @@ class PatternSender:
 def _main(argv: list[str] | None = None) -> int:
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m tests.fakes.camera",
-                                 description="Fake a Go1 head camera: stream the test pattern as RTP/H.264, "
-                                             "or print the SDP to receive one.")
+    ap = argparse.ArgumentParser(
+        prog="python -m tests.fakes.camera",
+        description="Fake a Go1 head camera: stream the test pattern as RTP/H.264, or print the SDP to receive one.",
+    )
     sub = ap.add_subparsers(dest="cmd", required=True)
     snd = sub.add_parser("send", help="stream the test pattern")
     snd.add_argument("--host", default="127.0.0.1")

@@ -2,6 +2,7 @@
 its own ctypes mirror of the SDK's comm.h, checks its length and CRC with its own CRC (derived
 from zlib, see ``ref_unitree_crc``), records mode and velocities, and answers each HighCmd with a
 HighState built the same independent way (never the driver's code)."""
+
 from __future__ import annotations
 
 import ctypes
@@ -13,8 +14,15 @@ import zlib
 
 # --------------------------------------------------------------------- comm.h mirror (ctypes)
 
-u8, i8, u16, i16, u32, i32, f32 = (ctypes.c_uint8, ctypes.c_int8, ctypes.c_uint16, ctypes.c_int16,
-                                   ctypes.c_uint32, ctypes.c_int32, ctypes.c_float)
+u8, i8, u16, i16, u32, i32, f32 = (
+    ctypes.c_uint8,
+    ctypes.c_int8,
+    ctypes.c_uint16,
+    ctypes.c_int16,
+    ctypes.c_uint32,
+    ctypes.c_int32,
+    ctypes.c_float,
+)
 
 
 class _S(ctypes.LittleEndianStructure):
@@ -26,8 +34,17 @@ class BmsCmd(_S):
 
 
 class BmsState(_S):
-    _fields_ = [("version_h", u8), ("version_l", u8), ("bms_status", u8), ("SOC", u8), ("current", i32),
-                ("cycle", u16), ("BQ_NTC", i8 * 2), ("MCU_NTC", i8 * 2), ("cell_vol", u16 * 10)]
+    _fields_ = [
+        ("version_h", u8),
+        ("version_l", u8),
+        ("bms_status", u8),
+        ("SOC", u8),
+        ("current", i32),
+        ("cycle", u16),
+        ("BQ_NTC", i8 * 2),
+        ("MCU_NTC", i8 * 2),
+        ("cell_vol", u16 * 10),
+    ]
 
 
 class Cartesian(_S):
@@ -35,8 +52,13 @@ class Cartesian(_S):
 
 
 class IMU(_S):
-    _fields_ = [("quaternion", f32 * 4), ("gyroscope", f32 * 3), ("accelerometer", f32 * 3), ("rpy", f32 * 3),
-                ("temperature", i8)]
+    _fields_ = [
+        ("quaternion", f32 * 4),
+        ("gyroscope", f32 * 3),
+        ("accelerometer", f32 * 3),
+        ("rpy", f32 * 3),
+        ("temperature", i8),
+    ]
 
 
 class LED(_S):
@@ -44,26 +66,73 @@ class LED(_S):
 
 
 class MotorState(_S):
-    _fields_ = [("mode", u8), ("q", f32), ("dq", f32), ("ddq", f32), ("tauEst", f32), ("q_raw", f32),
-                ("dq_raw", f32), ("ddq_raw", f32), ("temperature", i8), ("reserve", u32 * 2)]
+    _fields_ = [
+        ("mode", u8),
+        ("q", f32),
+        ("dq", f32),
+        ("ddq", f32),
+        ("tauEst", f32),
+        ("q_raw", f32),
+        ("dq_raw", f32),
+        ("ddq_raw", f32),
+        ("temperature", i8),
+        ("reserve", u32 * 2),
+    ]
 
 
 class CHighState(_S):
-    _fields_ = [("head", u8 * 2), ("levelFlag", u8), ("frameReserve", u8), ("SN", u32 * 2), ("version", u32 * 2),
-                ("bandWidth", u16), ("imu", IMU), ("motorState", MotorState * 20), ("bms", BmsState),
-                ("footForce", i16 * 4), ("footForceEst", i16 * 4), ("mode", u8), ("progress", f32),
-                ("gaitType", u8), ("footRaiseHeight", f32), ("position", f32 * 3), ("bodyHeight", f32),
-                ("velocity", f32 * 3), ("yawSpeed", f32), ("rangeObstacle", f32 * 4),
-                ("footPosition2Body", Cartesian * 4), ("footSpeed2Body", Cartesian * 4),
-                ("wirelessRemote", u8 * 40), ("reserve", u32), ("crc", u32)]
+    _fields_ = [
+        ("head", u8 * 2),
+        ("levelFlag", u8),
+        ("frameReserve", u8),
+        ("SN", u32 * 2),
+        ("version", u32 * 2),
+        ("bandWidth", u16),
+        ("imu", IMU),
+        ("motorState", MotorState * 20),
+        ("bms", BmsState),
+        ("footForce", i16 * 4),
+        ("footForceEst", i16 * 4),
+        ("mode", u8),
+        ("progress", f32),
+        ("gaitType", u8),
+        ("footRaiseHeight", f32),
+        ("position", f32 * 3),
+        ("bodyHeight", f32),
+        ("velocity", f32 * 3),
+        ("yawSpeed", f32),
+        ("rangeObstacle", f32 * 4),
+        ("footPosition2Body", Cartesian * 4),
+        ("footSpeed2Body", Cartesian * 4),
+        ("wirelessRemote", u8 * 40),
+        ("reserve", u32),
+        ("crc", u32),
+    ]
 
 
 class CHighCmd(_S):
-    _fields_ = [("head", u8 * 2), ("levelFlag", u8), ("frameReserve", u8), ("SN", u32 * 2), ("version", u32 * 2),
-                ("bandWidth", u16), ("mode", u8), ("gaitType", u8), ("speedLevel", u8),
-                ("footRaiseHeight", f32), ("bodyHeight", f32), ("position", f32 * 2), ("euler", f32 * 3),
-                ("velocity", f32 * 2), ("yawSpeed", f32), ("bms", BmsCmd), ("led", LED * 4),
-                ("wirelessRemote", u8 * 40), ("reserve", u32), ("crc", u32)]
+    _fields_ = [
+        ("head", u8 * 2),
+        ("levelFlag", u8),
+        ("frameReserve", u8),
+        ("SN", u32 * 2),
+        ("version", u32 * 2),
+        ("bandWidth", u16),
+        ("mode", u8),
+        ("gaitType", u8),
+        ("speedLevel", u8),
+        ("footRaiseHeight", f32),
+        ("bodyHeight", f32),
+        ("position", f32 * 2),
+        ("euler", f32 * 3),
+        ("velocity", f32 * 2),
+        ("yawSpeed", f32),
+        ("bms", BmsCmd),
+        ("led", LED * 4),
+        ("wirelessRemote", u8 * 40),
+        ("reserve", u32),
+        ("crc", u32),
+    ]
 
 
 # --------------------------------------------------------------------- an independent CRC
@@ -88,7 +157,7 @@ def ref_crc32_mpeg2(data: bytes) -> int:
 def ref_unitree_crc(prefix: bytes) -> int:
     """The SDK's crc32_core over little-endian words feeds each word MSB first, i.e. each word's
     bytes in big-endian order: MPEG-2 over the prefix with every 4-byte group reversed."""
-    swapped = b"".join(prefix[i:i + 4][::-1] for i in range(0, len(prefix), 4))
+    swapped = b"".join(prefix[i : i + 4][::-1] for i in range(0, len(prefix), 4))
     return ref_crc32_mpeg2(swapped)
 
 
@@ -120,7 +189,7 @@ class FakeGo1:
         while not self._stop.is_set():
             try:
                 data, addr = self.sock.recvfrom(2048)
-            except (TimeoutError, socket.timeout):
+            except TimeoutError:
                 continue
             except OSError:
                 return

@@ -1,4 +1,5 @@
 """Real LSL outlets that behave like Unicorn headsets, for tests."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -31,7 +32,8 @@ class FakeHeadset:
             self.outlet = open_unicorn_outlet(serial)
         else:
             self.outlet = pylsl.StreamOutlet(
-                pylsl.StreamInfo("WrongAmp", "Data", channels, srate, pylsl.cf_float32, serial))
+                pylsl.StreamInfo("WrongAmp", "Data", channels, srate, pylsl.cf_float32, serial)
+            )
         self.counter = 1
 
     def push(self, n: int, t_last: float | None = None, skip: int = 0) -> np.ndarray:

@@ -1,4 +1,5 @@
 """Protocol files (protocols/schema.py), day plans (protocols/schedule.py), `protocol check`."""
+
 from __future__ import annotations
 
 import argparse
@@ -7,16 +8,20 @@ import json
 import subprocess
 import sys
 from collections import Counter
-from pathlib import Path
 
 import pytest
 
 from protocols import check, schedule
 from protocols.commands import COMMANDS
 from protocols.schedule import build_day, build_run, plan_to_dict, run_seed, summary_text
-from protocols.schema import (ProtocolError, bundled_protocols, load_named, load_protocol, parse_protocol,
-                              resolve_protocol)
-
+from protocols.schema import (
+    ProtocolError,
+    bundled_protocols,
+    load_named,
+    load_protocol,
+    parse_protocol,
+    resolve_protocol,
+)
 from tests import REPO
 
 # A small valid protocol; the error tests below change one line of it and expect that line.
@@ -39,8 +44,10 @@ phases:
   - {kind: robot, sessions: 1, runs_per_session: 2}
 """
 #: 1-based line of VALID by its key ("cue_seconds", "R") or, for phases, by its whole text
-LINE = {**{t.split(":")[0].strip(): i + 1 for i, t in enumerate(VALID.splitlines()) if not t.lstrip().startswith("-")},
-        **{t.strip(): i + 1 for i, t in enumerate(VALID.splitlines()) if t.lstrip().startswith("-")}}
+LINE = {
+    **{t.split(":")[0].strip(): i + 1 for i, t in enumerate(VALID.splitlines()) if not t.lstrip().startswith("-")},
+    **{t.strip(): i + 1 for i, t in enumerate(VALID.splitlines()) if t.lstrip().startswith("-")},
+}
 
 
 def with_line(n: int, new: str, text: str = VALID) -> str:
@@ -88,8 +95,14 @@ def test_paper_mapping_and_run_shape(name):
 def test_paper_day0_counts():
     p = load_named("paper-day0")
     assert p.day_kind == "first"
-    assert [ph.kind for ph in p.phases] == ["signal_check", "practice", "calibration", "validation",
-                                            "training", "robot"]
+    assert [ph.kind for ph in p.phases] == [
+        "signal_check",
+        "practice",
+        "calibration",
+        "validation",
+        "training",
+        "robot",
+    ]
     cal, val = p.phases_of("calibration")[0], p.phases_of("validation")[0]
     robot, train = p.phases_of("robot")[0], p.phases_of("training")[0]
     assert (cal.blocks, cal.runs_per_block, cal.rest_between_runs_s) == (10, 6, 30)
@@ -118,8 +131,14 @@ def test_paper_dayN_counts():
 def test_demo_is_short_but_complete():
     p = load_named("demo")
     assert p.cue_seconds == 7 and p.cues_per_run == 6
-    assert {ph.kind for ph in p.phases} == {"signal_check", "practice", "calibration", "validation",
-                                             "training", "robot"}
+    assert {ph.kind for ph in p.phases} == {
+        "signal_check",
+        "practice",
+        "calibration",
+        "validation",
+        "training",
+        "robot",
+    }
     plan = build_day(p, 0)
     assert plan.counts() == {"practice": 1, "calibration": 2, "validation": 1, "robot": 2}
     print(f"demo total {plan.total_seconds / 60:.1f} min")
@@ -129,8 +148,10 @@ def test_demo_is_short_but_complete():
 def test_paper_day0_duration_is_plausible():
     plan = build_day(load_named("paper-day0"), 0)
     hours = plan.total_seconds / 3600
-    print(f"paper-day0: recording {plan.recording_seconds / 3600:.2f} h, total {hours:.2f} h "
-          f"({plan.total_seconds / 60:.1f} min)")
+    print(
+        f"paper-day0: recording {plan.recording_seconds / 3600:.2f} h, total {hours:.2f} h "
+        f"({plan.total_seconds / 60:.1f} min)"
+    )
     # Lower bound from the paper's own numbers alone: 80 runs x 126 s = 2.8 h of cues plus the
     # 30 s rests between consecutive runs of a block (1 + 50 + 5 + 10 = 66 rests, 0.55 h) = 3.35 h,
     # before any of the "longer" rests between datasets/sessions or the get-ready screens.
@@ -177,8 +198,10 @@ def test_seeds_reproduce_and_differ():
 
 
 def test_same_order_in_a_fresh_interpreter():
-    code = ("from protocols.schema import load_named; from protocols.schedule import build_day;"
-            "print(''.join(''.join(r.schedule.sequences) for r in build_day(load_named('paper-dayN'), 99).runs))")
+    code = (
+        "from protocols.schema import load_named; from protocols.schedule import build_day;"
+        "print(''.join(''.join(r.schedule.sequences) for r in build_day(load_named('paper-dayN'), 99).runs))"
+    )
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True)
     here = "".join("".join(r.schedule.sequences) for r in build_day(load_named("paper-dayN"), 99).runs)
     assert out.stdout.strip() == here
@@ -222,8 +245,9 @@ def test_plan_to_dict_and_summary():
     assert d["phases"][4]["mode"] == "pretrain" and d["phases"][2]["blocks"] == 10
     assert len(d["runs"]) == 80 and d["totals"]["cues"] == 1440
     for run, planned in zip(d["runs"], plan.runs):
-        assert [(c["class"], c["onset"], c["duration"]) for c in run["cues"]] == \
-            [(c.cls, c.onset, c.duration) for c in planned.schedule.cues]
+        assert [(c["class"], c["onset"], c["duration"]) for c in run["cues"]] == [
+            (c.cls, c.onset, c.duration) for c in planned.schedule.cues
+        ]
         assert run["rest_after_s"] == planned.rest_after_s and run["get_ready_s"] == 5
     assert d["runs"][1]["start_s"] == 5 + 126 + 30
     text = summary_text(plan)
@@ -259,38 +283,52 @@ def test_schema_version():
 
 
 def test_unknown_key_suggests_nearest():
-    e = assert_error(with_line(LINE["cue_seconds"], "cue_second: 7"), LINE["cue_seconds"], "cue_second",
-                     "unknown key", "'cue_seconds'")
+    e = assert_error(
+        with_line(LINE["cue_seconds"], "cue_second: 7"),
+        LINE["cue_seconds"],
+        "cue_second",
+        "unknown key",
+        "'cue_seconds'",
+    )
     assert "did you mean" in e.problem
     line = LINE["- {kind: calibration, datasets: 2, runs_per_dataset: 1}"]
-    assert_error(with_line(line, "  - {kind: calibration, datasets: 2, runs_per_datset: 1}"), line,
-                 "phases[1].runs_per_datset", "did you mean 'runs_per_dataset'")
+    assert_error(
+        with_line(line, "  - {kind: calibration, datasets: 2, runs_per_datset: 1}"),
+        line,
+        "phases[1].runs_per_datset",
+        "did you mean 'runs_per_dataset'",
+    )
     # a key of another phase kind
-    assert_error(with_line(line, "  - {kind: calibration, datasets: 2, runs_per_dataset: 1, sessions: 2}"),
-                 line, "phases[1].sessions", "not a key of a calibration phase", "robot")
+    assert_error(
+        with_line(line, "  - {kind: calibration, datasets: 2, runs_per_dataset: 1, sessions: 2}"),
+        line,
+        "phases[1].sessions",
+        "not a key of a calibration phase",
+        "robot",
+    )
 
 
 def test_missing_required_keys():
     assert_error(with_line(LINE["name"], "# none"), 1, "name", "missing required key")
     line = LINE["- {kind: calibration, datasets: 2, runs_per_dataset: 1}"]
-    assert_error(with_line(line, "  - {kind: calibration, runs_per_dataset: 1}"), line,
-                 "phases[1].datasets", "missing")
+    assert_error(with_line(line, "  - {kind: calibration, runs_per_dataset: 1}"), line, "phases[1].datasets", "missing")
     assert_error(with_line(line, "  - {datasets: 2, runs_per_dataset: 1}"), line, "phases[1].kind", "missing")
-    assert_error(with_line(LINE["R"], "  R: {imagery: right hand, symbol: right}"), LINE["R"],
-                 "classes.R.command", "missing")
+    assert_error(
+        with_line(LINE["R"], "  R: {imagery: right hand, symbol: right}"), LINE["R"], "classes.R.command", "missing"
+    )
 
 
 def test_wrong_types():
     line = LINE["sequences_per_class"]
-    assert_error(with_line(line, "sequences_per_class: true"), line, "sequences_per_class",
-                 "integer from 1 to 20", "boolean")  # a bool is not an int
+    assert_error(
+        with_line(line, "sequences_per_class: true"), line, "sequences_per_class", "integer from 1 to 20", "boolean"
+    )  # a bool is not an int
     assert_error(with_line(line, "sequences_per_class: 2.5"), line, "sequences_per_class", "integer")
     assert_error(with_line(line, "sequences_per_class: three"), line, "sequences_per_class", "'three'")
-    assert_error(with_line(LINE["cue_seconds"], "cue_seconds: '7'"), LINE["cue_seconds"], "cue_seconds",
-                 "number")
+    assert_error(with_line(LINE["cue_seconds"], "cue_seconds: '7'"), LINE["cue_seconds"], "cue_seconds", "number")
     assert_error(with_line(LINE["name"], "name: [a, b]"), LINE["name"], "name", "a list")
     head, tail = VALID.split("classes:\n")
-    no_classes = head + "classes: 4\n" + tail[tail.index("phases:"):]
+    no_classes = head + "classes: 4\n" + tail[tail.index("phases:") :]
     assert_error(no_classes, LINE["classes"], "classes", "mapping", "got 4")
     assert_error(VALID.split("phases:")[0] + "phases: {kind: robot}\n", LINE["phases"], "phases", "list")
     line = LINE["- {kind: signal_check}"]
@@ -300,20 +338,45 @@ def test_wrong_types():
 def test_negative_and_zero_durations_and_counts():
     # the example of the brief: runs_per_dataset: -3
     line = LINE["- {kind: calibration, datasets: 2, runs_per_dataset: 1}"]
-    e = assert_error(with_line(line, "  - {kind: calibration, datasets: 2, runs_per_dataset: -3}"), line,
-                     "phases[1].runs_per_dataset")
+    e = assert_error(
+        with_line(line, "  - {kind: calibration, datasets: 2, runs_per_dataset: -3}"),
+        line,
+        "phases[1].runs_per_dataset",
+    )
     assert str(e) == f"demo.yaml:{line}: phases[1].runs_per_dataset: must be an integer from 1 to 50, got -3"
-    assert_error(with_line(line, "  - {kind: calibration, datasets: 0, runs_per_dataset: 1}"), line,
-                 "phases[1].datasets", "from 1 to 50, got 0")
-    assert_error(with_line(LINE["cue_seconds"], "cue_seconds: 0"), LINE["cue_seconds"], "cue_seconds", "from 0.5 to 30", "got 0")
-    assert_error(with_line(LINE["cue_seconds"], "cue_seconds: -7"), LINE["cue_seconds"], "cue_seconds", "from 0.5 to 30", "got -7")
+    assert_error(
+        with_line(line, "  - {kind: calibration, datasets: 0, runs_per_dataset: 1}"),
+        line,
+        "phases[1].datasets",
+        "from 1 to 50, got 0",
+    )
+    assert_error(
+        with_line(LINE["cue_seconds"], "cue_seconds: 0"), LINE["cue_seconds"], "cue_seconds", "from 0.5 to 30", "got 0"
+    )
+    assert_error(
+        with_line(LINE["cue_seconds"], "cue_seconds: -7"),
+        LINE["cue_seconds"],
+        "cue_seconds",
+        "from 0.5 to 30",
+        "got -7",
+    )
     assert_error(with_line(LINE["cue_seconds"], "cue_seconds: .inf"), LINE["cue_seconds"], "cue_seconds")
-    assert_error(with_line(LINE["get_ready_seconds"], "get_ready_seconds: -1"), LINE["get_ready_seconds"],
-                 "get_ready_seconds", "from 0 to 600", "got -1")
+    assert_error(
+        with_line(LINE["get_ready_seconds"], "get_ready_seconds: -1"),
+        LINE["get_ready_seconds"],
+        "get_ready_seconds",
+        "from 0 to 600",
+        "got -1",
+    )
     parse_protocol(with_line(LINE["get_ready_seconds"], "get_ready_seconds: 0"))  # zero is fine here
     line = LINE["- {kind: robot, sessions: 1, runs_per_session: 2}"]
-    assert_error(with_line(line, "  - {kind: robot, sessions: 1, runs_per_session: 2, rest_between_runs_s: -30}"),
-                 line, "phases[3].rest_between_runs_s", "seconds from 0 to 3600", "got -30")
+    assert_error(
+        with_line(line, "  - {kind: robot, sessions: 1, runs_per_session: 2, rest_between_runs_s: -30}"),
+        line,
+        "phases[3].rest_between_runs_s",
+        "seconds from 0 to 3600",
+        "got -30",
+    )
 
 
 def test_classes():
@@ -323,44 +386,75 @@ def test_classes():
     assert "unknown class 'Q'; the classes are R, L, K, N" in str(e.errors[1])
     e = error_of(with_line(LINE["K"], "  # K is gone"))
     assert (e.line, e.field) == (LINE["classes"], "classes.K") and "missing class K" in e.problem
-    assert_error(with_line(LINE["K"], "  K: {imagery: kicking, command: fly, symbol: down}"), LINE["K"],
-                 "classes.K.command", "unknown command 'fly'", "yaw_left")
-    assert_error(with_line(LINE["K"], "  K: {imagery: kicking, command: forwrd, symbol: down}"), LINE["K"],
-                 "classes.K.command", "did you mean 'forward'")
-    assert_error(with_line(LINE["K"], "  K: {imagery: kicking, command: forward, symbol: feet}"), LINE["K"],
-                 "classes.K.symbol", "unknown symbol 'feet'")
+    assert_error(
+        with_line(LINE["K"], "  K: {imagery: kicking, command: fly, symbol: down}"),
+        LINE["K"],
+        "classes.K.command",
+        "unknown command 'fly'",
+        "yaw_left",
+    )
+    assert_error(
+        with_line(LINE["K"], "  K: {imagery: kicking, command: forwrd, symbol: down}"),
+        LINE["K"],
+        "classes.K.command",
+        "did you mean 'forward'",
+    )
+    assert_error(
+        with_line(LINE["K"], "  K: {imagery: kicking, command: forward, symbol: feet}"),
+        LINE["K"],
+        "classes.K.symbol",
+        "unknown symbol 'feet'",
+    )
     # two cues with the same symbol cannot be told apart
-    assert_error(with_line(LINE["K"], "  K: {imagery: kicking, command: forward, symbol: left}"), LINE["K"],
-                 "classes.K.symbol", "already the cue of class L")
+    assert_error(
+        with_line(LINE["K"], "  K: {imagery: kicking, command: forward, symbol: left}"),
+        LINE["K"],
+        "classes.K.symbol",
+        "already the cue of class L",
+    )
     # the mapping is editable: any command for any class
     p = parse_protocol(with_line(LINE["K"], "  K: {imagery: kicking, command: stand, symbol: up}"))
     assert p.mapping["K"] == "stand" and p.symbols["K"] == "up"
 
 
 def test_enums():
-    assert_error(with_line(LINE["day_kind"], "day_kind: second"), LINE["day_kind"], "day_kind",
-                 "unknown day kind", "first, later")
+    assert_error(
+        with_line(LINE["day_kind"], "day_kind: second"),
+        LINE["day_kind"],
+        "day_kind",
+        "unknown day kind",
+        "first, later",
+    )
     line = LINE["- {kind: signal_check}"]
     assert_error(with_line(line, "  - {kind: signalcheck}"), line, "phases[0].kind", "did you mean 'signal_check'")
     line = LINE["- {kind: training, mode: pretrain}"]
-    assert_error(with_line(line, "  - {kind: training, mode: retrain}"), line, "phases[2].mode",
-                 "unknown training mode")
+    assert_error(
+        with_line(line, "  - {kind: training, mode: retrain}"), line, "phases[2].mode", "unknown training mode"
+    )
 
 
 def test_run_seconds():
     text = with_line(LINE["get_ready_seconds"], "get_ready_seconds: 2\nrun_seconds: 50")
     assert parse_protocol(text).run_seconds == 50
     assert build_run(parse_protocol(text), 0).duration == 50  # cues 0..42 s, then idle to 50 s
-    assert_error(with_line(LINE["get_ready_seconds"], "get_ready_seconds: 2\nrun_seconds: 40"),
-                 LINE["get_ready_seconds"] + 1, "run_seconds", "run shorter than its cues", "42")
-    assert_error(with_line(LINE["get_ready_seconds"], "get_ready_seconds: 2\nrun_seconds: 5"),
-                 LINE["cue_seconds"], "cue_seconds", "cue longer than its run")
+    assert_error(
+        with_line(LINE["get_ready_seconds"], "get_ready_seconds: 2\nrun_seconds: 40"),
+        LINE["get_ready_seconds"] + 1,
+        "run_seconds",
+        "run shorter than its cues",
+        "42",
+    )
+    assert_error(
+        with_line(LINE["get_ready_seconds"], "get_ready_seconds: 2\nrun_seconds: 5"),
+        LINE["cue_seconds"],
+        "cue_seconds",
+        "cue longer than its run",
+    )
 
 
 def test_phase_sense():
     train = LINE["- {kind: training, mode: pretrain}"]
-    assert_error(with_line(train, "  - {kind: training, mode: finetune}"), train, "phases[2].mode",
-                 "first day")
+    assert_error(with_line(train, "  - {kind: training, mode: finetune}"), train, "phases[2].mode", "first day")
     later = with_line(LINE["day_kind"], "day_kind: later")
     assert_error(later, train, "phases[2].mode", "later day")
     parse_protocol(with_line(train, "  - {kind: training, mode: finetune}", later))
@@ -369,13 +463,13 @@ def test_phase_sense():
     swapped = with_line(robot, "  - {kind: training, mode: pretrain}", swapped)
     assert_error(swapped, train, "phases[2]", "robot phase before any training phase")
     cal = LINE["- {kind: calibration, datasets: 2, runs_per_dataset: 1}"]
-    assert_error(with_line(cal, "  - {kind: practice, runs: 1}"), train, "phases[2]",
-                 "before any calibration phase")
+    assert_error(with_line(cal, "  - {kind: practice, runs: 1}"), train, "phases[2]", "before any calibration phase")
     only = VALID.split("phases:")[0] + "phases:\n  - {kind: signal_check}\n  - {kind: signal_check}\n"
     assert_error(only, LINE["phases"] + 1, "phases", "no phase records runs")
     # duplicate signal checks are fine
-    p = parse_protocol(with_line(cal, "  - {kind: signal_check}\n  - {kind: calibration, datasets: 2, "
-                                      "runs_per_dataset: 1}"))
+    p = parse_protocol(
+        with_line(cal, "  - {kind: signal_check}\n  - {kind: calibration, datasets: 2, runs_per_dataset: 1}")
+    )
     assert [ph.kind for ph in p.phases].count("signal_check") == 2
 
 
@@ -384,8 +478,10 @@ def test_duplicate_keys_and_several_errors():
     text = with_line(LINE["cue_seconds"], "cue_seconds: -1")
     text = with_line(LINE["K"], "  K: {imagery: kicking, command: fly, symbol: down}", text)
     e = error_of(text)
-    assert [(x.line, x.field) for x in e.errors] == [(LINE["cue_seconds"], "cue_seconds"),
-                                                    (LINE["K"], "classes.K.command")]
+    assert [(x.line, x.field) for x in e.errors] == [
+        (LINE["cue_seconds"], "cue_seconds"),
+        (LINE["K"], "classes.K.command"),
+    ]
 
 
 def test_load_protocol_reports_the_path(tmp_path):
@@ -438,8 +534,7 @@ def test_cli_json_has_every_cue(capsys):
     d = json.loads(out)
     assert d["seed"] == 4 and d["protocol"]["name"] == "demo"
     plan = build_day(load_named("demo"), 4)
-    assert [[c["class"] for c in r["cues"]] for r in d["runs"]] == \
-        [list(r.schedule.classes) for r in plan.runs]
+    assert [[c["class"] for c in r["cues"]] for r in d["runs"]] == [list(r.schedule.classes) for r in plan.runs]
     assert sum(len(r["cues"]) for r in d["runs"]) == d["totals"]["cues"] == 36
 
 
@@ -454,19 +549,17 @@ def test_cli_invalid_and_missing_exit_2(capsys, tmp_path):
 
 
 def test_cli_as_a_module():
-    res = subprocess.run([sys.executable, "-m", "protocols.check", "demo"], cwd=REPO, capture_output=True,
-                         text=True)
+    res = subprocess.run([sys.executable, "-m", "protocols.check", "demo"], cwd=REPO, capture_output=True, text=True)
     assert res.returncode == 0 and "demo" in res.stdout
-    res = subprocess.run([sys.executable, "-m", "protocols.check", "nope"], cwd=REPO, capture_output=True,
-                         text=True)
+    res = subprocess.run([sys.executable, "-m", "protocols.check", "nope"], cwd=REPO, capture_output=True, text=True)
     assert res.returncode == 2 and "no such file" in res.stderr
 
 
 def test_unsafe_or_custom_tags_are_errors_not_crashes():
-    assert_error(with_line(LINE["name"], "name: !!python/name:os.system"), LINE["name"], "name",
-                 "not readable safely")
-    assert_error(with_line(LINE["cue_seconds"], "cue_seconds: !!float abc"), LINE["cue_seconds"],
-                 "cue_seconds", "number")
+    assert_error(with_line(LINE["name"], "name: !!python/name:os.system"), LINE["name"], "name", "not readable safely")
+    assert_error(
+        with_line(LINE["cue_seconds"], "cue_seconds: !!float abc"), LINE["cue_seconds"], "cue_seconds", "number"
+    )
 
 
 # ---- bounds: every count and duration has a range, checked before anything is built ---------
@@ -476,19 +569,29 @@ WHERE = {
     "cue_seconds": (VALID.replace("cue_seconds: 7", "cue_seconds: V"), "cue_seconds"),
     "sequences_per_class": (VALID.replace("sequences_per_class: 1", "sequences_per_class: V"), "sequences_per_class"),
     "get_ready_seconds": (VALID.replace("get_ready_seconds: 2", "get_ready_seconds: V"), "get_ready_seconds"),
-    "run_seconds": (VALID.replace("cue_seconds: 7", "cue_seconds: 0.5")  # 6 cues of 0.5 s: a 3 s run fits
-                    .replace("get_ready_seconds: 2", "get_ready_seconds: 2\nrun_seconds: V"), "run_seconds"),
+    "run_seconds": (
+        VALID.replace("cue_seconds: 7", "cue_seconds: 0.5").replace(  # 6 cues of 0.5 s: a 3 s run fits
+            "get_ready_seconds: 2", "get_ready_seconds: 2\nrun_seconds: V"
+        ),
+        "run_seconds",
+    ),
     "runs": (PRACTICE.replace("runs: 1}", "runs: V}"), "phases[1].runs"),
     "datasets": (VALID.replace("datasets: 2", "datasets: V"), "phases[1].datasets"),
     "runs_per_dataset": (VALID.replace("runs_per_dataset: 1", "runs_per_dataset: V"), "phases[1].runs_per_dataset"),
     "sessions": (VALID.replace("sessions: 1", "sessions: V"), "phases[3].sessions"),
     "runs_per_session": (VALID.replace("runs_per_session: 2", "runs_per_session: V"), "phases[3].runs_per_session"),
-    "rest_between_runs_s": (VALID.replace("runs_per_session: 2", "runs_per_session: 2, rest_between_runs_s: V"),
-                            "phases[3].rest_between_runs_s"),
-    "rest_between_datasets_s": (VALID.replace("runs_per_dataset: 1", "runs_per_dataset: 1, rest_between_datasets_s: V"),
-                                "phases[1].rest_between_datasets_s"),
-    "rest_between_sessions_s": (VALID.replace("runs_per_session: 2", "runs_per_session: 2, rest_between_sessions_s: V"),
-                                "phases[3].rest_between_sessions_s"),
+    "rest_between_runs_s": (
+        VALID.replace("runs_per_session: 2", "runs_per_session: 2, rest_between_runs_s: V"),
+        "phases[3].rest_between_runs_s",
+    ),
+    "rest_between_datasets_s": (
+        VALID.replace("runs_per_dataset: 1", "runs_per_dataset: 1, rest_between_datasets_s: V"),
+        "phases[1].rest_between_datasets_s",
+    ),
+    "rest_between_sessions_s": (
+        VALID.replace("runs_per_session: 2", "runs_per_session: 2, rest_between_sessions_s: V"),
+        "phases[3].rest_between_sessions_s",
+    ),
     "epochs": (VALID.replace("mode: pretrain", "mode: pretrain, epochs: V"), "phases[2].epochs"),
 }
 
@@ -523,16 +626,21 @@ def test_a_million_practice_runs_is_refused_at_once():
     assert (e.field, e.problem) == ("phases[1].runs", "must be an integer from 1 to 50, got 1000000")
 
 
-@pytest.mark.parametrize("value,shown", [("1.0e-300", "1e-300"), (".nan", "nan"), (".inf", "inf"),
-                                         ("-.inf", "-inf"), ("1.0e+400", "inf")])
+@pytest.mark.parametrize(
+    "value,shown", [("1.0e-300", "1e-300"), (".nan", "nan"), (".inf", "inf"), ("-.inf", "-inf"), ("1.0e+400", "inf")]
+)
 def test_tiny_and_non_finite_durations_are_refused(value, shown):
     line = LINE["cue_seconds"]
     assert_error(with_line(line, f"cue_seconds: {value}"), line, "cue_seconds", "from 0.5 to 30", f"got {shown}")
     if value == "1.0e-300":
         return  # a rest of 1e-300 s is a rest of 0 s
     line = LINE["- {kind: robot, sessions: 1, runs_per_session: 2}"]
-    assert_error(with_line(line, f"  - {{kind: robot, sessions: 1, runs_per_session: 2, rest_between_sessions_s: {value}}}"),
-                 line, "phases[3].rest_between_sessions_s", f"got {shown}")
+    assert_error(
+        with_line(line, f"  - {{kind: robot, sessions: 1, runs_per_session: 2, rest_between_sessions_s: {value}}}"),
+        line,
+        "phases[3].rest_between_sessions_s",
+        f"got {shown}",
+    )
 
 
 def test_a_huge_integer_is_refused_not_a_crash():
@@ -546,12 +654,16 @@ def test_whole_day_totals_are_bounded():
     e = error_of(VALID.replace("datasets: 2, runs_per_dataset: 1", "datasets: 50, runs_per_dataset: 50"))
     assert e.field == "phases" and "2502 runs in the day; at most 500" in e.problem
     # every count within its range, but 30 s x 120 cues = 1 h runs, 14 of them
-    text = (VALID.replace("cue_seconds: 7", "cue_seconds: 30").replace("sequences_per_class: 1", "sequences_per_class: 20")
-            .replace("datasets: 2, runs_per_dataset: 1", "datasets: 3, runs_per_dataset: 4"))
+    text = (
+        VALID.replace("cue_seconds: 7", "cue_seconds: 30")
+        .replace("sequences_per_class: 1", "sequences_per_class: 20")
+        .replace("datasets: 2, runs_per_dataset: 1", "datasets: 3, runs_per_dataset: 4")
+    )
     e = error_of(text)
     assert e.field == "phases" and "14.0 h of runs in the day (14 runs x 3600 s); at most 12 h" in e.problem
-    text = (VALID.replace("datasets: 2, runs_per_dataset: 1", "datasets: 50, runs_per_dataset: 1, "
-                          "rest_between_datasets_s: 3600"))
+    text = VALID.replace(
+        "datasets: 2, runs_per_dataset: 1", "datasets: 50, runs_per_dataset: 1, rest_between_datasets_s: 3600"
+    )
     e = error_of(text)
     assert e.field == "phases" and "h in the day (runs, get-ready screens and rests); at most 24 h" in e.problem
     many = VALID.replace("  - {kind: signal_check}\n", "  - {kind: signal_check}\n" * 50)
@@ -565,11 +677,14 @@ def test_names_are_one_line_and_not_endless():
     parse_protocol(with_line(line, "name: " + "n" * 200))
 
 
-@pytest.mark.parametrize("extra", [
-    "deep: " + "[" * 20000 + "]" * 20000,                                   # flow lists
-    "deep: " + "{a: " * 5000 + "1" + "}" * 5000,                           # flow mappings
-    "\n".join(" " * i + f"k{i}:" for i in range(200)) + " 1",              # block mappings
-])
+@pytest.mark.parametrize(
+    "extra",
+    [
+        "deep: " + "[" * 20000 + "]" * 20000,  # flow lists
+        "deep: " + "{a: " * 5000 + "1" + "}" * 5000,  # flow mappings
+        "\n".join(" " * i + f"k{i}:" for i in range(200)) + " 1",  # block mappings
+    ],
+)
 def test_deeply_nested_yaml_is_a_protocol_error_not_a_recursion_error(extra):
     e = error_of(VALID + extra + "\n")
     assert "nested more than 20 levels deep" in e.problem and e.line > len(VALID.splitlines())
@@ -582,7 +697,8 @@ def test_alias_bomb_is_refused_before_it_expands():
     assert "more than 10000 values once its aliases are expanded" in e.problem and e.line <= 10
     # an alias that repeats a phase is fine
     ok = VALID.replace("  - {kind: calibration", "  - &cal {kind: calibration").replace(
-        "  - {kind: training", "  - *cal\n  - {kind: training")
+        "  - {kind: training", "  - *cal\n  - {kind: training"
+    )
     assert parse_protocol(ok).runs_of("calibration") == 4
 
 
@@ -591,7 +707,9 @@ def test_a_huge_file_is_refused_unread(tmp_path, capsys):
     big.write_text(VALID + "description: '" + "x" * 5_000_000 + "'\n")
     with pytest.raises(ProtocolError) as info:
         load_protocol(big)
-    assert str(info.value) == f"{big}: too large for a protocol file (more than 64 KiB; the bundled ones are under 3 KB)"
+    assert (
+        str(info.value) == f"{big}: too large for a protocol file (more than 64 KiB; the bundled ones are under 3 KB)"
+    )
     with pytest.raises(ProtocolError, match="too large"):
         parse_protocol(big.read_text())
     rc, out, err = run_check([str(big)], capsys)

@@ -1,11 +1,30 @@
 """The study state machine, pure: every transition, every forbidden one, resume after a crash."""
+
 import pytest
 
 from protocols.schedule import build_day
 from protocols.schema import load_named
-from protocols.study import (BAD, COMPLETE, DONE, ENDED, GET_READY, IDLE, INCOMPLETE, PAUSED, READY, REST,
-                             RUNNING, SIGNAL_CHECK, STARTED, STATES, TRAINING, TRANSITIONS, Study, TransitionError,
-                             key_of)
+from protocols.study import (
+    BAD,
+    COMPLETE,
+    DONE,
+    ENDED,
+    GET_READY,
+    IDLE,
+    INCOMPLETE,
+    PAUSED,
+    READY,
+    REST,
+    RUNNING,
+    SIGNAL_CHECK,
+    STARTED,
+    STATES,
+    TRAINING,
+    TRANSITIONS,
+    Study,
+    TransitionError,
+    key_of,
+)
 
 
 class Log:
@@ -60,7 +79,12 @@ def test_a_whole_demo_day_goes_through_every_phase_in_order(plan):
     complete = [r for r in log.runs if r.status == COMPLETE]
     assert len(complete) == len(plan.runs)
     assert [k for i, k in enumerate(kinds_seen) if i == 0 or kinds_seen[i - 1] != k] == [
-        "practice", "calibration", "validation", "training", "robot"]
+        "practice",
+        "calibration",
+        "validation",
+        "training",
+        "robot",
+    ]
     assert [p.status for p in log.phases] == ["done"] * len(plan.protocol.phases)
     # within a block the next run follows its rest by itself; a new phase waits for the researcher
     assert GET_READY in log.states and READY in log.states
@@ -69,15 +93,18 @@ def test_a_whole_demo_day_goes_through_every_phase_in_order(plan):
 def test_abort_keeps_the_run_marks_it_incomplete_and_redoes_it_as_the_next_attempt(plan):
     log = Log()
     st = Study(plan, listener=log)
-    st.start(); st.signal_ok()
+    st.start()
+    st.signal_ok()
     first = st.current
-    st.begin(); st.get_ready_elapsed()
+    st.begin()
+    st.get_ready_elapsed()
     rec = st.abort_run("participant sneezed")
     assert rec.status == INCOMPLETE and rec.note == "participant sneezed" and st.state == PAUSED
     assert st.current == first and st.attempt_of(first) == 1
     redo_seed = st.seed_of(first)
     assert redo_seed != first.seed  # a redone run has its own reproducible order
-    st.begin(); again = st.get_ready_elapsed()
+    st.begin()
+    again = st.get_ready_elapsed()
     assert again.attempt == 1 and again.seed == redo_seed
     done = st.run_finished()
     assert done.status == COMPLETE and done.attempt == 1
@@ -86,10 +113,12 @@ def test_abort_keeps_the_run_marks_it_incomplete_and_redoes_it_as_the_next_attem
 
 def test_pause_between_runs_and_during_a_run_takes_effect_at_its_end(plan):
     st = Study(plan)
-    st.start(); st.signal_ok()
+    st.start()
+    st.signal_ok()
     st.pause()
     assert st.state == PAUSED
-    st.begin(); st.get_ready_elapsed()
+    st.begin()
+    st.get_ready_elapsed()
     st.pause()  # while running: only requested
     assert st.state == RUNNING and st.progress().pause_requested
     st.run_finished()
@@ -99,7 +128,8 @@ def test_pause_between_runs_and_during_a_run_takes_effect_at_its_end(plan):
 def test_pause_during_a_rest_waits_before_the_next_run():
     plan = build_day(load_named("paper-day0"), seed=3)
     st = Study(plan)
-    st.start(); st.signal_ok()
+    st.start()
+    st.signal_ok()
     run_one(st)  # practice run 1 -> rest before practice run 2
     assert st.state == REST
     nxt = st.next_run()
@@ -111,7 +141,8 @@ def test_pause_during_a_rest_waits_before_the_next_run():
 
 def test_mark_bad_needs_a_finished_run_and_a_note_and_is_not_redone(plan):
     st = Study(plan)
-    st.start(); st.signal_ok()
+    st.start()
+    st.signal_ok()
     first = st.current
     with pytest.raises(TransitionError, match="not been completed"):
         st.mark_bad(key_of(first), "noisy")
@@ -134,13 +165,17 @@ def test_skip_phase_needs_a_reason_and_moves_on(plan):
     st.skip_phase("participant did the practice last week")
     assert st.current.phase_kind == "calibration"
     assert [(p.status, p.reason) for p in log.phases] == [
-        ("skipped", "impedances checked in the Unicorn Suite"), ("skipped", "participant did the practice last week")]
+        ("skipped", "impedances checked in the Unicorn Suite"),
+        ("skipped", "participant did the practice last week"),
+    ]
 
 
 def test_end_day_marks_a_running_run_incomplete(plan):
     st = Study(plan)
-    st.start(); st.signal_ok()
-    st.begin(); st.get_ready_elapsed()
+    st.start()
+    st.signal_ok()
+    st.begin()
+    st.get_ready_elapsed()
     rec = st.end_day("participant tired")
     assert rec.status == INCOMPLETE and st.state == ENDED and st.end_reason == "participant tired"
     with pytest.raises(TransitionError):
@@ -149,8 +184,10 @@ def test_end_day_marks_a_running_run_incomplete(plan):
 
 def test_stream_lost_aborts_the_run_and_pauses(plan):
     st = Study(plan)
-    st.start(); st.signal_ok()
-    st.begin(); st.get_ready_elapsed()
+    st.start()
+    st.signal_ok()
+    st.begin()
+    st.get_ready_elapsed()
     rec = st.stream_lost("device 2 lost")
     assert st.state == PAUSED and rec.status == INCOMPLETE and "EEG stream lost" in rec.note
     assert st.stream_lost("again") is None  # nothing running: nothing to do
@@ -159,7 +196,8 @@ def test_stream_lost_aborts_the_run_and_pauses(plan):
 def test_failed_training_skips_the_phase_with_its_message(plan):
     log = Log()
     st = Study(plan, listener=log)
-    st.start(); st.signal_ok()
+    st.start()
+    st.signal_ok()
     while st.state != TRAINING:
         if st.state in (READY, PAUSED):
             run_one(st)
@@ -176,9 +214,11 @@ def test_failed_training_skips_the_phase_with_its_message(plan):
 def test_resume_after_a_crash_continues_at_the_first_incomplete_run_never_repeating(plan):
     log = Log()
     st = Study(plan, listener=log)
-    st.start(); st.signal_ok()
+    st.start()
+    st.signal_ok()
     run_one(st)  # practice
-    st.begin(); st.get_ready_elapsed()  # calibration run 1 is running ... and the app dies here
+    st.begin()
+    st.get_ready_elapsed()  # calibration run 1 is running ... and the app dies here
     crashed_key = key_of(st.current)
     stored_runs, stored_phases = list(log.runs), list(log.phases)
 
@@ -194,11 +234,26 @@ def test_resume_after_a_crash_continues_at_the_first_incomplete_run_never_repeat
 
 
 FORBIDDEN = [
-    (IDLE, "begin"), (IDLE, "signal_ok"), (IDLE, "get_ready_elapsed"), (IDLE, "run_finished"), (IDLE, "abort_run"),
-    (SIGNAL_CHECK, "begin"), (SIGNAL_CHECK, "start"), (SIGNAL_CHECK, "run_finished"), (SIGNAL_CHECK, "pause"),
-    (READY, "signal_ok"), (READY, "run_finished"), (READY, "rest_elapsed"), (READY, "abort_run"),
-    (RUNNING, "begin"), (RUNNING, "skip_phase"), (RUNNING, "signal_ok"), (RUNNING, "rest_elapsed"),
-    (PAUSED, "run_finished"), (PAUSED, "abort_run"), (PAUSED, "get_ready_elapsed"),
+    (IDLE, "begin"),
+    (IDLE, "signal_ok"),
+    (IDLE, "get_ready_elapsed"),
+    (IDLE, "run_finished"),
+    (IDLE, "abort_run"),
+    (SIGNAL_CHECK, "begin"),
+    (SIGNAL_CHECK, "start"),
+    (SIGNAL_CHECK, "run_finished"),
+    (SIGNAL_CHECK, "pause"),
+    (READY, "signal_ok"),
+    (READY, "run_finished"),
+    (READY, "rest_elapsed"),
+    (READY, "abort_run"),
+    (RUNNING, "begin"),
+    (RUNNING, "skip_phase"),
+    (RUNNING, "signal_ok"),
+    (RUNNING, "rest_elapsed"),
+    (PAUSED, "run_finished"),
+    (PAUSED, "abort_run"),
+    (PAUSED, "get_ready_elapsed"),
 ]
 
 

@@ -1,4 +1,5 @@
 """The robot-run accuracy views: live accuracy, the decoder timeline (Fig. 4), the per-run curve (Figs. 2-3)."""
+
 import math
 
 import numpy as np
@@ -26,8 +27,14 @@ def test_it_is_the_mean_recall_over_the_classes_present():
 
 
 def test_unscored_decisions_are_ignored_and_none_counts_wrong():
-    d = [("R", "L", False), ("R", None, False),  # first windows: not counted at all
-         ("R", "R", True), ("R", None, True), ("N", "N", True), ("N", None, True)]
+    d = [
+        ("R", "L", False),
+        ("R", None, False),  # first windows: not counted at all
+        ("R", "R", True),
+        ("R", None, True),
+        ("N", "N", True),
+        ("N", None, True),
+    ]
     assert live_accuracy(d) == (pytest.approx(0.5), 4, 2, 2)
     assert live_accuracy([("R", "R", False)]) == (None, 0, 0, 0)
     assert live_accuracy([]) == (None, 0, 0, 0)

@@ -45,21 +45,61 @@ Output files in ``out_dir``: ``report.html`` (self-contained: PNGs as base64 dat
 ``confusion_robot_<P>_day<d>.csv``, ``confusion_validation_<P>_day<d>.csv``. PNG sizes (pixels,
 fixed: drawn with the Agg canvas directly, no pyplot, no GUI backend): see :data:`PNG_SIZES`.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
 
-from app.results.report.collect import (NONE_LABEL, STEP_S, CalibrationDay, DayResult, RunResult, StudyResults,
-                                        Summary, collect_study, db_path_of)
-from app.results.report.figures import (CHANCE, DEFAULT_IMAGERY, DPI, PNG_SIZES, accuracy_figure, confusion_figure,
-                                        decoded_figure, decoded_png_size, pick_runs, report_figures)
+from app.results.report.collect import (
+    NONE_LABEL,
+    STEP_S,
+    CalibrationDay,
+    DayResult,
+    RunResult,
+    StudyResults,
+    Summary,
+    collect_study,
+    db_path_of,
+)
+from app.results.report.figures import (
+    CHANCE,
+    DEFAULT_IMAGERY,
+    DPI,
+    PNG_SIZES,
+    accuracy_figure,
+    confusion_figure,
+    decoded_figure,
+    decoded_png_size,
+    pick_runs,
+    report_figures,
+)
 from app.results.report.render import TABLE_CAPTION, Report, ReportError, write_report
 
 __all__ = [
-    "CHANCE", "DEFAULT_IMAGERY", "DPI", "NONE_LABEL", "PNG_SIZES", "STEP_S", "TABLE_CAPTION",
-    "CalibrationDay", "DayResult", "Report", "ReportError", "RunResult", "StudyResults", "Summary",
-    "accuracy_figure", "build_report", "collect_study", "confusion_figure", "db_path_of", "decoded_figure",
-    "decoded_png_size", "pick_runs", "report_figures", "write_report",
+    "CHANCE",
+    "DEFAULT_IMAGERY",
+    "DPI",
+    "NONE_LABEL",
+    "PNG_SIZES",
+    "STEP_S",
+    "TABLE_CAPTION",
+    "CalibrationDay",
+    "DayResult",
+    "Report",
+    "ReportError",
+    "RunResult",
+    "StudyResults",
+    "Summary",
+    "accuracy_figure",
+    "build_report",
+    "collect_study",
+    "confusion_figure",
+    "db_path_of",
+    "decoded_figure",
+    "decoded_png_size",
+    "pick_runs",
+    "report_figures",
+    "write_report",
 ]
 
 

@@ -5,6 +5,7 @@ returns a :class:`StudyResults` that holds every value the report shows; :mod:`.
 :mod:`.render` only format it. The choices (which runs count, which model's validation a day shows,
 how run numbers and rests are placed) are described in :mod:`app.results.report`.
 """
+
 from __future__ import annotations
 
 import math
@@ -13,14 +14,12 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from decoder.live_scores import live_accuracy
-from protocols.markers import CLASSES
-
-from drivers.eeg.recording import file_sha256
-
 from app.paths import locate_database, stored_path
 from app.storage import report_queries as Q
 from app.storage.readonly import json_field as _json
+from decoder.live_scores import live_accuracy
+from drivers.eeg.recording import file_sha256
+from protocols.markers import CLASSES
 
 STEP_S = 1.0  #: one decision a second (decision k's window ends (k + 1) s after the first cue)
 NONE_LABEL = "none"  #: the robot confusion's last column: windows without a decision
@@ -153,11 +152,24 @@ def collect_study(data_dir: str | Path, participant: str | None = None) -> Study
         codes, days, calibration, found = collect(conn, data_dir, participant, notes, messages)
     sha_after = file_sha256(db_path)
     if sha_after != sha_before:
-        notes.append("the database file changed while the report was read (an app has it open and checkpointed); "
-                     "the report is one consistent snapshot")
-    return StudyResults(data_dir=data_dir, db_path=db_path, db_sha256=sha_before, db_sha256_after=sha_after,
-                        schema_version=version, participants=codes, days=days, calibration=calibration,
-                        summaries=_summaries(codes, days), notes=notes, messages=messages, found=found)
+        notes.append(
+            "the database file changed while the report was read (an app has it open and checkpointed); "
+            "the report is one consistent snapshot"
+        )
+    return StudyResults(
+        data_dir=data_dir,
+        db_path=db_path,
+        db_sha256=sha_before,
+        db_sha256_after=sha_after,
+        schema_version=version,
+        participants=codes,
+        days=days,
+        calibration=calibration,
+        summaries=_summaries(codes, days),
+        notes=notes,
+        messages=messages,
+        found=found,
+    )
 
 
 def _robot_layout(session: dict, robot_runs: list[dict]) -> dict[int, tuple[int, int]]:
@@ -221,8 +233,9 @@ def collect(conn, data_dir: Path, participant: str | None, notes: list, messages
     all_codes = Q.participant_codes(conn)
     if participant is not None:
         if participant not in all_codes:
-            messages[participant] = (f"no participant {participant!r} in this database"
-                                     + (f" (participants: {', '.join(all_codes)})" if all_codes else " (it has none)"))
+            messages[participant] = f"no participant {participant!r} in this database" + (
+                f" (participants: {', '.join(all_codes)})" if all_codes else " (it has none)"
+            )
             return [], [], [], False
         codes = [participant]
     else:
@@ -250,11 +263,14 @@ def collect(conn, data_dir: Path, participant: str | None, notes: list, messages
 
 def _no_robot_runs_message(code: str, robot: list[RunResult]) -> str:
     counts = Counter(r.status for r in robot)
-    detail = (", ".join(f"{n} {s}" for s, n in sorted(counts.items())) if robot else "none recorded")
+    detail = ", ".join(f"{n} {s}" for s, n in sorted(counts.items())) if robot else "none recorded"
     unscored = sum(1 for r in robot if r.status == "complete" and not r.included)
-    return (f"{code}: no complete robot runs with scored decisions, so there is no robot-control "
-            f"accuracy and nothing to plot (robot runs: {detail}"
-            + (f"; {unscored} complete without scored decisions" if unscored else "") + ")")
+    return (
+        f"{code}: no complete robot runs with scored decisions, so there is no robot-control "
+        f"accuracy and nothing to plot (robot runs: {detail}"
+        + (f"; {unscored} complete without scored decisions" if unscored else "")
+        + ")"
+    )
 
 
 def _reductions(code: str, calibration: list[CalibrationDay]) -> None:
@@ -286,8 +302,18 @@ def _day_runs(conn, code, day, day_sessions, recordings) -> tuple[list[RunResult
             blocks, per = layout[phase_index]
             rests.extend(offset + k * per + 0.5 for k in range(1, blocks))
             for r in (x for x in robot if x["phase_index"] == phase_index):
-                runs.append(_run(conn, code, day, s, r, offset + r["block"] * per + r["run"] + 1,
-                                 anchors.get(r["recording_id"]), recordings))
+                runs.append(
+                    _run(
+                        conn,
+                        code,
+                        day,
+                        s,
+                        r,
+                        offset + r["block"] * per + r["run"] + 1,
+                        anchors.get(r["recording_id"]),
+                        recordings,
+                    )
+                )
             offset += blocks * per
     return runs, rests, offset
 
@@ -301,11 +327,15 @@ def _validation_model(code, day, sids, included: list[RunResult], models, notes)
         mid = used.most_common(1)[0][0]
         model, source = models.get(mid), "robot runs' model"
         if len(used) > 1:
-            notes.append(f"{code} day {day}: the robot runs used models {', '.join(map(str, sorted(used)))}; the "
-                         f"validation column shows model {mid} (used by most runs)")
+            notes.append(
+                f"{code} day {day}: the robot runs used models {', '.join(map(str, sorted(used)))}; the "
+                f"validation column shows model {mid} (used by most runs)"
+            )
         if model is not None and model.get("session_id") is not None and model["session_id"] not in sids:
-            notes.append(f"{code} day {day}: the robot runs used model {mid}, trained in session {model['session_id']} "
-                         "(another day); its validation accuracy is from that day's validation dataset")
+            notes.append(
+                f"{code} day {day}: the robot runs used model {mid}, trained in session {model['session_id']} "
+                "(another day); its validation accuracy is from that day's validation dataset"
+            )
     if model is None:
         own = [m for m in models.values() if m.get("session_id") in sids and (m.get("status") or "ok") == "ok"]
         if own:
@@ -317,17 +347,24 @@ def _day(conn, data_dir, code, day, day_sessions, models, recordings, notes) -> 
     sids = [int(s["id"]) for s in day_sessions]
     in_progress = any((s.get("status") or "open") == "open" for s in day_sessions)
     if in_progress:
-        notes.append(f"{code} day {day}: session {', '.join(str(s['id']) for s in day_sessions if (s.get('status') or 'open') == 'open')} "
-                     "is still in progress (not ended); its complete runs so far are included")
+        open_ids = [str(s["id"]) for s in day_sessions if (s.get("status") or "open") == "open"]
+        notes.append(
+            f"{code} day {day}: session {', '.join(open_ids)} "
+            "is still in progress (not ended); its complete runs so far are included"
+        )
     runs, rests, n_slots = _day_runs(conn, code, day, day_sessions, recordings)
     for r in runs:
         if r.status == "complete" and not r.included:
-            notes.append(f"{code} day {day} run {r.run_number} (run id {r.run_id}) is complete but has no scored "
-                         "decisions: left out of the means")
+            notes.append(
+                f"{code} day {day} run {r.run_number} (run id {r.run_id}) is complete but has no scored "
+                "decisions: left out of the means"
+            )
         if r.included and r.stored_accuracy is not None and abs(r.stored_accuracy - r.accuracy) > 1e-9:
-            notes.append(f"{code} day {day} run {r.run_number}: the accuracy stored at the end of the run "
-                         f"({r.stored_accuracy:.1%}) differs from the one recomputed from its decisions "
-                         f"({r.accuracy:.1%}); the report uses the recomputed one")
+            notes.append(
+                f"{code} day {day} run {r.run_number}: the accuracy stored at the end of the run "
+                f"({r.stored_accuracy:.1%}) differs from the one recomputed from its decisions "
+                f"({r.accuracy:.1%}); the report uses the recomputed one"
+            )
     included = [r for r in runs if r.included]
     mean, sd = _mean_sd(r.accuracy for r in included)
     model, source = _validation_model(code, day, sids, included, models, notes)
@@ -335,16 +372,26 @@ def _day(conn, data_dir, code, day, day_sessions, models, recordings, notes) -> 
     if model is not None and val is None:
         notes.append(f"{code} day {day}: model {model['id']} has no stored validation (no validation dataset)")
     return DayResult(
-        participant=code, day_index=day, session_ids=sids, in_progress=in_progress, runs=runs,
-        robot_mean=mean, robot_sd=sd, n_robot_runs=len(included),
+        participant=code,
+        day_index=day,
+        session_ids=sids,
+        in_progress=in_progress,
+        runs=runs,
+        robot_mean=mean,
+        robot_sd=sd,
+        n_robot_runs=len(included),
         validation_accuracy=_float(val.get("balanced_accuracy")) if val else None,
         validation_kappa=_float(val.get("kappa")) if val else None,
         validation_windows=val.get("n_windows") if val else None,
-        validation_model_id=model["id"] if model else None, validation_model_kind=model["kind"] if model else None,
+        validation_model_id=model["id"] if model else None,
+        validation_model_kind=model["kind"] if model else None,
         validation_source=source if val else "none",
         validation_confusion=val.get("confusion") if val else None,
         validation_classes=list(val.get("classes") or CLASSES) if val else None,
-        robot_confusion=_robot_confusion(included), rests=rests, n_slots=n_slots)
+        robot_confusion=_robot_confusion(included),
+        rests=rests,
+        n_slots=n_slots,
+    )
 
 
 def _float(v) -> float | None:
@@ -361,17 +408,37 @@ def _run(conn, code, day, session, r, number, anchor, recordings) -> RunResult:
     sfreq = float(rec.get("sfreq") or 250.0)
     times = _decision_times(rows, anchor, sfreq)
     acc, n_scored, n_correct, n_none = live_accuracy(
-        (d["cued"], d["cls"], bool(d["scored"])) for d in rows if d["cued"] is not None)
-    schedule = [(float(c["onset"]), float(c["duration"]), c["cls"]) for c in _json(r.get("schedule"), [])
-                if isinstance(c, dict) and {"onset", "duration", "cls"} <= set(c)]
+        (d["cued"], d["cls"], bool(d["scored"])) for d in rows if d["cued"] is not None
+    )
+    schedule = [
+        (float(c["onset"]), float(c["duration"]), c["cls"])
+        for c in _json(r.get("schedule"), [])
+        if isinstance(c, dict) and {"onset", "duration", "cls"} <= set(c)
+    ]
     return RunResult(
-        participant=code, day_index=day, session_id=int(session["id"]), run_id=int(r["id"]),
-        phase_index=int(r["phase_index"]), block=int(r["block"]), run=int(r["run"]), attempt=int(r["attempt"] or 0),
-        status=r["status"] or "", run_number=number, included=r["status"] == "complete" and acc is not None,
-        accuracy=acc, stored_accuracy=_float(r.get("robot_accuracy")), n_decisions=len(rows), n_scored=n_scored,
-        n_correct=n_correct, n_none=n_none, model_id=r.get("model_id"),
-        session_in_progress=(session.get("status") or "open") == "open", started_at=r.get("started_at"),
-        decisions=[(t, d["cued"], d["cls"], bool(d["scored"])) for t, d in zip(times, rows)], schedule=schedule)
+        participant=code,
+        day_index=day,
+        session_id=int(session["id"]),
+        run_id=int(r["id"]),
+        phase_index=int(r["phase_index"]),
+        block=int(r["block"]),
+        run=int(r["run"]),
+        attempt=int(r["attempt"] or 0),
+        status=r["status"] or "",
+        run_number=number,
+        included=r["status"] == "complete" and acc is not None,
+        accuracy=acc,
+        stored_accuracy=_float(r.get("robot_accuracy")),
+        n_decisions=len(rows),
+        n_scored=n_scored,
+        n_correct=n_correct,
+        n_none=n_none,
+        model_id=r.get("model_id"),
+        session_in_progress=(session.get("status") or "open") == "open",
+        started_at=r.get("started_at"),
+        decisions=[(t, d["cued"], d["cls"], bool(d["scored"])) for t, d in zip(times, rows)],
+        schedule=schedule,
+    )
 
 
 def _calibration(conn, data_dir, code, day, day_sessions, recordings, notes) -> CalibrationDay:
@@ -397,11 +464,22 @@ def _calibration(conn, data_dir, code, day, day_sessions, recordings, notes) -> 
         if rec.get("path") and not stored_path(data_dir, rec["path"]).exists():
             missing.append(rec["path"])
     if missing:
-        notes.append(f"{code} day {day}: {len(missing)} of the {len(rows)} calibration/validation recording files are "
-                     f"missing (e.g. {missing[0]}); the minutes come from the database rows (n_samples / sfreq) and "
-                     "the accuracies from the stored decisions and metrics, so the report is unaffected")
-    return CalibrationDay(code, day, minutes["calibration"], minutes["validation"], counts["calibration"],
-                          counts["validation"], len(datasets), None, None)
+        notes.append(
+            f"{code} day {day}: {len(missing)} of the {len(rows)} calibration/validation recording files are "
+            f"missing (e.g. {missing[0]}); the minutes come from the database rows (n_samples / sfreq) and "
+            "the accuracies from the stored decisions and metrics, so the report is unaffected"
+        )
+    return CalibrationDay(
+        code,
+        day,
+        minutes["calibration"],
+        minutes["validation"],
+        counts["calibration"],
+        counts["validation"],
+        len(datasets),
+        None,
+        None,
+    )
 
 
 def _summaries(codes, days: list[DayResult]) -> list[Summary]:
@@ -419,7 +497,9 @@ def _summaries(codes, days: list[DayResult]) -> list[Summary]:
             out.append(Summary(code, metric, "days>=1", m, s, len(later)))
             if m is not None:
                 per_scope.setdefault("days>=1", []).append(m)
-        for scope in sorted((k for k in per_scope if k.startswith("day ")), key=lambda k: int(k.split()[1])) + ["days>=1"]:
+        for scope in sorted((k for k in per_scope if k.startswith("day ")), key=lambda k: int(k.split()[1])) + [
+            "days>=1"
+        ]:
             vals = per_scope.get(scope, [])
             m, s = _mean_sd(vals)
             out.append(Summary("all", metric, scope, m, s, len(vals)))

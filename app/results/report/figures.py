@@ -5,14 +5,14 @@ Drawn with the Agg canvas directly (no pyplot, no GUI backend), at fixed pixel s
 of the best, median and worst robot run) and the confusion matrices per day. :func:`report_figures`
 makes every PNG the report shows, with its caption.
 """
+
 from __future__ import annotations
 
 import io
 import math
 
-from protocols.markers import CLASSES
-
 from app.results.report.collect import NONE_LABEL, DayResult, RunResult, StudyResults
+from protocols.markers import CLASSES
 
 #: PNG sizes in pixels (width, height); every figure is drawn at DPI with figsize = size / DPI
 #: (``decoded`` with all three of best, median and worst; with n < 3 distinct runs it is
@@ -65,8 +65,15 @@ def accuracy_figure(code: str, days: list[DayResult]) -> bytes:
         label = f"day {d.day_index}: mean {d.robot_mean * 100:.1f} % ({len(runs)} run{'s' * (len(runs) != 1)})"
         if d.in_progress:
             label += ", in progress"
-        ax.plot(range(1, n_max + 1), y, marker=markers[i % len(markers)], color=colors[i % len(colors)],
-                linewidth=2, markersize=7, label=label)
+        ax.plot(
+            range(1, n_max + 1),
+            y,
+            marker=markers[i % len(markers)],
+            color=colors[i % len(colors)],
+            linewidth=2,
+            markersize=7,
+            label=label,
+        )
     ax.axhline(CHANCE * 100, color="0.35", linestyle=":", linewidth=1.5, label="chance (25 %)")
     rests = sorted({x for d in days for x in d.rests})
     for j, x in enumerate(rests):
@@ -82,8 +89,10 @@ def accuracy_figure(code: str, days: list[DayResult]) -> bytes:
     ax.grid(True, axis="y", color="0.9")
     ax.set_xlabel("robot run (numbered across the day's robot sessions)", fontsize=12)
     ax.set_ylabel("robot-control accuracy (%)", fontsize=12)
-    ax.set_title(f"{code}: robot-control accuracy per run (mean per-class recall, first window of each cue "
-                 "not scored)", fontsize=12)
+    ax.set_title(
+        f"{code}: robot-control accuracy per run (mean per-class recall, first window of each cue not scored)",
+        fontsize=12,
+    )
     ax.tick_params(labelsize=11)
     n_items = sum(1 for d in days if d.included_runs) + 1 + bool(rests)
     fig.legend(loc="outside lower center", ncol=min(n_items, 3), fontsize=10, frameon=False)
@@ -112,8 +121,9 @@ def decoded_figure(code: str, picks: list[tuple[str, RunResult]]) -> bytes:
     axes = fig.subplots(len(picks), 1, sharex=True, squeeze=False)[:, 0]
     level = {c: i for i, c in enumerate(reversed(CLASSES))}  # N bottom ... R top
     none_y = -1
-    t_max = max([t for _l, r in picks for t, *_ in r.decisions] + [e[0] + e[1] for _l, r in picks for e in r.schedule]
-                + [1.0])
+    t_max = max(
+        [t for _l, r in picks for t, *_ in r.decisions] + [e[0] + e[1] for _l, r in picks for e in r.schedule] + [1.0]
+    )
     for ax, (label, r) in zip(axes, picks):
         if r.schedule:
             xs, ys = [], []
@@ -123,8 +133,15 @@ def decoded_figure(code: str, picks: list[tuple[str, RunResult]]) -> bytes:
                     ys += [level[cls], level[cls]]
             ax.plot(xs, ys, color="#1f77b4", linewidth=4, alpha=0.55, solid_capstyle="butt", label="cued")
         else:
-            ax.step([d[0] for d in r.decisions], [level.get(d[1], none_y) for d in r.decisions], where="pre",
-                    color="#1f77b4", linewidth=4, alpha=0.55, label="cued")
+            ax.step(
+                [d[0] for d in r.decisions],
+                [level.get(d[1], none_y) for d in r.decisions],
+                where="pre",
+                color="#1f77b4",
+                linewidth=4,
+                alpha=0.55,
+                label="cued",
+            )
         dec = [(t, level.get(dc, none_y), cu, dc, sc) for t, cu, dc, sc in r.decisions if cu is not None]
         # the decoded command holds from its decision until the next one
         ax.step([d[0] for d in dec], [d[1] for d in dec], where="post", color="#ff7f0e", linewidth=1, alpha=0.6)
@@ -132,10 +149,24 @@ def decoded_figure(code: str, picks: list[tuple[str, RunResult]]) -> bytes:
         bad = [d for d in dec if d[4] and d[2] != d[3]]
         skip = [d for d in dec if not d[4]]
         ax.plot([d[0] for d in ok], [d[1] for d in ok], "o", color="#ff7f0e", markersize=7, label="decoded, correct")
-        ax.plot([d[0] for d in bad], [d[1] for d in bad], "x", color="#c00000", markersize=8, markeredgewidth=2,
-                label="decoded, wrong")
-        ax.plot([d[0] for d in skip], [d[1] for d in skip], "o", markerfacecolor="none", markeredgecolor="0.45",
-                markersize=7, label="first window of a cue (not scored)")
+        ax.plot(
+            [d[0] for d in bad],
+            [d[1] for d in bad],
+            "x",
+            color="#c00000",
+            markersize=8,
+            markeredgewidth=2,
+            label="decoded, wrong",
+        )
+        ax.plot(
+            [d[0] for d in skip],
+            [d[1] for d in skip],
+            "o",
+            markerfacecolor="none",
+            markeredgecolor="0.45",
+            markersize=7,
+            label="first window of a cue (not scored)",
+        )
         yt = list(range(len(CLASSES)))
         labels = _labels(tuple(reversed(CLASSES)))
         if any(d[1] == none_y for d in dec):
@@ -145,12 +176,17 @@ def decoded_figure(code: str, picks: list[tuple[str, RunResult]]) -> bytes:
         ax.set_ylim(min(yt) - 0.6, len(CLASSES) - 0.4)
         ax.grid(True, axis="x", color="0.92")
         none = f", {r.n_none} without a decision" if r.n_none else ""
-        ax.set_title(f"{label} run: day {r.day_index}, run {r.run_number} – accuracy {r.accuracy * 100:.1f} % "
-                     f"({r.n_correct} of {r.n_scored} scored decisions correct{none})", fontsize=12, loc="left")
+        ax.set_title(
+            f"{label} run: day {r.day_index}, run {r.run_number} – accuracy {r.accuracy * 100:.1f} % "
+            f"({r.n_correct} of {r.n_scored} scored decisions correct{none})",
+            fontsize=12,
+            loc="left",
+        )
         ax.tick_params(axis="x", labelsize=11)
     axes[0].legend(loc="lower left", bbox_to_anchor=(0.0, 1.13), ncol=4, fontsize=10, frameon=False)
-    axes[-1].set_xlabel("time after the run's first cue (s); a decision every second, at the end "
-                                            "of its 7 s window", fontsize=11)
+    axes[-1].set_xlabel(
+        "time after the run's first cue (s); a decision every second, at the end of its 7 s window", fontsize=11
+    )
     axes[0].set_xlim(0, t_max + 0.5)
     what = {3: "best, median and worst robot run", 2: "best and worst robot run", 1: "its only robot run"}[len(picks)]
     fig.suptitle(f"{code}: decoded vs cued class, {what}", fontsize=13)
@@ -167,8 +203,15 @@ def _heatmap(ax, counts, rows, cols, title):
     ax.imshow(frac, cmap="Blues", vmin=0, vmax=1, aspect="auto")
     for i in range(cm.shape[0]):
         for j in range(cm.shape[1]):
-            ax.text(j, i, f"{int(cm[i, j])}\n{frac[i, j] * 100:.0f} %", ha="center", va="center", fontsize=11,
-                    color="white" if frac[i, j] > 0.55 else "black")
+            ax.text(
+                j,
+                i,
+                f"{int(cm[i, j])}\n{frac[i, j] * 100:.0f} %",
+                ha="center",
+                va="center",
+                fontsize=11,
+                color="white" if frac[i, j] > 0.55 else "black",
+            )
     for i in range(min(cm.shape)):  # the correct decisions
         ax.add_patch(Rectangle((i - 0.5, i - 0.5), 1, 1, fill=False, edgecolor="#b22222", linewidth=1.5))
     ax.set_xticks(range(len(cols)))
@@ -186,23 +229,52 @@ def confusion_figure(d: DayResult) -> bytes:
     n = sum(map(sum, d.robot_confusion))
     acc = f"accuracy {d.robot_mean * 100:.1f} % (mean of runs)" if d.robot_mean is not None else "no robot runs"
     if n:
-        _heatmap(a1, d.robot_confusion, _labels(), list(CLASSES) + [NONE_LABEL],
-                 f"Robot control, day {d.day_index}: {n} scored decisions\n{acc}")
+        _heatmap(
+            a1,
+            d.robot_confusion,
+            _labels(),
+            list(CLASSES) + [NONE_LABEL],
+            f"Robot control, day {d.day_index}: {n} scored decisions\n{acc}",
+        )
     else:
         a1.set_axis_off()
-        a1.text(0.5, 0.5, f"no complete robot runs with scored decisions\non day {d.day_index}", ha="center",
-                va="center", fontsize=12, color="0.3", transform=a1.transAxes)
+        a1.text(
+            0.5,
+            0.5,
+            f"no complete robot runs with scored decisions\non day {d.day_index}",
+            ha="center",
+            va="center",
+            fontsize=12,
+            color="0.3",
+            transform=a1.transAxes,
+        )
     if d.validation_confusion:
         cls = d.validation_classes or list(CLASSES)
-        _heatmap(a2, d.validation_confusion, _labels(cls), list(cls),
-                 f"Validation of model {d.validation_model_id} ({d.validation_model_kind}): "
-                 f"{d.validation_windows} windows\naccuracy {d.validation_accuracy * 100:.1f} %")
+        _heatmap(
+            a2,
+            d.validation_confusion,
+            _labels(cls),
+            list(cls),
+            f"Validation of model {d.validation_model_id} ({d.validation_model_kind}): "
+            f"{d.validation_windows} windows\naccuracy {d.validation_accuracy * 100:.1f} %",
+        )
     else:
         a2.set_axis_off()
-        a2.text(0.5, 0.5, "no validation confusion stored\nfor this day's model", ha="center", va="center",
-                fontsize=12, color="0.3", transform=a2.transAxes)
-    fig.suptitle(f"{d.participant} day {d.day_index}: confusion matrices (counts; colour and % of the row)"
-                 + (" – in progress" if d.in_progress else ""), fontsize=13)
+        a2.text(
+            0.5,
+            0.5,
+            "no validation confusion stored\nfor this day's model",
+            ha="center",
+            va="center",
+            fontsize=12,
+            color="0.3",
+            transform=a2.transAxes,
+        )
+    fig.suptitle(
+        f"{d.participant} day {d.day_index}: confusion matrices (counts; colour and % of the row)"
+        + (" – in progress" if d.in_progress else ""),
+        fontsize=13,
+    )
     return _png(fig)
 
 
@@ -214,17 +286,31 @@ def report_figures(results: StudyResults) -> dict[str, tuple[bytes, str]]:
     for code in results.participants:
         mine = [d for d in results.days if d.participant == code]
         if any(d.n_robot_runs for d in mine):
-            images[f"accuracy_runs_{code}.png"] = (accuracy_figure(code, mine), (
-                f"{code}: robot-control accuracy per run and day (Figs. 2/3); dashed: rests between robot sessions; "
-                "dotted: chance 25 %"))
+            images[f"accuracy_runs_{code}.png"] = (
+                accuracy_figure(code, mine),
+                (
+                    f"{code}: robot-control accuracy per run and day (Figs. 2/3); "
+                    "dashed: rests between robot sessions; dotted: chance 25 %"
+                ),
+            )
             picks = pick_runs([r for d in mine for r in d.runs])
-            images[f"decoded_{code}.png"] = (decoded_figure(code, picks), (
-                f"{code}: decoded (orange) vs cued (blue) class over the run for the "
-                + ", ".join(f"{lbl} (day {r.day_index} run {r.run_number}, {r.accuracy * 100:.1f} %)" for lbl, r in picks)
-                + " robot run (Fig. 4)"))
+            images[f"decoded_{code}.png"] = (
+                decoded_figure(code, picks),
+                (
+                    f"{code}: decoded (orange) vs cued (blue) class over the run for the "
+                    + ", ".join(
+                        f"{lbl} (day {r.day_index} run {r.run_number}, {r.accuracy * 100:.1f} %)" for lbl, r in picks
+                    )
+                    + " robot run (Fig. 4)"
+                ),
+            )
         for d in mine:
             if d.n_robot_runs or d.validation_confusion:
-                images[f"confusion_{code}_day{d.day_index}.png"] = (confusion_figure(d), (
-                    f"{code} day {d.day_index}: confusion of the robot-control decisions (scored windows) and of "
-                    f"the validation of model {d.validation_model_id if d.validation_model_id is not None else '—'}"))
+                images[f"confusion_{code}_day{d.day_index}.png"] = (
+                    confusion_figure(d),
+                    (
+                        f"{code} day {d.day_index}: confusion of the robot-control decisions (scored windows) and of "
+                        f"the validation of model {d.validation_model_id if d.validation_model_id is not None else '—'}"
+                    ),
+                )
     return images

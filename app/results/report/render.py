@@ -5,18 +5,18 @@
 handed in as bytes), ``report.txt`` (:meth:`Report.text`) and the self-contained ``report.html``
 (the PNGs as base64 data URIs).
 """
+
 from __future__ import annotations
 
 import base64
 import csv
 import html
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
-from protocols.markers import CLASSES
-
 from app.results.report.collect import NONE_LABEL, StudyResults
+from protocols.markers import CLASSES
 
 TABLE_CAPTION = (
     "Accuracy (%) as the paper's Tables II/III: mean per-class recall. Validation: the accuracy stored "
@@ -25,7 +25,8 @@ TABLE_CAPTION = (
     "own trained model). Robot control: mean over the day's complete robot runs of each run's accuracy, "
     "recomputed from its decision rows with scored = 1 (the first window of each cue excluded; a window "
     "without a decision counts as wrong). 'Days ≥ 1': mean ± sd over the participant's later days "
-    "(Table III); 'All participants': mean ± sd over participants. sd: population (ddof = 0), as the paper.")
+    "(Table III); 'All participants': mean ± sd over participants. sd: population (ddof = 0), as the paper."
+)
 
 
 class ReportError(RuntimeError):
@@ -40,7 +41,7 @@ class Report(StudyResults):
     files: dict = field(default_factory=dict)  #: name -> path of every file written
 
     @classmethod
-    def of(cls, results: StudyResults, out_dir: str | Path) -> "Report":
+    def of(cls, results: StudyResults, out_dir: str | Path) -> Report:
         return cls(**vars(results), out_dir=Path(out_dir))
 
     @property
@@ -88,8 +89,10 @@ def _table_model(rep: Report):
     by = {(d.participant, d.day_index): d for d in rep.days}
     summ = {(s.participant, s.metric, s.scope): s for s in rep.summaries}
     body = []
-    for metric, label, attr in (("validation", "Validation", "validation_accuracy"),
-                                ("robot", "Robot control", "robot_mean")):
+    for metric, label, attr in (
+        ("validation", "Validation", "validation_accuracy"),
+        ("robot", "Robot control", "robot_mean"),
+    ):
         codes = [c for c in rep.participants if any(d.participant == c for d in rep.days)]
         for code in codes:
             cells = {}
@@ -134,17 +137,23 @@ def _text_table(rep: Report) -> str:
 
 
 def _text_report(rep: Report) -> str:
-    out = ["Robot-control and validation accuracy (%) from " + str(rep.db_path),
-           "robot-control cells: mean ± sd over the day's runs (number of runs); * = session in progress", "",
-           _text_table(rep), ""]
+    out = [
+        "Robot-control and validation accuracy (%) from " + str(rep.db_path),
+        "robot-control cells: mean ± sd over the day's runs (number of runs); * = session in progress",
+        "",
+        _text_table(rep),
+        "",
+    ]
     if rep.calibration:
         out.append("Calibration + validation recording per day (minutes; reduction against day 0):")
         for c in rep.calibration:
             red = "" if c.reduction_pct is None else f", {c.reduction_pct:.0f} % less than day 0"
-            out.append(f"  {c.participant} day {c.day_index}: {c.total_min:.2f} min ({c.calibration_min:.2f} calibration in "
-                       f"{c.n_calibration_datasets} dataset(s), {c.validation_min:.2f} validation){red}")
+            out.append(
+                f"  {c.participant} day {c.day_index}: {c.total_min:.2f} min ({c.calibration_min:.2f} calibration in "
+                f"{c.n_calibration_datasets} dataset(s), {c.validation_min:.2f} validation){red}"
+            )
         out.append("")
-    for code, msg in rep.messages.items():
+    for msg in rep.messages.values():
         out.append(f"NOTE {msg}")
     for n in rep.notes:
         out.append(f"note: {n}")
@@ -153,8 +162,10 @@ def _text_report(rep: Report) -> str:
 
 def _img(data: bytes, alt: str, name: str) -> str:
     b64 = base64.b64encode(data).decode("ascii")
-    return (f'<figure><img src="data:image/png;base64,{b64}" alt="{html.escape(alt)}" '
-            f'data-file="{html.escape(name)}"><figcaption>{html.escape(alt)}</figcaption></figure>')
+    return (
+        f'<figure><img src="data:image/png;base64,{b64}" alt="{html.escape(alt)}" '
+        f'data-file="{html.escape(name)}"><figcaption>{html.escape(alt)}</figcaption></figure>'
+    )
 
 
 def _html_table(header: list[str], rows: list[list], cls: str = "") -> str:
@@ -177,15 +188,22 @@ code{background:#f3f3f3;padding:0 .2em}
 
 def _html_head(rep: Report) -> list[str]:
     e = html.escape
-    return ["<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
-            "<title>mi-teleop report</title>", f"<style>{CSS}</style></head><body>",
-            "<h1>mi-teleop study report</h1>",
-            f"<p>Database <code>{e(str(rep.db_path))}</code> (schema {rep.schema_version}, sha256 "
-            f"<code>{rep.db_sha256[:16]}…</code>, opened read-only; "
-            + ("unchanged" if rep.db_sha256 == rep.db_sha256_after else "changed by the app that has it open while "
-               "it was read") + "), made "
-            f"{e(datetime.now(timezone.utc).isoformat(timespec='seconds'))}. Participants: "
-            f"{e(', '.join(rep.participants)) or '—'}.</p>"]
+    return [
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
+        "<title>mi-teleop report</title>",
+        f"<style>{CSS}</style></head><body>",
+        "<h1>mi-teleop study report</h1>",
+        f"<p>Database <code>{e(str(rep.db_path))}</code> (schema {rep.schema_version}, sha256 "
+        f"<code>{rep.db_sha256[:16]}…</code>, opened read-only; "
+        + (
+            "unchanged"
+            if rep.db_sha256 == rep.db_sha256_after
+            else "changed by the app that has it open while it was read"
+        )
+        + "), made "
+        f"{e(datetime.now(UTC).isoformat(timespec='seconds'))}. Participants: "
+        f"{e(', '.join(rep.participants)) or '—'}.</p>",
+    ]
 
 
 def _html_tables(rep: Report) -> list[str]:
@@ -197,30 +215,66 @@ def _html_tables(rep: Report) -> list[str]:
         header = ["", "participant"] + [f"Day {d} (%)" for d in day_cols] + ["Days ≥ 1: mean ± sd (%)"]
         rows = [[lbl, code] + [cells.get(d, "") for d in day_cols] + [later] for lbl, code, cells, later in body]
         table = _html_table(header, rows, "main")
-        cap = (TABLE_CAPTION + " Robot-control cells per day: mean ± sd over the day's runs (number of runs). "
-               "* = the day's session is still in progress (its complete runs so far are included).")
+        cap = (
+            TABLE_CAPTION + " Robot-control cells per day: mean ± sd over the day's runs (number of runs). "
+            "* = the day's session is still in progress (its complete runs so far are included)."
+        )
         parts.append("<h2 id='table'>Accuracy per participant and day (Tables II/III)</h2>")
         parts.append(table.replace("<thead>", f"<caption>{e(cap)}</caption><thead>", 1))
-        vrows = [[d.participant, d.day_index, d.validation_model_id if d.validation_model_id is not None else "—",
-                  d.validation_model_kind or "—", d.validation_source, d.validation_windows or "—",
-                  _pct(d.validation_accuracy), "—" if d.validation_kappa is None else f"{d.validation_kappa:.2f}"]
-                 for d in rep.days]
+        vrows = [
+            [
+                d.participant,
+                d.day_index,
+                d.validation_model_id if d.validation_model_id is not None else "—",
+                d.validation_model_kind or "—",
+                d.validation_source,
+                d.validation_windows or "—",
+                _pct(d.validation_accuracy),
+                "—" if d.validation_kappa is None else f"{d.validation_kappa:.2f}",
+            ]
+            for d in rep.days
+        ]
         parts.append("<h3>Validation: which model</h3>")
-        parts.append(_html_table(["participant", "day", "model", "kind", "source", "windows", "accuracy (%)", "kappa"],
-                                 vrows))
+        parts.append(
+            _html_table(["participant", "day", "model", "kind", "source", "windows", "accuracy (%)", "kappa"], vrows)
+        )
     if rep.calibration:
         parts.append("<h2 id='calibration'>Calibration time per day</h2>")
-        crow = [[c.participant, c.day_index, c.n_calibration_datasets, c.n_calibration_runs, f"{c.calibration_min:.2f}",
-                 c.n_validation_runs, f"{c.validation_min:.2f}", f"{c.total_min:.2f}",
-                 "—" if c.reduction_pct is None else f"{c.reduction_pct:.1f}",
-                 "—" if c.calibration_reduction_pct is None else f"{c.calibration_reduction_pct:.1f}"]
-                for c in rep.calibration]
-        t = _html_table(["participant", "day", "calibration datasets", "calibration runs", "calibration (min)",
-                         "validation runs", "validation (min)", "total (min)", "total: less than day 0 (%)",
-                         "calibration: less than day 0 (%)"], crow)
-        cap = ("Recorded minutes of the complete calibration and validation runs (recordings.n_samples / sfreq from "
-               "the database rows, so a missing recording file changes nothing). The paper: 70 % less calibration "
-               "data on later days (3 datasets instead of 10).")
+        crow = [
+            [
+                c.participant,
+                c.day_index,
+                c.n_calibration_datasets,
+                c.n_calibration_runs,
+                f"{c.calibration_min:.2f}",
+                c.n_validation_runs,
+                f"{c.validation_min:.2f}",
+                f"{c.total_min:.2f}",
+                "—" if c.reduction_pct is None else f"{c.reduction_pct:.1f}",
+                "—" if c.calibration_reduction_pct is None else f"{c.calibration_reduction_pct:.1f}",
+            ]
+            for c in rep.calibration
+        ]
+        t = _html_table(
+            [
+                "participant",
+                "day",
+                "calibration datasets",
+                "calibration runs",
+                "calibration (min)",
+                "validation runs",
+                "validation (min)",
+                "total (min)",
+                "total: less than day 0 (%)",
+                "calibration: less than day 0 (%)",
+            ],
+            crow,
+        )
+        cap = (
+            "Recorded minutes of the complete calibration and validation runs (recordings.n_samples / sfreq from "
+            "the database rows, so a missing recording file changes nothing). The paper: 70 % less calibration "
+            "data on later days (3 datasets instead of 10)."
+        )
         parts.append(t.replace("<thead>", f"<caption>{e(cap)}</caption><thead>", 1))
     return parts
 
@@ -241,13 +295,47 @@ def _html_participant(rep: Report, code: str, images: dict[str, tuple[bytes, str
         name = f"confusion_{code}_day{d.day_index}.png"
         if name in images:
             parts.append(_img(images[name][0], images[name][1], name))
-    rrow = [[r.day_index, r.run_number, r.block + 1, r.run + 1, r.attempt, r.status, r.run_id,
-             r.model_id if r.model_id is not None else "—", r.n_scored, r.n_correct, r.n_none,
-             _pct(r.accuracy), "yes" if r.included else "no"] for d in mine for r in d.runs]
+    rrow = [
+        [
+            r.day_index,
+            r.run_number,
+            r.block + 1,
+            r.run + 1,
+            r.attempt,
+            r.status,
+            r.run_id,
+            r.model_id if r.model_id is not None else "—",
+            r.n_scored,
+            r.n_correct,
+            r.n_none,
+            _pct(r.accuracy),
+            "yes" if r.included else "no",
+        ]
+        for d in mine
+        for r in d.runs
+    ]
     if rrow:
         parts.append("<details><summary>Robot runs</summary>")
-        parts.append(_html_table(["day", "run", "session", "run in session", "attempt", "status", "run id", "model",
-                                  "scored", "correct", "no decision", "accuracy (%)", "in the means"], rrow))
+        parts.append(
+            _html_table(
+                [
+                    "day",
+                    "run",
+                    "session",
+                    "run in session",
+                    "attempt",
+                    "status",
+                    "run id",
+                    "model",
+                    "scored",
+                    "correct",
+                    "no decision",
+                    "accuracy (%)",
+                    "in the means",
+                ],
+                rrow,
+            )
+        )
         parts.append("</details>")
     return parts
 
@@ -264,8 +352,11 @@ def _html(rep: Report, images: dict[str, tuple[bytes, str]]) -> str:
         parts.append("<h2 id='notes'>Notes</h2>")
         parts.extend(f"<p class='note'>{e(n)}</p>" for n in rep.notes)
     csvs = sorted(p.name for p in rep.files.values() if p.suffix == ".csv")
-    parts.append("<p>Every number is also in the CSV files beside this page: "
-                 + ", ".join(f"<code>{e(n)}</code>" for n in csvs) + ".</p>")
+    parts.append(
+        "<p>Every number is also in the CSV files beside this page: "
+        + ", ".join(f"<code>{e(n)}</code>" for n in csvs)
+        + ".</p>"
+    )
     parts.append("</body></html>")
     return "\n".join(parts)
 
@@ -276,45 +367,153 @@ def _write_tables(rep: Report) -> None:
     files = rep.files
     runs = rep.runs
     files["runs.csv"] = out / "runs.csv"
-    _write_csv(files["runs.csv"], [
-        "participant", "day_index", "session_id", "run_id", "run_number", "session_block", "run_in_block", "attempt",
-        "status", "included", "accuracy", "stored_accuracy", "n_decisions", "n_scored", "n_correct", "n_no_decision",
-        "model_id", "session_in_progress", "started_at"],
-        [[r.participant, r.day_index, r.session_id, r.run_id, r.run_number, r.block + 1, r.run + 1, r.attempt,
-          r.status, r.included, r.accuracy, r.stored_accuracy, r.n_decisions, r.n_scored, r.n_correct, r.n_none,
-          r.model_id, r.session_in_progress, r.started_at] for r in runs])
+    _write_csv(
+        files["runs.csv"],
+        [
+            "participant",
+            "day_index",
+            "session_id",
+            "run_id",
+            "run_number",
+            "session_block",
+            "run_in_block",
+            "attempt",
+            "status",
+            "included",
+            "accuracy",
+            "stored_accuracy",
+            "n_decisions",
+            "n_scored",
+            "n_correct",
+            "n_no_decision",
+            "model_id",
+            "session_in_progress",
+            "started_at",
+        ],
+        [
+            [
+                r.participant,
+                r.day_index,
+                r.session_id,
+                r.run_id,
+                r.run_number,
+                r.block + 1,
+                r.run + 1,
+                r.attempt,
+                r.status,
+                r.included,
+                r.accuracy,
+                r.stored_accuracy,
+                r.n_decisions,
+                r.n_scored,
+                r.n_correct,
+                r.n_none,
+                r.model_id,
+                r.session_in_progress,
+                r.started_at,
+            ]
+            for r in runs
+        ],
+    )
     files["days.csv"] = out / "days.csv"
-    _write_csv(files["days.csv"], [
-        "participant", "day_index", "session_ids", "in_progress", "n_robot_runs", "robot_mean", "robot_sd",
-        "robot_min", "robot_max", "validation_accuracy", "validation_kappa", "validation_windows",
-        "validation_model_id", "validation_model_kind", "validation_source", "rests_after_runs", "n_planned_runs"],
-        [[d.participant, d.day_index, " ".join(map(str, d.session_ids)), d.in_progress, d.n_robot_runs, d.robot_mean,
-          d.robot_sd, min((r.accuracy for r in d.included_runs), default=None),
-          max((r.accuracy for r in d.included_runs), default=None), d.validation_accuracy, d.validation_kappa,
-          d.validation_windows, d.validation_model_id, d.validation_model_kind, d.validation_source,
-          " ".join(str(int(x - 0.5)) for x in d.rests), d.n_slots]
-         for d in rep.days])
+    _write_csv(
+        files["days.csv"],
+        [
+            "participant",
+            "day_index",
+            "session_ids",
+            "in_progress",
+            "n_robot_runs",
+            "robot_mean",
+            "robot_sd",
+            "robot_min",
+            "robot_max",
+            "validation_accuracy",
+            "validation_kappa",
+            "validation_windows",
+            "validation_model_id",
+            "validation_model_kind",
+            "validation_source",
+            "rests_after_runs",
+            "n_planned_runs",
+        ],
+        [
+            [
+                d.participant,
+                d.day_index,
+                " ".join(map(str, d.session_ids)),
+                d.in_progress,
+                d.n_robot_runs,
+                d.robot_mean,
+                d.robot_sd,
+                min((r.accuracy for r in d.included_runs), default=None),
+                max((r.accuracy for r in d.included_runs), default=None),
+                d.validation_accuracy,
+                d.validation_kappa,
+                d.validation_windows,
+                d.validation_model_id,
+                d.validation_model_kind,
+                d.validation_source,
+                " ".join(str(int(x - 0.5)) for x in d.rests),
+                d.n_slots,
+            ]
+            for d in rep.days
+        ],
+    )
     files["summary.csv"] = out / "summary.csv"
-    _write_csv(files["summary.csv"], ["participant", "metric", "scope", "mean", "sd", "n"],
-               [[s.participant, s.metric, s.scope, s.mean, s.sd, s.n] for s in rep.summaries])
+    _write_csv(
+        files["summary.csv"],
+        ["participant", "metric", "scope", "mean", "sd", "n"],
+        [[s.participant, s.metric, s.scope, s.mean, s.sd, s.n] for s in rep.summaries],
+    )
     files["calibration.csv"] = out / "calibration.csv"
-    _write_csv(files["calibration.csv"], [
-        "participant", "day_index", "n_calibration_datasets", "n_calibration_runs", "calibration_min",
-        "n_validation_runs", "validation_min", "total_min", "reduction_vs_day0_pct", "calibration_reduction_vs_day0_pct"],
-        [[c.participant, c.day_index, c.n_calibration_datasets, c.n_calibration_runs, c.calibration_min,
-          c.n_validation_runs, c.validation_min, c.total_min, c.reduction_pct, c.calibration_reduction_pct]
-         for c in rep.calibration])
+    _write_csv(
+        files["calibration.csv"],
+        [
+            "participant",
+            "day_index",
+            "n_calibration_datasets",
+            "n_calibration_runs",
+            "calibration_min",
+            "n_validation_runs",
+            "validation_min",
+            "total_min",
+            "reduction_vs_day0_pct",
+            "calibration_reduction_vs_day0_pct",
+        ],
+        [
+            [
+                c.participant,
+                c.day_index,
+                c.n_calibration_datasets,
+                c.n_calibration_runs,
+                c.calibration_min,
+                c.n_validation_runs,
+                c.validation_min,
+                c.total_min,
+                c.reduction_pct,
+                c.calibration_reduction_pct,
+            ]
+            for c in rep.calibration
+        ],
+    )
     for d in rep.days:
         name = f"confusion_robot_{d.participant}_day{d.day_index}.csv"
         files[name] = out / name
-        _write_csv(files[name], ["cued \\ decoded"] + list(CLASSES) + [NONE_LABEL],
-                   [[c] + row for c, row in zip(CLASSES, d.robot_confusion)])
+        _write_csv(
+            files[name],
+            ["cued \\ decoded"] + list(CLASSES) + [NONE_LABEL],
+            [[c] + row for c, row in zip(CLASSES, d.robot_confusion)],
+        )
         if d.validation_confusion:
             name = f"confusion_validation_{d.participant}_day{d.day_index}.csv"
             files[name] = out / name
             cls = d.validation_classes or list(CLASSES)
-            _write_csv(files[name], [f"true \\ decoded (model {d.validation_model_id})"] + list(cls),
-                       [[c] + list(row) for c, row in zip(cls, d.validation_confusion)])
+            _write_csv(
+                files[name],
+                [f"true \\ decoded (model {d.validation_model_id})"] + list(cls),
+                [[c] + list(row) for c, row in zip(cls, d.validation_confusion)],
+            )
 
 
 def write_report(rep: Report, images: dict[str, tuple[bytes, str]]) -> None:

@@ -9,6 +9,7 @@ Three parts, one job each:
 * :mod:`.cli`: ``mi-teleop sim-eeg``, which runs the headsets as their own process, like a real
   headset pair.
 """
+
 from .model import BAD_KINDS, SimSettings, SimulatedParticipant
 from .publisher import SimulatedHeadsets
 

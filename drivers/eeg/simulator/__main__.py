@@ -1,4 +1,5 @@
 """``python -m drivers.eeg.simulator``: the same as ``mi-teleop sim-eeg``."""
+
 import sys
 
 from .cli import main

@@ -7,6 +7,7 @@
 ``--duration`` or the end of the parent ``mi-teleop demo`` process. :func:`main` is the
 stand-alone entry point (``python -m drivers.eeg.simulator``).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -15,7 +16,7 @@ import signal
 import sys
 import threading
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 from protocols import markers
 from protocols.argtypes import MAX_DAY, MAX_SEED, finite_float, int_range
@@ -24,8 +25,15 @@ from .. import quiet_liblsl, unicorn
 from .model import BAD_KINDS, FS, SimSettings
 from .publisher import SimulatedHeadsets
 
-__all__ = ["MAX_DROPOUTS_PER_MIN", "electrode_arg", "add_arguments", "settings_from_args", "build_parser", "run",
-           "main"]
+__all__ = [
+    "MAX_DROPOUTS_PER_MIN",
+    "electrode_arg",
+    "add_arguments",
+    "settings_from_args",
+    "build_parser",
+    "run",
+    "main",
+]
 
 #: the most ``--dropouts`` bursts per minute (one a second; a real headset drops a few an hour)
 MAX_DROPOUTS_PER_MIN = 60.0
@@ -51,26 +59,68 @@ def electrode_arg(text: str) -> str:
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the ``sim-eeg`` options to ``parser`` (a parser or a subparser)."""
     d = SimSettings()
-    parser.add_argument("--headsets", type=_headsets_arg, default=unicorn.DEFAULT_SIM_SERIALS,
-                        metavar="S1,S2", help="serials (LSL source_id) of device 1 and device 2 "
-                        f"(default {','.join(unicorn.DEFAULT_SIM_SERIALS)})")
-    parser.add_argument("--seed", type=int_range(0, MAX_SEED), default=d.seed, help="participant seed (default %(default)s)")
-    parser.add_argument("--skill", type=finite_float(0.0, 1.0), default=d.skill,
-                        help="ERD effect size in [0, 1]; 0 = no class information (default %(default)s)")
-    parser.add_argument("--day", type=int_range(0, MAX_DAY), default=d.day, help="recording day, 0 = first (default %(default)s)")
-    parser.add_argument("--fatigue", type=finite_float(0.0, 1.0, hi_open=True), default=d.fatigue_per_run,
-                        help="fraction of the skill lost per 126 s of continuous cueing (default %(default)s)")
-    parser.add_argument("--bad-electrode", type=electrode_arg, default=None, metavar="NAME",
-                        help="make one electrode bad: " + ", ".join(unicorn.CHANNEL_NAMES))
-    parser.add_argument("--bad-kind", choices=BAD_KINDS, default=d.bad_kind, help="how the bad electrode fails (default %(default)s)")
-    parser.add_argument("--dropouts", type=finite_float(0.0, MAX_DROPOUTS_PER_MIN), default=d.dropout_rate_per_min, metavar="PER_MIN",
-                        help="Bluetooth dropout bursts per minute and headset (default %(default)s)")
-    parser.add_argument("--line-freq", type=float, choices=(50.0, 60.0), default=d.line_freq,
-                        help="mains frequency in Hz (default %(default)g)")
-    parser.add_argument("--marker-source-id", default=None, metavar="ID",
-                        help="follow only the marker stream with this LSL source_id (the app passes its own)")
-    parser.add_argument("--duration", type=finite_float(0.0, lo_open=True), default=None, metavar="SECONDS",
-                        help="stop after this many seconds (default: run until Ctrl-C)")
+    parser.add_argument(
+        "--headsets",
+        type=_headsets_arg,
+        default=unicorn.DEFAULT_SIM_SERIALS,
+        metavar="S1,S2",
+        help=f"serials (LSL source_id) of device 1 and device 2 (default {','.join(unicorn.DEFAULT_SIM_SERIALS)})",
+    )
+    parser.add_argument(
+        "--seed", type=int_range(0, MAX_SEED), default=d.seed, help="participant seed (default %(default)s)"
+    )
+    parser.add_argument(
+        "--skill",
+        type=finite_float(0.0, 1.0),
+        default=d.skill,
+        help="ERD effect size in [0, 1]; 0 = no class information (default %(default)s)",
+    )
+    parser.add_argument(
+        "--day", type=int_range(0, MAX_DAY), default=d.day, help="recording day, 0 = first (default %(default)s)"
+    )
+    parser.add_argument(
+        "--fatigue",
+        type=finite_float(0.0, 1.0, hi_open=True),
+        default=d.fatigue_per_run,
+        help="fraction of the skill lost per 126 s of continuous cueing (default %(default)s)",
+    )
+    parser.add_argument(
+        "--bad-electrode",
+        type=electrode_arg,
+        default=None,
+        metavar="NAME",
+        help="make one electrode bad: " + ", ".join(unicorn.CHANNEL_NAMES),
+    )
+    parser.add_argument(
+        "--bad-kind", choices=BAD_KINDS, default=d.bad_kind, help="how the bad electrode fails (default %(default)s)"
+    )
+    parser.add_argument(
+        "--dropouts",
+        type=finite_float(0.0, MAX_DROPOUTS_PER_MIN),
+        default=d.dropout_rate_per_min,
+        metavar="PER_MIN",
+        help="Bluetooth dropout bursts per minute and headset (default %(default)s)",
+    )
+    parser.add_argument(
+        "--line-freq",
+        type=float,
+        choices=(50.0, 60.0),
+        default=d.line_freq,
+        help="mains frequency in Hz (default %(default)g)",
+    )
+    parser.add_argument(
+        "--marker-source-id",
+        default=None,
+        metavar="ID",
+        help="follow only the marker stream with this LSL source_id (the app passes its own)",
+    )
+    parser.add_argument(
+        "--duration",
+        type=finite_float(0.0, lo_open=True),
+        default=None,
+        metavar="SECONDS",
+        help="stop after this many seconds (default: run until Ctrl-C)",
+    )
     return parser
 
 

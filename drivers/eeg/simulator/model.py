@@ -86,6 +86,7 @@ Streaming and determinism
     are quadrature low-pass noise on a carrier, so one filter call serves many sources. Cost:
     about 0.2 % of a core for two headsets in real time.
 """
+
 from __future__ import annotations
 
 import bisect
@@ -112,16 +113,31 @@ ADC_STEP_UV = 2 * unicorn.INPUT_RANGE_UV / 2**24
 
 #: Approximate 10-05 positions in cm (MNE standard_1005 head; x right, y front, z up).
 POSITIONS_CM = {
-    "C3": (-6.5, -1.2, 6.4), "Cz": (0.0, -0.9, 10.0), "C4": (6.7, -1.1, 6.4),
-    "AF3": (-3.4, 7.7, 2.1), "AF4": (3.6, 7.8, 2.2), "P3": (-5.3, -7.9, 5.6),
-    "P4": (5.6, -7.9, 5.7), "POz": (0.0, -10.2, 5.1), "C5": (-8.0, -1.4, 2.9),
-    "FC3": (-6.0, 2.3, 5.6), "CP3": (-6.4, -4.7, 6.6), "C1": (-3.6, -1.0, 9.0),
-    "C2": (3.8, -1.0, 8.8), "FC4": (6.2, 2.4, 5.6), "CP4": (6.7, -4.7, 6.6),
+    "C3": (-6.5, -1.2, 6.4),
+    "Cz": (0.0, -0.9, 10.0),
+    "C4": (6.7, -1.1, 6.4),
+    "AF3": (-3.4, 7.7, 2.1),
+    "AF4": (3.6, 7.8, 2.2),
+    "P3": (-5.3, -7.9, 5.6),
+    "P4": (5.6, -7.9, 5.7),
+    "POz": (0.0, -10.2, 5.1),
+    "C5": (-8.0, -1.4, 2.9),
+    "FC3": (-6.0, 2.3, 5.6),
+    "CP3": (-6.4, -4.7, 6.6),
+    "C1": (-3.6, -1.0, 9.0),
+    "C2": (3.8, -1.0, 8.8),
+    "FC4": (6.2, 2.4, 5.6),
+    "CP4": (6.7, -4.7, 6.6),
     "C6": (8.3, -1.3, 2.9),
     # further background sources
-    "Fz": (0.0, 5.9, 6.6), "Pz": (0.0, -8.1, 8.3), "F3": (-5.0, 5.3, 4.2),
-    "F4": (5.2, 5.4, 4.1), "T7": (-8.4, -1.6, -0.9), "T8": (8.5, -1.5, -0.9),
-    "O1": (-2.9, -11.2, 0.9), "O2": (3.0, -11.2, 0.9),
+    "Fz": (0.0, 5.9, 6.6),
+    "Pz": (0.0, -8.1, 8.3),
+    "F3": (-5.0, 5.3, 4.2),
+    "F4": (5.2, 5.4, 4.1),
+    "T7": (-8.4, -1.6, -0.9),
+    "T8": (8.5, -1.5, -0.9),
+    "O1": (-2.9, -11.2, 0.9),
+    "O2": (3.0, -11.2, 0.9),
 }
 #: eyes (blink generators), just below Fp1/Fp2
 EYES_CM = ((-3.2, 8.5, -3.5), (3.2, 8.5, -3.5))
@@ -223,7 +239,7 @@ class _Timeline:
         lo = bisect.bisect_right(self._samples, s0)
         hi = bisect.bisect_left(self._samples, s0 + n)
         for i in range(lo, hi):
-            out[self._samples[i] - s0:] = self._codes[i]
+            out[self._samples[i] - s0 :] = self._codes[i]
         return out
 
 
@@ -331,7 +347,7 @@ class SimulatedParticipant:
         spatial patterns, narrow-band filters and slow envelopes."""
         sites = np.array([POSITIONS_CM[c] for c in ALPHA_SITES + MOTOR_SITES]) + src_shift
         sigma = np.concatenate([np.full(3, 3.5), np.full(3, 3.0)]) * spread
-        pat = np.exp(-_distances(elec, sites) ** 2 / (2 * sigma[None, :] ** 2))  # (16, 6)
+        pat = np.exp(-(_distances(elec, sites) ** 2) / (2 * sigma[None, :] ** 2))  # (16, 6)
         self._osc_pattern = np.concatenate([pat, pat[:, 3:]], axis=1)  # (16, 9)
         # narrow-band noise = quadrature low-pass noise on a carrier: a cos(wt) - b sin(wt)
         self._osc_freq = freq

@@ -6,6 +6,7 @@ as two LSL outlets exactly like the Unicorn LSL app (one per serial, through
 ``rest``) so the participant "sees" the cues. ``mi-teleop sim-eeg``
 (:mod:`drivers.eeg.simulator.cli`) runs it as its own process, like a real headset pair.
 """
+
 from __future__ import annotations
 
 import threading
@@ -56,7 +57,7 @@ class SimulatedHeadsets:
         self._thread: threading.Thread | None = None
 
     # lifecycle
-    def start(self) -> "SimulatedHeadsets":
+    def start(self) -> SimulatedHeadsets:
         from .. import outlets
 
         if self.pusher is not None and not self.pusher.finished.is_set():
@@ -81,7 +82,7 @@ class SimulatedHeadsets:
         self._thread = None
         self._outlets = None
 
-    def __enter__(self) -> "SimulatedHeadsets":
+    def __enter__(self) -> SimulatedHeadsets:
         return self.start()
 
     def __exit__(self, *exc) -> None:

@@ -1,7 +1,7 @@
 """`mi-teleop record` end to end: real LSL streams, a real SQLite file, MNE reading the result,
 kill -9 in the middle, and a disk that fills up."""
+
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -18,22 +18,22 @@ from app.storage.db import Database
 from drivers.eeg import unicorn
 from drivers.eeg.recording import read_recording
 from protocols.markers import MARKER_STREAM_NAME, MARKER_STREAM_TYPE
-from tests.fakes.lsl import FakeHeadset, Pump
-
 from tests import REPO
+from tests.fakes.lsl import FakeHeadset, Pump
 
 
 def test_record_writes_one_file_mne_opens_with_markers_on_their_samples(tmp_path, serials, capsys):
     import mne
 
     hs = [FakeHeadset(serials[0], 0), FakeHeadset(serials[1], 1)]
-    marker_out = pylsl.StreamOutlet(pylsl.StreamInfo(
-        MARKER_STREAM_NAME, MARKER_STREAM_TYPE, 1, 0, pylsl.cf_string, f"markers-{serials[0]}"))
+    marker_out = pylsl.StreamOutlet(
+        pylsl.StreamInfo(MARKER_STREAM_NAME, MARKER_STREAM_TYPE, 1, 0, pylsl.cf_string, f"markers-{serials[0]}")
+    )
     sent = []  # (marker, counter of the sample it was sent with)
 
     def send_markers(t0):
         time.sleep(4.0)
-        for k, text in enumerate(["cue/R", "cue/N", "cue/K"]):
+        for text in ["cue/R", "cue/N", "cue/K"]:
             counter = hs[0].counter - 1  # the newest sample pushed
             t = t0 + (counter - 1) / unicorn.SFREQ
             marker_out.push_sample([text], t)
@@ -43,8 +43,20 @@ def test_record_writes_one_file_mne_opens_with_markers_on_their_samples(tmp_path
     with Pump(hs) as pump:
         t0 = pylsl.local_clock()  # the pump's clock starts with counter 1 at ~t0
         threading.Thread(target=send_markers, args=(t0,), daemon=True).start()
-        rc = main(["record", "--seconds", "4", "--headsets", ",".join(serials), "--participant", "P03",
-                   "--data-dir", str(tmp_path / "data"), "--yes"])
+        rc = main(
+            [
+                "record",
+                "--seconds",
+                "4",
+                "--headsets",
+                ",".join(serials),
+                "--participant",
+                "P03",
+                "--data-dir",
+                str(tmp_path / "data"),
+                "--yes",
+            ]
+        )
         del pump
     out = capsys.readouterr().out
     assert rc == 0, out
@@ -89,9 +101,24 @@ def test_kill_9_loses_at_most_the_last_second_and_the_next_start_recovers(tmp_pa
     data_dir = tmp_path / "data"
     with Pump(hs):
         child = subprocess.Popen(
-            [sys.executable, "-c", RECORD_CHILD, "record", "--seconds", "60", "--headsets", ",".join(serials),
-             "--data-dir", str(data_dir), "--yes"],
-            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            [
+                sys.executable,
+                "-c",
+                RECORD_CHILD,
+                "record",
+                "--seconds",
+                "60",
+                "--headsets",
+                ",".join(serials),
+                "--data-dir",
+                str(data_dir),
+                "--yes",
+            ],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         line = child.stdout.readline()
         while line and not line.startswith("recording to"):
             line = child.stdout.readline()
@@ -157,9 +184,22 @@ FULL_DISK_CHILD = textwrap.dedent("""
 def test_a_full_disk_stops_with_a_clear_message_and_keeps_what_was_written(tmp_path, serials):
     # a real 48 KiB filesystem in a private mount namespace (no mock): it fills after ~3 s
     res = subprocess.run(
-        ["unshare", "--mount", "--map-root-user", sys.executable, "-c", FULL_DISK_CHILD,
-         str(tmp_path / "small"), str(tmp_path / "data"), *serials],
-        cwd=REPO, capture_output=True, text=True, timeout=90)
+        [
+            "unshare",
+            "--mount",
+            "--map-root-user",
+            sys.executable,
+            "-c",
+            FULL_DISK_CHILD,
+            str(tmp_path / "small"),
+            str(tmp_path / "data"),
+            *serials,
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=90,
+    )
     assert res.returncode == 0, res.stderr
     r = json.loads(res.stdout.strip().splitlines()[-1])
     assert r["rc"] == 1 and r["took"] < 30

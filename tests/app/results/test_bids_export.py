@@ -1,5 +1,6 @@
 """`mi-teleop export-bids`: the autopilot study as a BIDS-EEG dataset, read back with MNE-BIDS and
 compared with the app's own reader and database."""
+
 import argparse
 import csv
 import json
@@ -7,8 +8,8 @@ import os
 import shutil
 import sqlite3
 import subprocess
-import tempfile
 import sys
+import tempfile
 import warnings
 from pathlib import Path
 
@@ -68,8 +69,9 @@ def _copy_study(src: Path, dst: Path) -> Path:
 
 
 def _bids_path(root, r) -> mne_bids.BIDSPath:
-    return mne_bids.BIDSPath(subject=r.subject, session=r.session, task=r.task, run=f"{r.run:02d}",
-                             datatype="eeg", root=root)
+    return mne_bids.BIDSPath(
+        subject=r.subject, session=r.session, task=r.task, run=f"{r.run:02d}", datatype="eeg", root=root
+    )
 
 
 def _read_bids(bp):
@@ -91,9 +93,12 @@ def exported(autopilot_study, tmp_path_factory):
 def test_export_reads_back_like_the_app(exported):
     data, _before, out, report = exported
     assert report.written and report.ok, report.summary()
-    complete = _db_rows(data, "select r.id, r.session_id, r.phase_kind, r.recording_id, rec.path, rec.sha256, "
-                              "s.day_index from runs r join recordings rec on rec.id = r.recording_id "
-                              "join sessions s on s.id = r.session_id where r.status = 'complete' order by r.id")
+    complete = _db_rows(
+        data,
+        "select r.id, r.session_id, r.phase_kind, r.recording_id, rec.path, rec.sha256, "
+        "s.day_index from runs r join recordings rec on rec.id = r.recording_id "
+        "join sessions s on s.id = r.session_id where r.status = 'complete' order by r.id",
+    )
     assert [r.run_id for r in report.runs] == [r["id"] for r in complete]
     assert report.subjects == ["sub-P01"] and report.sessions == ["sub-P01/ses-day0", "sub-P01/ses-day1"]
     # left out: exactly the attempts the app itself marked incomplete and redid (a loaded machine can
@@ -123,17 +128,27 @@ def test_export_reads_back_like_the_app(exported):
         assert diff < BDF_STEP_UV * 1e-6, (r.bids_file.name, diff)
 
         # cue events as the database's marker rows say
-        markers = _db_rows(data, "select sample_index, value from events where recording_id = ? and "
-                                 "kind = 'marker' order by sample_index, id", [row["recording_id"]])
-        want = [(m["sample_index"], m["value"][4:]) for m in markers
-                if m["value"].startswith("cue/") and m["value"] != "cue/end"]
+        markers = _db_rows(
+            data,
+            "select sample_index, value from events where recording_id = ? and "
+            "kind = 'marker' order by sample_index, id",
+            [row["recording_id"]],
+        )
+        want = [
+            (m["sample_index"], m["value"][4:])
+            for m in markers
+            if m["value"].startswith("cue/") and m["value"] != "cue/end"
+        ]
         assert len(want) >= 6
         # each cue lasts until the next marker (cue/end or run/end): its duration as the stored markers say
         ends = [m["sample_index"] for m in markers if m["value"] in ("cue/end", "run/end")]
         want_dur = [(min(e for e in ends if e > s) - s) / 250.0 for s, _ in want]
         names = {v: k for k, v in bids_export.CUE_NAMES.items()}
-        got_cues = [(int(round(a["onset"] * 250.0)), names[a["description"]], a["duration"])
-                    for a in raw.annotations if a["description"] in names]
+        got_cues = [
+            (int(round(a["onset"] * 250.0)), names[a["description"]], a["duration"])
+            for a in raw.annotations
+            if a["description"] in names
+        ]
         assert [(s, c) for s, c, _ in got_cues] == want
         assert [d for _, _, d in got_cues] == pytest.approx(want_dur, abs=1e-6)
         assert all(d == pytest.approx(7.0, abs=0.1) for d in want_dur)  # a cue is 7 s (its timing: a benchmark's)
@@ -151,7 +166,8 @@ def test_export_reads_back_like_the_app(exported):
 def test_montage_and_channel_status(exported):
     data, _before, out, report = exported
     template = mne.channels.make_standard_montage(
-        "colin27_1020" if "colin27_1020" in mne.channels.get_builtin_montages() else "standard_1020")
+        "colin27_1020" if "colin27_1020" in mne.channels.get_builtin_montages() else "standard_1020"
+    )
     info = mne.create_info(CHANNELS, 250.0, "eeg")
     info.set_montage(template)
     want_pos = {ch["ch_name"]: ch["loc"][:3] for ch in info["chs"]}
@@ -163,8 +179,12 @@ def test_montage_and_channel_status(exported):
         for ch in CHANNELS:
             np.testing.assert_allclose(pos["ch_pos"][ch], want_pos[ch], atol=1e-6)
         # channels.tsv: the verdicts of the signal check at the run's start
-        checks = _db_rows(data, "select channel, verdict, checked_at from quality_checks where recording_id = "
-                                "(select recording_id from runs where id = ?) order by checked_at, id", [r.run_id])
+        checks = _db_rows(
+            data,
+            "select channel, verdict, checked_at from quality_checks where recording_id = "
+            "(select recording_id from runs where id = ?) order by checked_at, id",
+            [r.run_id],
+        )
         first = [q for q in checks if q["checked_at"] == checks[0]["checked_at"]]
         assert sorted(q["channel"] for q in first) == sorted(CHANNELS)
         verdict = {q["channel"]: q["verdict"] for q in first}
@@ -195,7 +215,12 @@ def test_dataset_is_valid_bids_and_data_folder_untouched(exported, autopilot_stu
     for r in report.runs:
         assert sorted(bp.suffix for bp in _bids_path(out, r).match()) == ["channels", "eeg", "events"]
         assert sorted(bp.suffix for bp in _bids_path(out, r).match(ignore_json=False)) == [
-            "channels", "eeg", "eeg", "events", "events"]  # + eeg.json, events.json
+            "channels",
+            "eeg",
+            "eeg",
+            "events",
+            "events",
+        ]  # + eeg.json, events.json
     runs_of = {}
     for r in report.runs:
         runs_of.setdefault((r.session, r.task), []).append(r.run)
@@ -219,8 +244,11 @@ def test_dataset_is_valid_bids_and_data_folder_untouched(exported, autopilot_stu
     # the BIDS validator itself (PyPI bids-validator-deno, a test dependency, installed beside this
     # Python; BIDS_VALIDATOR=/path/to/it names another one)
     beside = Path(sys.executable).parent / "bids-validator-deno"
-    validator = (os.environ.get("BIDS_VALIDATOR") or (str(beside) if beside.exists() else None)
-                 or shutil.which("bids-validator-deno"))
+    validator = (
+        os.environ.get("BIDS_VALIDATOR")
+        or (str(beside) if beside.exists() else None)
+        or shutil.which("bids-validator-deno")
+    )
     assert validator, "bids-validator-deno is not installed: pip install -e '.[test]'"
     res = subprocess.run([validator, str(out)], capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stdout + res.stderr  # errors fail; warnings (recommended keys) do not
@@ -229,8 +257,11 @@ def test_dataset_is_valid_bids_and_data_folder_untouched(exported, autopilot_stu
 @pytest.mark.timeout(1500)
 def test_missing_recording_is_named_and_the_rest_exported(autopilot_study, tmp_path, capsys):
     data = _copy_study(autopilot_study.data, tmp_path / "data")
-    rec = _db_rows(data, "select r.id, rec.path from runs r join recordings rec on rec.id = r.recording_id "
-                         "where r.phase_kind = 'validation' order by r.id limit 1")[0]
+    rec = _db_rows(
+        data,
+        "select r.id, rec.path from runs r join recordings rec on rec.id = r.recording_id "
+        "where r.phase_kind = 'validation' order by r.id limit 1",
+    )[0]
     (data / rec["path"]).unlink()
     db_sha = file_sha256(data / "mi-teleop.sqlite")
     out = tmp_path / "bids"
@@ -265,9 +296,11 @@ def test_running_session_incomplete_runs_and_output_folder(autopilot_study, tmp_
     with conn:
         conn.execute("update sessions set status = 'open', state = 'running' where day_index = 1")
         # day 0's second calibration run becomes an incomplete attempt
-        conn.execute("update runs set status = 'incomplete', note = 'stopped by the researcher' where id = "
-                     "(select id from runs where session_id = 1 and phase_kind = 'calibration' order by id "
-                     "desc limit 1)")
+        conn.execute(
+            "update runs set status = 'incomplete', note = 'stopped by the researcher' where id = "
+            "(select id from runs where session_id = 1 and phase_kind = 'calibration' order by id "
+            "desc limit 1)"
+        )
     conn.close()
     out = tmp_path / "bids"
     assert _cli("--data-dir", str(data), "--out", str(out)) == 1
@@ -275,8 +308,15 @@ def test_running_session_incomplete_runs_and_output_folder(autopilot_study, tmp_
     assert "still running" in text and "incomplete attempt" in text and "stopped by the researcher" in text
     assert "5 run(s) written" in text
     assert sorted(p.name for p in out.rglob("*_eeg.bdf")) == [
-        f"sub-P01_ses-day0_task-{t}_eeg.bdf" for t in
-        ("calibration_run-01", "practice_run-01", "robotcontrol_run-01", "robotcontrol_run-02", "validation_run-01")]
+        f"sub-P01_ses-day0_task-{t}_eeg.bdf"
+        for t in (
+            "calibration_run-01",
+            "practice_run-01",
+            "robotcontrol_run-01",
+            "robotcontrol_run-02",
+            "validation_run-01",
+        )
+    ]
 
     # an existing export is replaced only when asked; an unrelated folder never
     assert _cli("--data-dir", str(data), "--out", str(out)) == 2
@@ -302,16 +342,23 @@ def test_running_session_incomplete_runs_and_output_folder(autopilot_study, tmp_
 def test_dropouts_become_bad_gap_events(autopilot_study, tmp_path):
     """A recording with a dropout of headset 2: BAD_gap_D2 in events.tsv, where read_recording has NaN."""
     data = _copy_study(autopilot_study.data, tmp_path / "data")
-    row = _db_rows(data, "select rec.id, rec.path from runs r join recordings rec on rec.id = r.recording_id "
-                         "where r.phase_kind = 'calibration' order by r.id limit 1")[0]
+    row = _db_rows(
+        data,
+        "select rec.id, rec.path from runs r join recordings rec on rec.id = r.recording_id "
+        "where r.phase_kind = 'calibration' order by r.id limit 1",
+    )[0]
     path = data / row["path"]
     rec = read_recording(path)
     x = rec.data.copy()
     x[3000:3100, 8:] = np.nan  # headset 2 (C5..C6) missing for 0.4 s
     path.unlink()
-    w = RecordingWriter(path, rec.channel_names, gap_groups={"D1": unicorn.DEVICE_MONTAGE[0],
-                                                              "D2": unicorn.DEVICE_MONTAGE[1]},
-                        subject_code="P01", start_time=rec.start_time)
+    w = RecordingWriter(
+        path,
+        rec.channel_names,
+        gap_groups={"D1": unicorn.DEVICE_MONTAGE[0], "D2": unicorn.DEVICE_MONTAGE[1]},
+        subject_code="P01",
+        start_time=rec.start_time,
+    )
     for onset, _dur, text in rec.annotations:
         w.annotate(int(round(onset * rec.sfreq)), 0, text)
     w.append(x)

@@ -1,4 +1,5 @@
 """`mi-teleop replay-decisions`: a stored robot run through a registered model, offline."""
+
 import shutil
 import sqlite3
 
@@ -10,13 +11,15 @@ from app.storage.db import Database
 
 
 @pytest.mark.timeout(1500)
-def test_replay_through_the_live_model_gives_the_live_accuracy_and_another_model_its_own(autopilot_study, tmp_path,
-                                                                                      capsys):
+def test_replay_through_the_live_model_gives_the_live_accuracy_and_another_model_its_own(
+    autopilot_study, tmp_path, capsys
+):
     data = tmp_path / "data"
     shutil.copytree(autopilot_study.data, data)
     con = sqlite3.connect(data / "mi-teleop.sqlite")
-    runs = con.execute("select id, model_id, robot_accuracy from runs where phase_kind = 'robot' and status = 'complete'"
-                       " order by id").fetchall()
+    runs = con.execute(
+        "select id, model_id, robot_accuracy from runs where phase_kind = 'robot' and status = 'complete' order by id"
+    ).fetchall()
     models = [r[0] for r in con.execute("select id from models order by id")]
     con.close()
     run_id, live_model, live_acc = runs[-1]

@@ -3,6 +3,7 @@ the command in app/cli/results_cmds.py).
 
 The numbers are recomputed here independently, with plain numpy on the decision rows read with
 sqlite3, never through app.results.report or decoder.live_scores."""
+
 import argparse
 import base64
 import csv
@@ -18,11 +19,11 @@ import numpy as np
 import pytest
 
 from app.cli import results_cmds
-from app.results import report as R
 from app.paths import DB_NAME
+from app.results import report as R
 from app.storage.db import Database, DatabaseError, SchemaTooNewError
-
 from tests import REPO
+
 CLASSES = ("R", "L", "K", "N")
 
 
@@ -69,16 +70,24 @@ def expected_from_db(db_path: Path):
     {(participant, day): [accuracies]}."""
     conn = ro(db_path)
     runs = {}
-    for r in conn.execute("select runs.id, sessions.participant, sessions.day_index from runs join sessions on "
-                          "runs.session_id = sessions.id where runs.phase_kind = 'robot' and runs.status = 'complete'"):
-        rows = conn.execute("select cued, cls from decisions where run_id = ? and scored = 1 and cued is not null",
-                            [r["id"]]).fetchall()
+    for r in conn.execute(
+        "select runs.id, sessions.participant, sessions.day_index from runs join sessions on "
+        "runs.session_id = sessions.id where runs.phase_kind = 'robot' and runs.status = 'complete'"
+    ):
+        rows = conn.execute(
+            "select cued, cls from decisions where run_id = ? and scored = 1 and cued is not null", [r["id"]]
+        ).fetchall()
         if not rows:
             continue
         cued = [x["cued"] for x in rows]
         dec = [x["cls"] for x in rows]
-        runs[r["id"]] = (r["participant"], r["day_index"], paper_accuracy(cued, dec), len(rows),
-                         int(np.sum(np.asarray(cued, dtype=object) == np.asarray(dec, dtype=object))))
+        runs[r["id"]] = (
+            r["participant"],
+            r["day_index"],
+            paper_accuracy(cued, dec),
+            len(rows),
+            int(np.sum(np.asarray(cued, dtype=object) == np.asarray(dec, dtype=object))),
+        )
     conn.close()
     days = {}
     for p, d, acc, *_ in runs.values():
@@ -147,9 +156,14 @@ def test_validation_column_is_the_stored_metric_of_the_model_the_robot_runs_used
     conn = ro(db)
     drows = {int(r["day_index"]): r for r in read_csv(out / "days.csv")}
     for day, r in drows.items():
-        (mid,) = {x[0] for x in conn.execute(
-            "select runs.model_id from runs join sessions on runs.session_id = sessions.id where "
-            "sessions.day_index = ? and runs.phase_kind = 'robot' and runs.status = 'complete'", [day])}
+        (mid,) = {
+            x[0]
+            for x in conn.execute(
+                "select runs.model_id from runs join sessions on runs.session_id = sessions.id where "
+                "sessions.day_index = ? and runs.phase_kind = 'robot' and runs.status = 'complete'",
+                [day],
+            )
+        }
         val = json.loads(conn.execute("select metrics from models where id = ?", [mid]).fetchone()[0])["validation"]
         assert int(r["validation_model_id"]) == mid
         assert r["validation_source"] == "robot runs' model"
@@ -160,7 +174,8 @@ def test_validation_column_is_the_stored_metric_of_the_model_the_robot_runs_used
         rows = conn.execute(
             "select d.cued, d.cls from decisions d join runs on d.run_id = runs.id join sessions s on "
             "runs.session_id = s.id where s.day_index = ? and d.scored = 1 and runs.status = 'complete'",
-            [day]).fetchall()
+            [day],
+        ).fetchall()
         want = np.zeros((4, 5), int)
         for cued, cls in rows:
             want[CLASSES.index(cued), CLASSES.index(cls) if cls in CLASSES else 4] += 1
@@ -174,9 +189,10 @@ def test_calibration_minutes_are_the_recordings_sample_counts(built):
     conn = ro(db)
     want = {}
     for day, kind, n, sf in conn.execute(
-            "select s.day_index, runs.phase_kind, rec.n_samples, rec.sfreq from runs join sessions s on "
-            "runs.session_id = s.id join recordings rec on runs.recording_id = rec.id where runs.status = 'complete' "
-            "and runs.phase_kind in ('calibration', 'validation')"):
+        "select s.day_index, runs.phase_kind, rec.n_samples, rec.sfreq from runs join sessions s on "
+        "runs.session_id = s.id join recordings rec on runs.recording_id = rec.id where runs.status = 'complete' "
+        "and runs.phase_kind in ('calibration', 'validation')"
+    ):
         want.setdefault(day, {"calibration": 0.0, "validation": 0.0})[kind] += n / sf / 60
     conn.close()
     rows = {int(r["day_index"]): r for r in read_csv(out / "calibration.csv")}
@@ -190,14 +206,19 @@ def test_calibration_minutes_are_the_recordings_sample_counts(built):
     assert rows[0]["reduction_vs_day0_pct"] == ""
     assert float(rows[1]["reduction_vs_day0_pct"]) == pytest.approx((1 - t1 / t0) * 100)
     assert float(rows[1]["calibration_reduction_vs_day0_pct"]) == pytest.approx(
-        (1 - want[1]["calibration"] / want[0]["calibration"]) * 100)
+        (1 - want[1]["calibration"] / want[0]["calibration"]) * 100
+    )
 
 
 @pytest.mark.timeout(1500)
 def test_pngs_are_images_of_the_documented_sizes_and_the_html_embeds_them_with_the_table(built):
     rep, out, db, _ = built
-    expected = {"accuracy_runs_P01.png": "accuracy", "decoded_P01.png": "decoded",
-                "confusion_P01_day0.png": "confusion", "confusion_P01_day1.png": "confusion"}
+    expected = {
+        "accuracy_runs_P01.png": "accuracy",
+        "decoded_P01.png": "decoded",
+        "confusion_P01_day0.png": "confusion",
+        "confusion_P01_day1.png": "confusion",
+    }
     assert sorted(p.name for p in out.glob("*.png")) == sorted(expected)
     for name, kind in expected.items():
         assert png_size(out / name) == R.PNG_SIZES[kind], name
@@ -209,8 +230,8 @@ def test_pngs_are_images_of_the_documented_sizes_and_the_html_embeds_them_with_t
         assert base64.b64decode(b64) == (out / name).read_bytes()
     assert not re.search(r'(src|href)="(?!data:)', page), "the page must not need other files"
     # the table: every day's robot-control mean and validation accuracy, as printed percentages
-    main = page[page.index("<table class=\"main\""):]
-    main = main[:main.index("</table>")]
+    main = page[page.index('<table class="main"') :]
+    main = main[: main.index("</table>")]
     for r in read_csv(out / "days.csv"):
         assert f"{float(r['robot_mean']) * 100:.1f}" in main
         assert f"{float(r['validation_accuracy']) * 100:.1f}" in main
@@ -277,8 +298,11 @@ def test_a_window_without_a_decision_counts_wrong_and_a_single_run_is_drawn_alon
     with sqlite3.connect(data / DB_NAME) as conn:
         (keep,) = conn.execute("select max(id) from runs where phase_kind = 'robot'").fetchone()
         conn.execute("update runs set status = 'bad' where phase_kind = 'robot' and id != ?", [keep])
-        conn.execute("update decisions set cls = NULL where id in (select id from decisions where run_id = ? and "
-                     "scored = 1 and cls = cued limit 2)", [keep])
+        conn.execute(
+            "update decisions set cls = NULL where id in (select id from decisions where run_id = ? and "
+            "scored = 1 and cls = cued limit 2)",
+            [keep],
+        )
     conn.close()
     runs, days = expected_from_db(data / DB_NAME)
     assert list(runs) == [keep]
@@ -364,8 +388,10 @@ def make_paper_study(data: Path, seed: int = 0) -> dict:
     data.mkdir(parents=True, exist_ok=True)
     db = Database(data / DB_NAME)
     rng = np.random.default_rng(seed)
-    texts = {0: (REPO / "protocols" / "paper-day0.yaml").read_text(),
-             1: (REPO / "protocols" / "paper-dayN.yaml").read_text()}
+    texts = {
+        0: (REPO / "protocols" / "paper-day0.yaml").read_text(),
+        1: (REPO / "protocols" / "paper-dayN.yaml").read_text(),
+    }
     plan = {"A": {0: 12, 1: 12, 2: 12}, "B": {0: 12, 1: 8}, "C": {0: 0}}
     truth = {"runs": {}, "minutes": {}}
     for code, days in plan.items():
@@ -374,10 +400,25 @@ def make_paper_study(data: Path, seed: int = 0) -> dict:
             text = texts[min(day, 1)]
             proto = parse_protocol(text)
             open_ = code == "B" and day == 1
-            sid = db.db["sessions"].insert({
-                "participant": code, "day_index": day, "date": "2026-01-0%d" % (day + 1), "headsets": "[]",
-                "app_version": "test", "protocol": proto.name, "protocol_text": text, "state": "running" if open_ else "done",
-                "status": "open" if open_ else "done", "started_at": "t", "ended_at": None if open_ else "t"}).last_pk
+            sid = (
+                db.db["sessions"]
+                .insert(
+                    {
+                        "participant": code,
+                        "day_index": day,
+                        "date": "2026-01-0%d" % (day + 1),
+                        "headsets": "[]",
+                        "app_version": "test",
+                        "protocol": proto.name,
+                        "protocol_text": text,
+                        "state": "running" if open_ else "done",
+                        "status": "open" if open_ else "done",
+                        "started_at": "t",
+                        "ended_at": None if open_ else "t",
+                    }
+                )
+                .last_pk
+            )
             minutes = 0.0
             for ph in proto.phases:
                 if ph.kind not in ("calibration", "validation"):
@@ -387,18 +428,43 @@ def make_paper_study(data: Path, seed: int = 0) -> dict:
                         n = 126 * 250 + int(rng.integers(500, 1500))
                         rid = db.add_recording(f"recordings/{code}/cal-{sid}-{ph.index}-{b}-{k}.bdf", sid, ph.kind)
                         db.update_recording(rid, n_samples=n, status="complete")
-                        db.db["runs"].insert({"session_id": sid, "phase_index": ph.index, "phase_kind": ph.kind,
-                                              "block": b, "run": k, "attempt": 0, "status": "complete",
-                                              "recording_id": rid, "seed": 0})
+                        db.db["runs"].insert(
+                            {
+                                "session_id": sid,
+                                "phase_index": ph.index,
+                                "phase_kind": ph.kind,
+                                "block": b,
+                                "run": k,
+                                "attempt": 0,
+                                "status": "complete",
+                                "recording_id": rid,
+                                "seed": 0,
+                            }
+                        )
                         minutes += n / 250 / 60
             truth["minutes"][(code, day)] = minutes
             model = db.add_model(
-                kind="pretrained" if day == 0 else "finetuned", path="m.pt", sha256="0", arch="ATCNet",
-                participants=[code], days=[day], runs=[], hyperparameters={}, channel_names=[], n_windows=1,
-                session_id=sid, metrics={"validation": {
-                    "n_windows": 432, "balanced_accuracy": 0.5 + 0.1 * day + 0.01 * len(code), "kappa": 0.3,
-                    "confusion": [[60, 20, 18, 10], [10, 70, 18, 10], [5, 5, 90, 8], [20, 20, 20, 48]],
-                    "classes": list(CLASSES)}})
+                kind="pretrained" if day == 0 else "finetuned",
+                path="m.pt",
+                sha256="0",
+                arch="ATCNet",
+                participants=[code],
+                days=[day],
+                runs=[],
+                hyperparameters={},
+                channel_names=[],
+                n_windows=1,
+                session_id=sid,
+                metrics={
+                    "validation": {
+                        "n_windows": 432,
+                        "balanced_accuracy": 0.5 + 0.1 * day + 0.01 * len(code),
+                        "kappa": 0.3,
+                        "confusion": [[60, 20, 18, 10], [10, 70, 18, 10], [5, 5, 90, 8], [20, 20, 20, 48]],
+                        "classes": list(CLASSES),
+                    }
+                },
+            )
             robot = next(ph for ph in proto.phases if ph.kind == "robot")
             for i in range(n_robot):
                 b, k = divmod(i, robot.runs_per_block)
@@ -411,14 +477,38 @@ def make_paper_study(data: Path, seed: int = 0) -> dict:
                     rec = db.add_recording(f"recordings/{code}/robot-{sid}-{i}-{attempt}.bdf", sid, "robot")
                     db.update_recording(rec, n_samples=127 * 250 + 900, status="complete")
                     anchor = 900
-                    db.add_events([{"session_id": sid, "recording_id": rec, "kind": "marker", "value": "cue/N",
-                                    "sample_index": anchor}])
+                    db.add_events(
+                        [
+                            {
+                                "session_id": sid,
+                                "recording_id": rec,
+                                "kind": "marker",
+                                "value": "cue/N",
+                                "sample_index": anchor,
+                            }
+                        ]
+                    )
                     cues = _cues(rng)
                     schedule = [{"index": j, "cls": c, "onset": 7.0 * j, "duration": 7.0} for j, c in enumerate(cues)]
-                    run_id = db.db["runs"].insert({
-                        "session_id": sid, "phase_index": robot.index, "phase_kind": "robot", "block": b, "run": k,
-                        "attempt": attempt, "status": status, "recording_id": rec, "seed": 0,
-                        "schedule": json.dumps(schedule), "model_id": model}).last_pk
+                    run_id = (
+                        db.db["runs"]
+                        .insert(
+                            {
+                                "session_id": sid,
+                                "phase_index": robot.index,
+                                "phase_kind": "robot",
+                                "block": b,
+                                "run": k,
+                                "attempt": attempt,
+                                "status": status,
+                                "recording_id": rec,
+                                "seed": 0,
+                                "schedule": json.dumps(schedule),
+                                "model_id": model,
+                            }
+                        )
+                        .last_pk
+                    )
                     p_hit = 0.85 - 0.05 * (k % 6) if code == "A" else 0.45  # fatigue within a session
                     rows, cued_s, dec_s = [], [], []
                     for kk in range(126):
@@ -427,10 +517,23 @@ def make_paper_study(data: Path, seed: int = 0) -> dict:
                         cls = cue if rng.random() < p_hit else str(rng.choice([c for c in CLASSES if c != cue]))
                         if code == "A" and day == 1 and i == 0 and kk == 20:
                             cls = None  # no decision possible (a gap): counts as wrong
-                        rows.append({"session_id": sid, "run_id": run_id, "recording_id": rec, "model_id": model,
-                                     "k": kk, "end_sample": 0, "rec_end_sample": anchor + 250 * (kk + 1), "cued": cue,
-                                     "scored": int(scored), "cls": cls, "probs": None, "command": "stand",
-                                     "source": "decoder"})
+                        rows.append(
+                            {
+                                "session_id": sid,
+                                "run_id": run_id,
+                                "recording_id": rec,
+                                "model_id": model,
+                                "k": kk,
+                                "end_sample": 0,
+                                "rec_end_sample": anchor + 250 * (kk + 1),
+                                "cued": cue,
+                                "scored": int(scored),
+                                "cls": cls,
+                                "probs": None,
+                                "command": "stand",
+                                "source": "decoder",
+                            }
+                        )
                         if scored:
                             cued_s.append(cue)
                             dec_s.append(cls)
@@ -480,8 +583,11 @@ def test_paper_sized_study_numbers_runs_1_to_12_with_the_rest_after_run_6(paper_
 
     assert stored_path(data, "recordings/A/x.bdf") == data / "recordings" / "A" / "x.bdf"
     assert stored_path(data, str(data.parent / "y.bdf")) == data.parent / "y.bdf"  # absolute paths stay
-    for name, kind in (("accuracy_runs_A.png", "accuracy"), ("decoded_A.png", "decoded"),
-                       ("confusion_A_day2.png", "confusion")):
+    for name, kind in (
+        ("accuracy_runs_A.png", "accuracy"),
+        ("decoded_A.png", "decoded"),
+        ("confusion_A_day2.png", "confusion"),
+    ):
         assert png_size(out / name) == R.PNG_SIZES[kind]
 
 
@@ -504,7 +610,8 @@ def test_paper_sized_study_summaries_and_calibration_reduction(paper_study):
     # the paper's "70 % less" is 3 calibration datasets instead of 10 (cues are the same length)
     assert float(cal[("A", 1)]["calibration_reduction_vs_day0_pct"]) == pytest.approx(70, abs=1.5)
     assert float(cal[("A", 1)]["reduction_vs_day0_pct"]) == pytest.approx(
-        (1 - truth["minutes"][("A", 1)] / truth["minutes"][("A", 0)]) * 100)
+        (1 - truth["minutes"][("A", 1)] / truth["minutes"][("A", 0)]) * 100
+    )
     page = (out / "report.html").read_text(encoding="utf-8")
     assert page.count("data:image/png;base64,") == len(list(out.glob("*.png")))
     assert "no complete robot runs" in page and " *" in page  # C said so; B day 1 marked in progress

@@ -1,6 +1,7 @@
 """The report's three parts keep to their jobs (app/results/report/): collect reads through
 app.storage.report_queries and holds no SQL, figures draws and holds no SQL, render writes and
 draws nothing; the ``mi-teleop`` parser (app/cli/results_cmds.py) loads none of their heavy libraries."""
+
 import ast
 import re
 import subprocess
@@ -9,23 +10,39 @@ import sys
 from tests import REPO
 
 PARTS = REPO / "app" / "results" / "report"
-SQL = re.compile(r"\bselect\b.+\bfrom\b|\binsert\s+into\b|\bupdate\b.+\bset\b|\bdelete\s+from\b|\bpragma\b|"
-                 r"^\s*(begin|commit|rollback)\b", re.IGNORECASE | re.DOTALL)
+SQL = re.compile(
+    r"\bselect\b.+\bfrom\b|\binsert\s+into\b|\bupdate\b.+\bset\b|\bdelete\s+from\b|\bpragma\b|"
+    r"^\s*(begin|commit|rollback)\b",
+    re.IGNORECASE | re.DOTALL,
+)
 
 
 def _code_strings(path) -> list[str]:
     """The module's string constants that are not docstrings."""
     tree = ast.parse(path.read_text(encoding="utf-8"))
-    docs = {id(n.body[0].value) for n in ast.walk(tree)
-            if isinstance(n, (ast.Module, ast.ClassDef, ast.FunctionDef)) and n.body
-            and isinstance(n.body[0], ast.Expr) and isinstance(n.body[0].value, ast.Constant)}
-    return [n.value for n in ast.walk(tree)
-            if isinstance(n, ast.Constant) and isinstance(n.value, str) and id(n) not in docs]
+    docs = {
+        id(n.body[0].value)
+        for n in ast.walk(tree)
+        if isinstance(n, (ast.Module, ast.ClassDef, ast.FunctionDef))
+        and n.body
+        and isinstance(n.body[0], ast.Expr)
+        and isinstance(n.body[0].value, ast.Constant)
+    }
+    return [
+        n.value
+        for n in ast.walk(tree)
+        if isinstance(n, ast.Constant) and isinstance(n.value, str) and id(n) not in docs
+    ]
 
 
 def _loaded_after(code: str) -> set[str]:
-    out = subprocess.run([sys.executable, "-c", code + "\nimport sys\nprint(' '.join(sorted(sys.modules)))"],
-                         cwd=REPO, capture_output=True, text=True, timeout=300)
+    out = subprocess.run(
+        [sys.executable, "-c", code + "\nimport sys\nprint(' '.join(sorted(sys.modules)))"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert out.returncode == 0, out.stderr
     return set(out.stdout.split())
 

@@ -71,5 +71,4 @@ def test_quality_verdicts_are_stored_per_electrode(tmp_path):
     x[:, 1] *= 40
     db.add_quality_check(assess(x, ["C3", "Cz"]), accepted=True)
     rows = list(db.db["quality_checks"].rows)
-    assert [(r["channel"], r["verdict"], r["accepted"]) for r in rows] == [
-        ("C3", "good", 1), ("Cz", "out_of_range", 1)]
+    assert [(r["channel"], r["verdict"], r["accepted"]) for r in rows] == [("C3", "good", 1), ("Cz", "out_of_range", 1)]

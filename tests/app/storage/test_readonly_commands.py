@@ -3,6 +3,7 @@ no writer lock, no migration, no file made in the data folder. They work on a re
 data folder (as an unprivileged user, so the permissions are real even when the tests run as
 root) and while a writer holds the folder, and they change no byte; what cannot be read is said
 as it is (permission denied, damaged, an older schema)."""
+
 import hashlib
 import json
 import os
@@ -17,13 +18,12 @@ from pathlib import Path
 import pytest
 
 from app.cli import main
-from app.training.offline_runs import write_run
 from app.paths import DB_NAME
 from app.results.replay_decisions import replay_run
 from app.storage.db import MIGRATIONS, Database
 from app.storage.lock import LOCK_NAME
+from app.training.offline_runs import write_run
 from drivers.eeg.recording import read_recording
-
 from tests import REPO
 
 
@@ -34,21 +34,53 @@ def study(tmp_path_factory):
     the decisions that model makes on it. ``(data folder, robot run id, its accuracy)``."""
     data = tmp_path_factory.mktemp("readonly") / "data"
     dd = ["--data-dir", str(data)]
-    assert main(["simulate", *dd, "--participant", "P01", "--datasets", "1", "--runs-per-dataset", "2",
-                 "--validation-runs", "2"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                *dd,
+                "--participant",
+                "P01",
+                "--datasets",
+                "1",
+                "--runs-per-dataset",
+                "2",
+                "--validation-runs",
+                "2",
+            ]
+        )
+        == 0
+    )
     assert main(["train", *dd, "--participant", "P01", "--epochs", "1"]) == 0
     db = Database(data / DB_NAME)
     try:
-        sid, path = db.db.execute("select runs.session_id, recordings.path from runs join recordings on "
-                                  "runs.recording_id = recordings.id where phase_kind = 'validation' "
-                                  "order by runs.id desc limit 1").fetchone()
+        sid, path = db.db.execute(
+            "select runs.session_id, recordings.path from runs join recordings on "
+            "runs.recording_id = recordings.id where phase_kind = 'validation' "
+            "order by runs.id desc limit 1"
+        ).fetchone()
         rec = read_recording(data / path)
-        rid, _ = write_run(db, data, sid, "P01", rec.data, rec.annotations, phase_kind="robot", block=0, run=0,
-                           phase_index=3, kind="sim")
+        rid, _ = write_run(
+            db,
+            data,
+            sid,
+            "P01",
+            rec.data,
+            rec.annotations,
+            phase_kind="robot",
+            block=0,
+            run=0,
+            phase_index=3,
+            kind="sim",
+        )
         run_id = db.db.execute("select id from runs where recording_id = ?", [rid]).fetchone()[0]
         res = replay_run(db, data, run_id, 1)
-        db.add_decisions([{**r, "session_id": sid, "recording_id": rid, "end_sample": r["rec_end_sample"],
-                           "source": "model"} for r in res["rows"]])
+        db.add_decisions(
+            [
+                {**r, "session_id": sid, "recording_id": rid, "end_sample": r["rec_end_sample"], "source": "model"}
+                for r in res["rows"]
+            ]
+        )
         db.db["runs"].update(run_id, {"robot_accuracy": res["accuracy"], "model_id": 1})
     finally:
         db.close()
@@ -73,8 +105,10 @@ def snapshot(folder: Path) -> dict:
     out = {}
     for p in sorted([folder, *folder.rglob("*")]):
         st = p.stat()
-        out[str(p.relative_to(folder))] = (hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else "dir",
-                                           st.st_mtime_ns)
+        out[str(p.relative_to(folder))] = (
+            hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else "dir",
+            st.st_mtime_ns,
+        )
     return out
 
 
@@ -122,11 +156,17 @@ def run_commands(data: Path, out: Path, run_id: int, which=ALL, prefix=()) -> di
     os.chmod(out, 0o777)
     os.chmod(out / "home", 0o777)
     env = dict(os.environ, HOME=str(out / "home"), MPLCONFIGDIR=str(out / "home"), QT_QPA_PLATFORM="offscreen")
-    res = subprocess.run([*prefix, sys.executable, "-c", RUN_COMMANDS, str(data), str(out), str(run_id),
-                          ",".join(which)], cwd=REPO, capture_output=True, text=True, timeout=600, env=env)
+    res = subprocess.run(
+        [*prefix, sys.executable, "-c", RUN_COMMANDS, str(data), str(out), str(run_id), ",".join(which)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
     line = [x for x in res.stdout.splitlines() if x.startswith("RESULTS ")]
     assert res.returncode == 0 and line, res.stdout[-3000:] + res.stderr[-3000:]
-    return json.loads(line[0][len("RESULTS "):])
+    return json.loads(line[0][len("RESULTS ") :])
 
 
 def check_outputs(results: dict, out: Path, run_id: int, accuracy: float, note: str | None = None) -> None:
@@ -137,8 +177,10 @@ def check_outputs(results: dict, out: Path, run_id: int, accuracy: float, note: 
     if note is not None:
         assert models[0]["note"] == note  # read through the running writer's WAL
     assert "evaluate: model 1 on P01 day 0 validation:" in results["evaluate"][1]
-    assert (f"run {run_id}: model 1 robot-control accuracy {accuracy:.1%}" in results["replay-decisions"][1]
-            and f"live with model 1: {accuracy:.1%}" in results["replay-decisions"][1])
+    assert (
+        f"run {run_id}: model 1 robot-control accuracy {accuracy:.1%}" in results["replay-decisions"][1]
+        and f"live with model 1: {accuracy:.1%}" in results["replay-decisions"][1]
+    )
     assert (out / "report" / "report.html").is_file() and "P01" in (out / "report" / "runs.csv").read_text()
     assert json.loads((out / "bids" / "dataset_description.json").read_text())["Name"]
     assert list((out / "bids").rglob("*task-robotcontrol_run-01_eeg.bdf"))
@@ -177,7 +219,11 @@ def test_while_a_writer_holds_the_folder_they_work_read_its_latest_rows_and_make
     src, run_id, accuracy = study
     data = tmp_path / "data"
     shutil.copytree(src, data)
-    writer = subprocess.Popen([sys.executable, "-c", textwrap.dedent("""
+    writer = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            textwrap.dedent("""
         import sys
         from app.storage.db import Database
         from app.storage.lock import lock_data_dir
@@ -188,7 +234,15 @@ def test_while_a_writer_holds_the_folder_they_work_read_its_latest_rows_and_make
         sys.stdin.read()
         db.close()
         lock.release()
-    """), str(data)], cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    """),
+            str(data),
+        ],
+        cwd=REPO,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert writer.stdout.readline().strip() == "writing", writer.stderr.read()
         assert main(["simulate", "--data-dir", str(data), "--participant", "P02"]) == 2  # the lock is held
@@ -206,8 +260,9 @@ def test_while_a_writer_holds_the_folder_they_work_read_its_latest_rows_and_make
     # which readers mark what they read)
     for name in (DB_NAME, DB_NAME + "-wal", "recordings"):
         assert after[name] == before[name], name
-    assert {k: v for k, v in after.items() if k.startswith(("recordings/", "models/"))} == \
-        {k: v for k, v in before.items() if k.startswith(("recordings/", "models/"))}
+    assert {k: v for k, v in after.items() if k.startswith(("recordings/", "models/"))} == {
+        k: v for k, v in before.items() if k.startswith(("recordings/", "models/"))
+    }
 
 
 def test_a_database_that_cannot_be_read_is_a_permission_error_not_damaged(study):
@@ -218,8 +273,13 @@ def test_a_database_that_cannot_be_read_is_a_permission_error_not_damaged(study)
         shutil.copytree(src, data, ignore=shutil.ignore_patterns(LOCK_NAME, "recordings", "models"))
         os.chmod(data / DB_NAME, 0o000)
         try:
-            results = run_commands(data, Path(tmp) / "out", run_id, which=("models", "report", "evaluate", "export-bids", "browse"),
-                                   prefix=unprivileged())
+            results = run_commands(
+                data,
+                Path(tmp) / "out",
+                run_id,
+                which=("models", "report", "evaluate", "export-bids", "browse"),
+                prefix=unprivileged(),
+            )
         finally:
             os.chmod(data / DB_NAME, 0o644)
     for name, (rc, _out, err) in results.items():
@@ -234,8 +294,11 @@ def test_a_damaged_database_is_said_damaged_and_left_as_it_is(study, tmp_path, c
     raw[100:8192] = os.urandom(8092)  # the header stays: SQLite itself finds the damage
     (data / DB_NAME).write_bytes(bytes(raw))
     before = snapshot(data)
-    for argv in (["models"], ["report", "--out", str(tmp_path / "out")],
-                 ["replay-decisions", "--run", str(run_id), "--model", "1"]):
+    for argv in (
+        ["models"],
+        ["report", "--out", str(tmp_path / "out")],
+        ["replay-decisions", "--run", str(run_id), "--model", "1"],
+    ):
         rc, _out, err = cli([*argv, "--data-dir", str(data)], capsys)
         assert rc == 1 and err.startswith(f"{argv[0]}: {data / DB_NAME} is not a mi-teleop database (or is damaged)")
         assert "permission" not in err and "Traceback" not in err, err
@@ -249,26 +312,42 @@ def test_an_older_schema_is_read_when_it_can_be_and_otherwise_says_to_open_it_on
         Database(data / DB_NAME, migrations=MIGRATIONS[:version]).close()
         before = snapshot(data)
         if version == 3:  # no model registry yet
-            assert cli(["models", "--data-dir", str(data)], capsys) == (1, "", (
-                f"models: {data / DB_NAME} has schema version 3, from an older mi-teleop (this needs schema 4); it "
-                "is only read here, never changed: open it once with the app (mi-teleop gui or study; on a copy if "
-                "you prefer) to update it, then list its models.\n"))
+            assert cli(["models", "--data-dir", str(data)], capsys) == (
+                1,
+                "",
+                (
+                    f"models: {data / DB_NAME} has schema version 3, from an older mi-teleop (this needs schema 4); it "
+                    "is only read here, never changed: open it once with the app (mi-teleop gui or study; on a copy if "
+                    "you prefer) to update it, then list its models.\n"
+                ),
+            )
         else:  # the registry is there: read as it is
             assert cli(["models", "--data-dir", str(data)], capsys) == (0, "models: none registered\n", "")
             rc, _out, err = cli(["report", "--data-dir", str(data), "--out", str(tmp_path / "out")], capsys)
             assert rc == 1 and "schema version 4, from an older mi-teleop" in err and "open it once with the app" in err
         assert snapshot(data) == before
         assert sqlite3.connect(data / DB_NAME).execute(
-            "select value from meta where key = 'schema_version'").fetchone() == (str(version),)
+            "select value from meta where key = 'schema_version'"
+        ).fetchone() == (str(version),)
 
 
 def test_a_data_folder_that_is_not_there_is_never_created(tmp_path, capsys):
     missing = tmp_path / "nothere"
-    for argv in (["models"], ["evaluate", "--model", "1", "--participant", "P01", "--day", "0"],
-                 ["replay-decisions", "--run", "1", "--model", "1"], ["report", "--out", str(tmp_path / "out")],
-                 ["browse"]):
-        assert cli([*argv, "--data-dir", str(missing)], capsys) == (1, "", (
-            f"{argv[0]}: no study database at {missing / DB_NAME}: is {missing} the study's data folder (--data-dir)?\n"))
+    for argv in (
+        ["models"],
+        ["evaluate", "--model", "1", "--participant", "P01", "--day", "0"],
+        ["replay-decisions", "--run", "1", "--model", "1"],
+        ["report", "--out", str(tmp_path / "out")],
+        ["browse"],
+    ):
+        assert cli([*argv, "--data-dir", str(missing)], capsys) == (
+            1,
+            "",
+            (
+                f"{argv[0]}: no study database at {missing / DB_NAME}: "
+                f"is {missing} the study's data folder (--data-dir)?\n"
+            ),
+        )
     rc, _out, err = cli(["export-bids", "--data-dir", str(missing), "--out", str(tmp_path / "bids")], capsys)
     assert rc == 2 and err == f"export-bids: data folder {missing} does not exist\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == []

@@ -7,6 +7,7 @@ another object's ``_lock`` (``x._lock``; a class's own ``self._lock`` is its own
 sqlite-utils handle behind a Database (``db.db``, ``x.db.db``) and its tables (``x.db[...]``), any
 ``.execute`` / ``.executemany`` / ``.executescript`` call, ``sqlite3`` / ``sqlite_utils``, and SQL in
 string literals (docstrings aside)."""
+
 import ast
 import re
 from pathlib import Path
@@ -20,7 +21,8 @@ from tests import REPO
 SQL_RE = re.compile(
     r"\bselect\s.{0,500}?\sfrom\s+[a-z_]+|\binsert\s+(or\s+\w+\s+)?into\b|\bupdate\s+\w+\s+set\b|\bdelete\s+from\b"
     r"|\bpragma\s+\w+|\bsqlite_master\b|\bcreate\s+(table|index)\b|\bdrop\s+table\b",
-    re.IGNORECASE | re.DOTALL)
+    re.IGNORECASE | re.DOTALL,
+)
 #: transaction statements, as SQL spells them (a button's "begin" is not one)
 TXN_RE = re.compile(r"^\s*(BEGIN|COMMIT|ROLLBACK|SAVEPOINT|RELEASE)\b")
 
@@ -93,8 +95,10 @@ def test_nothing_outside_storage_touches_the_database():
     mods = _modules()
     assert len(mods) > 30 and any(p.name == "study_window.py" for p in mods)
     bad = [v for p in mods for v in violations(p.read_text(encoding="utf-8"), p.relative_to(REPO).as_posix())]
-    assert bad == [], "reaches into the storage (add a method to app.storage.db.Database or a query to " \
-                      "app.storage.queries instead):\n" + "\n".join(bad)
+    assert bad == [], (
+        "reaches into the storage (add a method to app.storage.db.Database or a query to "
+        "app.storage.queries instead):\n" + "\n".join(bad)
+    )
 
 
 def test_the_check_catches_each_way_in():
@@ -159,10 +163,14 @@ def test_database_failures_have_one_wording(tmp_path):
 
     p = tmp_path / "s.sqlite"
     locked = sqlite3.OperationalError("database is locked")
-    assert describe_error(p, locked) == f"the database {p} is locked by another program or connection " \
-                                        "(database is locked)"
+    assert (
+        describe_error(p, locked) == f"the database {p} is locked by another program or connection (database is locked)"
+    )
     err = sqlite_failure(p, sqlite3.DatabaseError("file is not a database"), writing=False)
-    assert isinstance(err, DatabaseError) and str(err) == f"{p} is not a mi-teleop database (or is damaged): " \
-                                                          "file is not a database"
+    assert (
+        isinstance(err, DatabaseError)
+        and str(err) == f"{p} is not a mi-teleop database (or is damaged): file is not a database"
+    )
     assert describe_error(p, sqlite3.OperationalError("database or disk is full")).startswith(
-        f"the disk holding the database {p} is full")
+        f"the disk holding the database {p} is full"
+    )

@@ -3,6 +3,7 @@ as it was, a full disk ends the recording with a clear message and a file MNE op
 
 Real parts: SQLite files locked by a second sqlite3 connection, real LSL headsets (the Pump), a
 real full filesystem (a tmpfs mounted by root on Linux)."""
+
 from __future__ import annotations
 
 import errno
@@ -19,8 +20,8 @@ import numpy as np
 import pylsl
 import pytest
 
-from app.session.live import LiveSession
 from app.paths import DB_NAME
+from app.session.live import LiveSession
 from app.storage.db import MIGRATIONS, SCHEMA_VERSION, Database, DatabaseError
 from app.storage.recorder import Recorder, recover_incomplete
 from drivers.eeg import unicorn
@@ -71,8 +72,9 @@ def no_thread_deaths(monkeypatch):
 @pytest.fixture
 def marker_outlet(serials):
     source_id = f"markers-{serials[0]}"
-    outlet = pylsl.StreamOutlet(pylsl.StreamInfo(
-        MARKER_STREAM_NAME, MARKER_STREAM_TYPE, 1, 0, pylsl.cf_string, source_id))
+    outlet = pylsl.StreamOutlet(
+        pylsl.StreamInfo(MARKER_STREAM_NAME, MARKER_STREAM_TYPE, 1, 0, pylsl.cf_string, source_id)
+    )
     yield source_id, outlet
     del outlet
 
@@ -113,14 +115,22 @@ def test_a_migration_that_fails_halfway_leaves_the_old_version_and_the_next_star
     p = tmp_path / "s.sqlite"
     old = Database(p, migrations=MIGRATIONS[:failing])
     sid = old.start_session("P07", 0, ["UN-1", "UN-2"])
-    rid = old.db["recordings"].insert(  # as that version wrote it
-        {"session_id": sid, "path": "recordings/P07/a.bdf", "status": "complete", "n_samples": 500}).last_pk
+    rid = (
+        old.db["recordings"]
+        .insert(  # as that version wrote it
+            {"session_id": sid, "path": "recordings/P07/a.bdf", "status": "complete", "n_samples": 500}
+        )
+        .last_pk
+    )
     old.close()
     tables_before = set(sqlite3.connect(p).execute("select name, sql from sqlite_master").fetchall())
 
-    broken = [*MIGRATIONS[:failing], _failing_after(MIGRATIONS[failing]), *MIGRATIONS[failing + 1:]]
-    with pytest.raises(DatabaseError, match=rf"migration to schema version {failing + 1} failed.*injected.*"
-                                            rf"unchanged at schema version {failing}"):
+    broken = [*MIGRATIONS[:failing], _failing_after(MIGRATIONS[failing]), *MIGRATIONS[failing + 1 :]]
+    with pytest.raises(
+        DatabaseError,
+        match=rf"migration to schema version {failing + 1} failed.*injected.*"
+        rf"unchanged at schema version {failing}",
+    ):
         Database(p, migrations=broken)
 
     # still opens at the old version with its data; not a trace of the failed step
@@ -154,7 +164,8 @@ def test_a_transaction_is_all_or_nothing(tmp_path):
 
 
 def test_a_database_locked_during_a_recording_costs_no_sample_and_the_markers_arrive_later(
-        tmp_path, serials, marker_outlet, no_thread_deaths):
+    tmp_path, serials, marker_outlet, no_thread_deaths
+):
     source_id, outlet = marker_outlet
     data_dir = tmp_path / "data"
     hs = [FakeHeadset(serials[0], 0), FakeHeadset(serials[1], 1)]
@@ -170,8 +181,11 @@ def test_a_database_locked_during_a_recording_costs_no_sample_and_the_markers_ar
                     outlet.push_sample([text])
                     time.sleep(0.3)
                 # the markers are in the file while the database is still locked ...
-                wait_until(lambda: {"cue/L", "cue/R", "cue/N"} <= set(file_markers(rec.path)), 20,
-                           "the markers in the file during the lock")
+                wait_until(
+                    lambda: {"cue/L", "cue/R", "cue/N"} <= set(file_markers(rec.path)),
+                    20,
+                    "the markers in the file during the lock",
+                )
                 # ... and the samples go on reaching it, far beyond the recorder's busy timeout
                 wait_until(lambda: rec.seconds_on_disk >= locked_at_s + 4.0, 30, "4 s more on disk during the lock")
                 assert rec.db_error and "locked" in rec.db_error
@@ -181,8 +195,11 @@ def test_a_database_locked_during_a_recording_costs_no_sample_and_the_markers_ar
                 blocker.execute("ROLLBACK")
                 blocker.close()
             # once the lock is gone the queued markers reach the database
-            wait_until(lambda: len(live.db.events(rec.recording_id, kind="marker")) == 3, 20,
-                       "the markers in the database after the lock")
+            wait_until(
+                lambda: len(live.db.events(rec.recording_id, kind="marker")) == 3,
+                20,
+                "the markers in the database after the lock",
+            )
             wait_until(lambda: rec.db_error is None, 10, "the recorder to see the database again")
             result = live.stop_recording()
         finally:
@@ -207,7 +224,8 @@ def test_a_database_locked_during_a_recording_costs_no_sample_and_the_markers_ar
 
 
 def test_the_final_row_update_failing_keeps_the_file_and_the_next_start_fixes_the_row(
-        tmp_path, serials, marker_outlet, no_thread_deaths):
+    tmp_path, serials, marker_outlet, no_thread_deaths
+):
     source_id, outlet = marker_outlet
     data_dir = tmp_path / "data"
     hs = [FakeHeadset(serials[0], 0), FakeHeadset(serials[1], 1)]
@@ -330,7 +348,8 @@ def small_disk(tmp_path, monkeypatch):
 
 
 def test_a_full_disk_ends_the_recording_with_a_clear_message_and_a_file_mne_opens(
-        tmp_path, small_disk, no_thread_deaths):
+    tmp_path, small_disk, no_thread_deaths
+):
     folder, how = small_disk
     db = Database(tmp_path / "s.sqlite")  # the database on another (roomy) disk
     src = BlockSource()
@@ -362,8 +381,11 @@ def test_a_full_disk_ends_the_recording_with_a_clear_message_and_a_file_mne_open
     np.testing.assert_allclose(raw.get_data()[0] * 1e6, np.arange(n) % 1000, atol=0.05)
     # every marker with its onset in the records on disk is there, at its sample
     want = {f"cue/{k}": k for k in range(0, n, 200)}
-    got = {d: int(round(o * 250)) for o, d in zip(raw.annotations.onset, raw.annotations.description)
-           if d.startswith("cue/")}
+    got = {
+        d: int(round(o * 250))
+        for o, d in zip(raw.annotations.onset, raw.annotations.description)
+        if d.startswith("cue/")
+    }
     assert got == want
 
     row = db.recording(result.recording_id)
@@ -376,8 +398,9 @@ def test_a_full_disk_ends_the_recording_with_a_clear_message_and_a_file_mne_open
 
 
 def _writer(path) -> RecordingWriter:
-    return RecordingWriter(path, unicorn.CHANNEL_NAMES, gap_groups={"D1": range(8), "D2": range(8, 16)},
-                           subject_code="P07")
+    return RecordingWriter(
+        path, unicorn.CHANNEL_NAMES, gap_groups={"D1": range(8), "D2": range(8, 16)}, subject_code="P07"
+    )
 
 
 def _ramp(start, n):
@@ -412,14 +435,13 @@ def test_enospc_on_fsync_drops_the_unsynced_record_and_keeps_the_rest(tmp_path, 
 
 
 @pytest.mark.parametrize("fault", ["header write", "header fsync"])
-def test_enospc_on_the_header_rewrite_keeps_every_record_and_recovery_fixes_the_count(
-        tmp_path, monkeypatch, fault):
+def test_enospc_on_the_header_rewrite_keeps_every_record_and_recovery_fixes_the_count(tmp_path, monkeypatch, fault):
     path = tmp_path / "h.bdf"
     db = Database(tmp_path / "s.sqlite")
     rid = db.add_recording(str(path), channel_names=unicorn.CHANNEL_NAMES)
     w = _writer(path)
     w.append(_ramp(0, 4 * SPR))
-    real_pwrite, real_fsync = os.pwrite, os.fsync
+    real_pwrite = os.pwrite
 
     def pwrite(fd, data, offset):
         if offset == 236:  # the record count
@@ -429,8 +451,9 @@ def test_enospc_on_the_header_rewrite_keeps_every_record_and_recovery_fixes_the_
     def fsync(fd):
         raise _enospc()
 
-    monkeypatch.setattr(os, "pwrite" if fault == "header write" else "fsync",
-                        pwrite if fault == "header write" else fsync)
+    monkeypatch.setattr(
+        os, "pwrite" if fault == "header write" else "fsync", pwrite if fault == "header write" else fsync
+    )
     with pytest.raises(RecordingError) as info:
         w.close()
     monkeypatch.undo()

@@ -1,15 +1,15 @@
 """Training from a study database: the commands, the study's background training, no label leaks."""
+
 import json
 import time
-from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
 
 from app.cli import main
-from app.training.offline_runs import simulate_day
 from app.storage.db import Database
 from app.training.job import TrainingJob, TrainingJobError, TrainRequest
+from app.training.offline_runs import simulate_day
 
 
 def _db(tmp_path):
@@ -39,18 +39,75 @@ def test_zero_skill_participant_validates_at_chance_and_a_skilled_one_does_not(t
 
 def test_commands_simulate_train_finetune_evaluate_and_list(tmp_path, capsys):
     dd = ["--data-dir", str(tmp_path)]
-    assert main(["simulate", *dd, "--participant", "P01", "--day", "0", "--datasets", "1",
-                 "--runs-per-dataset", "2", "--validation-runs", "1", "--skill", "0.8"]) == 0
-    assert main(["simulate", *dd, "--participant", "P02", "--day", "0", "--datasets", "1",
-                 "--runs-per-dataset", "1", "--validation-runs", "0", "--seed", "1"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                *dd,
+                "--participant",
+                "P01",
+                "--day",
+                "0",
+                "--datasets",
+                "1",
+                "--runs-per-dataset",
+                "2",
+                "--validation-runs",
+                "1",
+                "--skill",
+                "0.8",
+            ]
+        )
+        == 0
+    )
+    assert (
+        main(
+            [
+                "simulate",
+                *dd,
+                "--participant",
+                "P02",
+                "--day",
+                "0",
+                "--datasets",
+                "1",
+                "--runs-per-dataset",
+                "1",
+                "--validation-runs",
+                "0",
+                "--seed",
+                "1",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     assert main(["train", *dd, "--participant", "P01", "--partner", "P02", "--epochs", "2"]) == 0
     out = capsys.readouterr().out
     assert "216 windows (R 54, L 54, K 54, N 54) from 3 runs" in out  # both participants' runs
     assert "validation accuracy" in out and "cued \\ decoded" in out
 
-    assert main(["simulate", *dd, "--participant", "P01", "--day", "1", "--datasets", "1",
-                 "--runs-per-dataset", "1", "--validation-runs", "1", "--seed", "2"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                *dd,
+                "--participant",
+                "P01",
+                "--day",
+                "1",
+                "--datasets",
+                "1",
+                "--runs-per-dataset",
+                "1",
+                "--validation-runs",
+                "1",
+                "--seed",
+                "2",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     assert main(["finetune", *dd, "--participant", "P01", "--day", "1", "--epochs", "2"]) == 0
     assert "model 2 (finetuned, 72 windows" in capsys.readouterr().out
@@ -58,7 +115,9 @@ def test_commands_simulate_train_finetune_evaluate_and_list(tmp_path, capsys):
     assert main(["models", *dd, "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
     assert [(r["kind"], r["parent_id"], r["participants"]) for r in rows] == [
-        ("pretrained", None, ["P01", "P02"]), ("finetuned", 1, ["P01"])]
+        ("pretrained", None, ["P01", "P02"]),
+        ("finetuned", 1, ["P01"]),
+    ]
     assert rows[1]["hyperparameters"]["epochs"] == 2 and rows[1]["hyperparameters"]["lr"] == 1e-3
     assert rows[1]["metrics"]["validation"]["n_windows"] == 72 and len(rows[1]["sha256"]) == 64
 
@@ -109,10 +168,14 @@ def test_background_training_keeps_the_gui_responsive_and_shows_the_result(qtbot
     protocol = load_named("demo")
     training_phase = next(p.index for p in protocol.phases if p.kind == "training")
     controller = SimpleNamespace(
-        protocol=protocol, code="G01", day_index=0,
-        study=SimpleNamespace(plan=SimpleNamespace(seed=0),
-                              progress=lambda: SimpleNamespace(phase_index=training_phase)),
-        live=SimpleNamespace(db=db, data_dir=tmp_path, session_id=sid))
+        protocol=protocol,
+        code="G01",
+        day_index=0,
+        study=SimpleNamespace(
+            plan=SimpleNamespace(seed=0), progress=lambda: SimpleNamespace(phase_index=training_phase)
+        ),
+        live=SimpleNamespace(db=db, data_dir=tmp_path, session_id=sid),
+    )
     trainer = BackgroundTrainer()
     view = TrainingView()
     qtbot.addWidget(view)
@@ -147,8 +210,9 @@ def test_interrupted_pretraining_resumes_and_a_stale_checkpoint_is_set_aside(tmp
     simulate_day(db, tmp_path, "R01", 0, datasets=1, runs_per_dataset=1, validation_runs=0)
     cancel = threading.Event()
     req = TrainRequest("pretrain", "R01", 0, epochs=3)
-    first = TrainingJob(db, tmp_path, req, cancel=cancel,
-                        progress=lambda p: cancel.set() if p.epoch == 1 else None).run()
+    first = TrainingJob(
+        db, tmp_path, req, cancel=cancel, progress=lambda p: cancel.set() if p.epoch == 1 else None
+    ).run()
     assert first.cancelled and "resumes from its checkpoint" in first.message
     assert list((tmp_path / "models" / "R01").glob("*.ckpt"))
     epochs_seen = []
@@ -166,7 +230,6 @@ def test_interrupted_pretraining_resumes_and_a_stale_checkpoint_is_set_aside(tmp
 
 
 def test_a_dead_electrode_in_the_training_data_is_named_and_nothing_is_trained(tmp_path):
-    import numpy as np
 
     from app.training.offline_runs import write_run
     from drivers.eeg.recording import read_recording

@@ -1,6 +1,7 @@
 """The study browser (app/results/browser_model.py, widgets/study_browser.py, app/windows/browser_window.py) on a
 study made by the real autopilot: it shows the database's participants, days, sessions, runs and
 models, and browsing leaves every file of the study exactly as it was."""
+
 import argparse
 import hashlib
 import shutil
@@ -10,10 +11,10 @@ import pytest
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from app.cli import results_cmds
-from app.windows.browser_window import BrowserWindow
 from app.paths import DB_NAME
-from app.storage.db import SCHEMA_VERSION, Database
 from app.results.browser_model import StudyBrowserError, StudyCatalog
+from app.storage.db import SCHEMA_VERSION, Database
+from app.windows.browser_window import BrowserWindow
 from widgets.study_browser import RUN_COLUMNS, StudyBrowser
 from widgets.study_panel import STATUS_COLORS
 
@@ -23,8 +24,11 @@ NO_EDIT = QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers
 def _state(folder):
     """Everything browsing could change: the database's bytes and mtime, and the folder's entries."""
     db = folder / DB_NAME
-    return {"sha256": hashlib.sha256(db.read_bytes()).hexdigest(), "mtime_ns": db.stat().st_mtime_ns,
-            "files": sorted(p.name for p in folder.iterdir())}
+    return {
+        "sha256": hashlib.sha256(db.read_bytes()).hexdigest(),
+        "mtime_ns": db.stat().st_mtime_ns,
+        "files": sorted(p.name for p in folder.iterdir()),
+    }
 
 
 def _copy(src, dst):
@@ -43,9 +47,15 @@ def _expected(data, tmp_path):
     conn.row_factory = sqlite3.Row
     try:
         sessions = [dict(r) for r in conn.execute("select * from sessions order by id")]
-        runs = {s["id"]: [dict(r) for r in conn.execute(
-            "select * from runs where session_id = ? order by phase_index, block, run, attempt, id", [s["id"]])]
-            for s in sessions}
+        runs = {
+            s["id"]: [
+                dict(r)
+                for r in conn.execute(
+                    "select * from runs where session_id = ? order by phase_index, block, run, attempt, id", [s["id"]]
+                )
+            ]
+            for s in sessions
+        }
         models = [dict(r) for r in conn.execute("select * from models order by id")]
     finally:
         conn.close()
@@ -62,8 +72,10 @@ def _tree(browser):
     out = {}
     for i in range(browser.tree.topLevelItemCount()):
         p = browser.tree.topLevelItem(i)
-        out[p.text(0)] = {p.child(k).text(0): [p.child(k).child(m).text(0) for m in range(p.child(k).childCount())]
-                          for k in range(p.childCount())}
+        out[p.text(0)] = {
+            p.child(k).text(0): [p.child(k).child(m).text(0) for m in range(p.child(k).childCount())]
+            for k in range(p.childCount())
+        }
     return out
 
 
@@ -100,7 +112,8 @@ def test_runs_table_of_each_session_has_the_database_rows(qtbot, window, autopil
         statuses = _column(b.runs_table, "status", RUN_COLUMNS)
         assert statuses == [r["status"] for r in rows]
         assert _column(b.runs_table, "robot acc.", RUN_COLUMNS) == [
-            "" if r["robot_accuracy"] is None else f"{100 * r['robot_accuracy']:.1f} %" for r in rows]
+            "" if r["robot_accuracy"] is None else f"{100 * r['robot_accuracy']:.1f} %" for r in rows
+        ]
         assert _column(b.runs_table, "signal quality", RUN_COLUMNS) == [r["quality"] or "" for r in rows]
         assert _column(b.runs_table, "recording", RUN_COLUMNS) == ["on disk"] * len(rows)
         j = RUN_COLUMNS.index("status")
@@ -115,8 +128,9 @@ def test_runs_table_of_each_session_has_the_database_rows(qtbot, window, autopil
 
 
 @pytest.mark.timeout(1500)
-def test_models_table_shows_the_pretrained_and_the_finetuned_model_with_its_parent(qtbot, window, autopilot_study,
-                                                                                    tmp_path):
+def test_models_table_shows_the_pretrained_and_the_finetuned_model_with_its_parent(
+    qtbot, window, autopilot_study, tmp_path
+):
     from widgets.study_browser import MODEL_COLUMNS
 
     _, _, models = _expected(autopilot_study.data, tmp_path)
@@ -218,8 +232,16 @@ def test_tables_are_not_editable(window):
             for i in range(t.rowCount()):
                 for j in range(t.columnCount()):
                     assert not t.item(i, j).flags() & QtCore.Qt.ItemFlag.ItemIsEditable
-    editors = (QtWidgets.QLineEdit, QtWidgets.QTextEdit, QtWidgets.QPlainTextEdit, QtWidgets.QPushButton,
-               QtWidgets.QCheckBox, QtWidgets.QRadioButton, QtWidgets.QAbstractSpinBox, QtWidgets.QComboBox)
+    editors = (
+        QtWidgets.QLineEdit,
+        QtWidgets.QTextEdit,
+        QtWidgets.QPlainTextEdit,
+        QtWidgets.QPushButton,
+        QtWidgets.QCheckBox,
+        QtWidgets.QRadioButton,
+        QtWidgets.QAbstractSpinBox,
+        QtWidgets.QComboBox,
+    )
     assert not [w for cls in editors for w in b.findChildren(cls)]  # nothing to type into or press
 
 
@@ -266,11 +288,16 @@ def test_an_open_session_shows_as_in_progress(qtbot, autopilot_study, tmp_path):
     with conn:
         sid = conn.execute("select max(id) from sessions").fetchone()[0]
         conn.execute("update sessions set status = 'open', ended_at = null where id = ?", [sid])
-        run_id, rec = conn.execute("select r.id, rec.path from runs r join recordings rec on rec.id = r.recording_id "
-                                   "where r.session_id = ? order by r.id limit 1", [sid]).fetchone()
+        run_id, rec = conn.execute(
+            "select r.id, rec.path from runs r join recordings rec on rec.id = r.recording_id "
+            "where r.session_id = ? order by r.id limit 1",
+            [sid],
+        ).fetchone()
         conn.execute("update runs set status = 'bad', note = 'participant moved' where id = ?", [run_id])
-        conn.execute("insert into events (session_id, kind, value, wall_time) values (?, 'note', ?, ?)",
-                     [sid, "the participant asked for a break", "2099-01-01T00:00:00.000+00:00"])
+        conn.execute(
+            "insert into events (session_id, kind, value, wall_time) values (?, 'note', ?, ?)",
+            [sid, "the participant asked for a break", "2099-01-01T00:00:00.000+00:00"],
+        )
     conn.close()
     (data / rec).unlink()
     win = BrowserWindow(data)

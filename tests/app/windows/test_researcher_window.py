@@ -1,4 +1,5 @@
 """The researcher and participant windows, offscreen with pytest-qt, on real LSL streams."""
+
 import numpy as np
 import pytest
 from PySide6 import QtCore, QtGui
@@ -152,8 +153,9 @@ def test_scope_lanes_hold_each_channel_clipped_to_50_uv_with_gaps_left_open(qtbo
 
 
 @pytest.mark.timeout(1500)
-def test_the_results_menu_opens_the_browser_and_writes_the_report_without_blocking(qtbot, tmp_path, serials,
-                                                                                  autopilot_study):
+def test_the_results_menu_opens_the_browser_and_writes_the_report_without_blocking(
+    qtbot, tmp_path, serials, autopilot_study
+):
     import shutil
 
     data = tmp_path / "data"
