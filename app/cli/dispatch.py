@@ -297,10 +297,11 @@ def cmd_record(args) -> int:
 
 # ---- GUI ------------------------------------------------------------------------------------
 def run_gui(args, on_exit=None) -> int:
-    from PySide6 import QtCore, QtWidgets
+    from PySide6 import QtWidgets
 
     from app.session.live import LiveSession
     from app.windows.main_window import ResearcherWindow
+    from app.windows.qt_loop import run_event_loop
     from app.storage.db import DatabaseError
 
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
@@ -315,21 +316,14 @@ def run_gui(args, on_exit=None) -> int:
     win.show()
     if args.participant_screen is not None:
         win.show_participant_action.setChecked(True)
-    if args.quit_after:
-        def finish():
-            if args.screenshot:
-                args.screenshot.parent.mkdir(parents=True, exist_ok=True)
-                win.grab().save(str(args.screenshot))
-            win.close()
-        QtCore.QTimer.singleShot(int(args.quit_after * 1000), finish)
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: win.close())
-    # let Python see signals while Qt's event loop runs
-    tick = QtCore.QTimer()
-    tick.timeout.connect(lambda: None)
-    tick.start(200)
+
+    def screenshot():
+        if args.screenshot:
+            args.screenshot.parent.mkdir(parents=True, exist_ok=True)
+            win.grab().save(str(args.screenshot))
+
     try:
-        return app.exec()
+        return run_event_loop(app, win, quit_after=args.quit_after, before_close=screenshot)
     finally:
         live.close()
         if on_exit:

@@ -3,21 +3,22 @@ participant, optionally with the researcher's confirmations taken automatically)
 
 Every argument is checked first (:func:`check_robot_and_camera` parses the robot and camera
 choices without opening anything): a bad value is refused with exit status 2 before the
-simulated participant, the database session row, the robot link or the camera exist."""
+simulated participant, the database session row, the robot link or the camera exist. Then
+:func:`app.session.builder.build_session` builds the day (this module only makes the study
+window for it) and :class:`app.session.autopilot.Autopilot` drives it with ``--autopilot``."""
 from __future__ import annotations
 
 import ipaddress
 import os
 import re
-import signal
 import socket
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 from drivers.robot.base import RobotLimits
 from protocols.argtypes import finite_float, shown
-from protocols.commands import RecordingSink
+
+from app.session.spec import RobotSpec, SessionSpec, SimSpec
 
 #: the Go1's high-level UDP endpoint on its wired network
 DEFAULT_ROBOT_ADDRESS = "192.168.123.161:8082"
@@ -36,7 +37,7 @@ def cmd_study(args) -> int:
         protocol = load_named(args.protocol)
         code = validate_code(args.participant)
         partners = [validate_code(p) for p in (getattr(args, "partner", None) or [])]
-        spec = check_robot_and_camera(args)
+        robot = check_robot_and_camera(args)
         check_torch_device(getattr(args, "device", None))
     except (ProtocolError, ValueError, OSError) as e:
         print(f"study: {e}", file=sys.stderr)
@@ -54,108 +55,68 @@ def cmd_study(args) -> int:
         print(f"study: {e}", file=sys.stderr)
         return 2
     try:
-        return _run_study(args, protocol, code, partners, spec, lock)
+        return _run_study(args, session_spec(args, protocol, code, partners, robot, lock))
     finally:
         lock.release()
 
 
-def _run_study(args, protocol, code, partners, spec, lock) -> int:
-    from PySide6 import QtCore, QtWidgets
+def session_spec(args, protocol, code, partners, robot: RobotSpec, lock) -> SessionSpec:
+    """The study day the checked arguments ask for."""
+    sim = (SimSpec(seed=args.seed or 0, skill=args.skill, dropouts=getattr(args, "dropouts", 0.0),
+                   bad_electrode=getattr(args, "bad_electrode", None)) if args.sim else None)
+    return SessionSpec(protocol, code, args.day, tuple(args.headsets), lock=lock, robot=robot, seed=args.seed,
+                       new_session=args.new_session, sim=sim, partners=tuple(partners),
+                       device=getattr(args, "device", None))
 
-    from drivers.markers import MarkerOutlet
-    from protocols.schedule import build_day
-    from protocols.study import Study
 
-    from app.session.simulated import start_simulated_participant
-    from app.session.live import LiveSession
+def _run_study(args, spec: SessionSpec) -> int:
+    from PySide6 import QtWidgets
+
+    from app.session.builder import build_session
     from app.storage.db import DatabaseError
-    from app.storage.study_store import ProtocolChangedError, StudyStore, open_session
-    from app.session.controller import StudyController
+    from app.storage.study_store import ProtocolChangedError
     from app.windows.study_window import StudyWindow
 
-    markers = MarkerOutlet()
-    stop_sim = (start_simulated_participant(args.headsets, seed=args.seed or 0, skill=args.skill, day=args.day,
-                                            dropouts=getattr(args, "dropouts", 0.0),
-                                            bad_electrode=getattr(args, "bad_electrode", None),
-                                            marker_source_id=markers.source_id)
-                if args.sim else (lambda: None))
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
     app.setApplicationName("mi-teleop")
-    live = None
-    cleanups = []
+
+    def window(parts):
+        return StudyWindow(parts.live, participant_screen=args.participant_screen, video=parts.camera,
+                           robot=parts.robot)
+
+    try:  # the robot link and the camera open before any row is written (a port in use is refused cleanly)
+        session = build_session(spec, view=window)
+    except (OSError, ValueError, DatabaseError, ProtocolChangedError) as e:
+        print(f"study: {e}", file=sys.stderr)
+        return 2
     try:
-        try:  # the robot link and the camera open before any row is written (a port in use is refused cleanly)
-            robot, camera, sink = open_robot_and_camera(spec)
-        except (OSError, ValueError) as e:
-            print(f"study: {e}", file=sys.stderr)
-            return 2
-        # closed in this order: the command stream (it sends a last stand), the camera, the robot link
-        cleanups.extend(c for c in (getattr(sink, "close", None), camera and camera.stop,
-                                    robot and robot.close) if c)
-        try:
-            live = LiveSession(args.headsets, lock.data_dir, markers=True,
-                               marker_source_id=markers.source_id, lock=lock).start()
-            session_id, seed, resumed = open_session(live.db, code, args.day, protocol, args.headsets,
-                                                     seed=args.seed, new=args.new_session)
-        except (DatabaseError, ProtocolChangedError) as e:
-            print(f"study: {e}", file=sys.stderr)
-            return 2
-        live.session_id = session_id
-        store = StudyStore(live.db, session_id)
-        runs, phases = store.load()
-        study = Study(build_day(protocol, seed), runs, phases)
-        print(f"study: {code} day {args.day}, protocol {protocol.name} (seed {seed}), session {session_id}"
-              + (" resumed" if resumed else ""), flush=True)
-        win = StudyWindow(live, participant_screen=args.participant_screen, video=camera, robot=robot)
-        from app.session.trainer import BackgroundTrainer
-
-        trainer = BackgroundTrainer(partners=partners, device=getattr(args, "device", None))
-        controller = StudyController(live, study, store, code, args.day, win.participant, markers, sink,
-                                     trainer=trainer, autopilot=args.autopilot, robot=robot)
-        win.attach(controller)
-        if robot is None:
-            win.statusBar().showMessage("--robot none: the intended commands are logged, not sent")
-        win.show()
-        win.show_participant_action.setChecked(True)
-        outcome = {"state": None}
-
-        def finished(state):
-            outcome["state"] = state
-            if args.autopilot:
-                controller.wait_for_recordings()
-                QtCore.QTimer.singleShot(200, win.close)
-
-        controller.finished.connect(finished)
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: win.close())
-        tick = QtCore.QTimer()
-        tick.timeout.connect(lambda: None)
-        tick.start(200)
-        if args.autopilot:
-            QtCore.QTimer.singleShot(0, controller.start)
-        if args.quit_after:
-            QtCore.QTimer.singleShot(int(args.quit_after * 1000), lambda: _screenshot_and_close(win, args.screenshot))
-        app.exec()
-        controller.wait_for_recordings()
-        print(summary(store, study))
-        return 0 if outcome["state"] == "done" or not args.autopilot else 1
+        print(f"study: {spec.participant} day {spec.day}, protocol {spec.protocol.name} (seed {session.seed}), "
+              f"session {session.session_id}" + (" resumed" if session.resumed else ""), flush=True)
+        return _run_day(args, app, session)
     finally:
-        for fn in cleanups:
-            fn()
-        markers.close()
-        if live is not None:
-            live.close()
-        stop_sim()
+        session.close()
 
 
-@dataclass(frozen=True)
-class RobotSpec:
-    """The robot and camera a study will open, parsed and checked (nothing opened yet)."""
+def _run_day(args, app, session) -> int:
+    """The window shown and the event loop run until the day ends (``--autopilot``) or the
+    researcher closes the window; prints the day's summary. Exit status 1 if the autopilot
+    did not complete the day."""
+    from app.session.autopilot import Autopilot
+    from app.windows.qt_loop import run_event_loop
 
-    kind: str                   # sim | go1 | none
-    limits: RobotLimits
-    address: tuple[str, int]    # the Go1's (resolved IPv4 host, port); used for go1 only
-    camera: str                 # sim | go1[:PORT] | URL | file | webcam | none
+    win, controller = session.view, session.controller
+    if session.robot is None:
+        win.statusBar().showMessage("--robot none: the intended commands are logged, not sent")
+    win.show()
+    win.show_participant_action.setChecked(True)
+    autopilot = None
+    if args.autopilot:
+        autopilot = Autopilot(controller, on_end=win.close)
+        autopilot.start()
+    run_event_loop(app, win, quit_after=args.quit_after, before_close=lambda: _screenshots(win, args.screenshot))
+    controller.wait_for_recordings()
+    print(summary(session.store, session.study))
+    return 0 if autopilot is None or autopilot.outcome == "done" else 1
 
 
 def check_robot_and_camera(args) -> RobotSpec:
@@ -234,40 +195,6 @@ def _robot_address_arg(text: str) -> str:
     return f"{host}:{port}"
 
 
-def open_robot_and_camera(spec):
-    """The robot, its camera and the command streamer in front of the robot, from a
-    :class:`RobotSpec` (or the parsed arguments, checked first by :func:`check_robot_and_camera`).
-    Raises OSError/ValueError with a clear message."""
-    from drivers.robot.streamer import CommandStreamer
-
-    if not isinstance(spec, RobotSpec):
-        spec = check_robot_and_camera(spec)
-    kind, limits = spec.kind, spec.limits
-    if kind == "sim":
-        from drivers.robot.sim import SimulatedRobot
-
-        robot = SimulatedRobot(limits=limits)
-    elif kind == "go1":
-        from drivers.robot.go1 import Go1Robot
-
-        robot = Go1Robot(*spec.address, limits=limits)
-    else:
-        robot = None
-    camera = None
-    if spec.camera != "none":
-        from drivers.video.network import open_camera
-
-        try:
-            camera = open_camera(spec.camera, robot=robot)
-        except Exception:
-            if robot is not None:
-                robot.close()
-            raise
-        camera.start()
-    sink = CommandStreamer(robot) if robot is not None else RecordingSink()
-    return robot, camera, sink
-
-
 def add_robot_arguments(p) -> None:
     """The robot and camera choices shared by ``demo`` and ``study``."""
     p.add_argument("--robot", choices=("sim", "go1", "none"), default=None,
@@ -288,12 +215,11 @@ def add_robot_arguments(p) -> None:
                    help=f"turning rate for 'yaw left/right' (default 0.6 rad/s; at most {RobotLimits.MAX_YAW_RATE:g})")
 
 
-def _screenshot_and_close(win, path) -> None:
+def _screenshots(win, path) -> None:
     if path:
         path.parent.mkdir(parents=True, exist_ok=True)
         win.grab().save(str(path))
         win.participant.grab().save(str(path.with_name(path.stem + "-participant" + path.suffix)))
-    win.close()
 
 
 def summary(store, study) -> str:

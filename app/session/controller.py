@@ -9,6 +9,12 @@ with the LSL time of that moment; the acquisition reads the marker stream back l
 LSL client, so its sample index in the recording goes through the same clock correction as the
 EEG. The marker marks when the cue was drawn into the window; it reaches the monitor at its next
 refresh (a photodiode is the only way to measure that last step).
+
+The controller is given its parts (:class:`SessionParts`: the live session, the study store, the
+markers, the command sink, the robot, the trainer), all built by
+:func:`app.session.builder.build_session`, and the participant screen it draws on. It only
+reacts to the researcher's actions (its public methods) and to its timers: the autopilot
+(:mod:`app.session.autopilot`) drives it from outside, through the same methods.
 """
 from __future__ import annotations
 
@@ -64,14 +70,28 @@ def guarded(slot):
     return wrapper
 
 
-class UnavailableTrainer:
-    """Until the decoder lands, the training phase says so and is skipped with that reason."""
+#: why a training phase is skipped when the session has no trainer
+NO_TRAINER = "no model training in this session (it has no trainer)"
 
-    def start(self, controller: "StudyController", done) -> None:
-        done(False, "model training is not available yet (the decoder arrives in a later release)")
 
-    def cancel(self) -> None:
-        pass
+@dataclass
+class SessionParts:
+    """What a study day runs on (built by :func:`app.session.builder.build_session`)."""
+
+    live: LiveSession
+    store: StudyStore
+    study: Study
+    participant: str
+    day_index: int
+    markers: MarkerOutlet
+    sink: CommandSink
+    #: the robot behind ``sink`` (None: the commands are only logged)
+    robot: object | None = None
+    #: the participant screen's video (shown by the window; the controller does not use it)
+    camera: object | None = None
+    #: runs the training phases (``start(controller, done)``, ``cancel()``, optionally ``wait(s)``);
+    #: None: a training phase is skipped, saying so (:data:`NO_TRAINER`)
+    trainer: object | None = None
 
 
 @dataclass
@@ -92,28 +112,33 @@ class RunClock:
 class StudyController(QtCore.QObject):
     changed = QtCore.Signal()
     message = QtCore.Signal(str)
+    state_changed = QtCore.Signal(str, str)  #: old, new: the study entered a state (after the controller's work)
     finished = QtCore.Signal(str)
+    closed = QtCore.Signal()
     _recording_done = QtCore.Signal(object)  # from the recorder thread, queued to the GUI thread
 
-    def __init__(self, live: LiveSession, study: Study, store: StudyStore, participant_code: str,
-                 day_index: int, screen, markers: MarkerOutlet, sink: CommandSink, trainer=None,
-                 autopilot: bool = False, robot=None, robot_control: RobotControl | None = None, parent=None):
+    def __init__(self, parts: SessionParts, screen, parent=None):
+        """``screen``: the participant screen (``set_message``, ``set_cue``, ``repaint``, and a
+        ``closed`` signal if it has one)."""
         super().__init__(parent)
-        self.live = live
-        self.study = study
-        self.store = store
-        self.code = participant_code
-        self.day_index = day_index
+        self.parts = parts
+        self.live = live = parts.live
+        self.study = study = parts.study
+        self.store = parts.store
+        self.code = parts.participant
+        self.day_index = parts.day_index
         self.screen = screen
-        self.markers = markers
-        self.sink = sink
-        self.trainer = trainer or UnavailableTrainer()
+        self.markers = parts.markers
+        self.sink = parts.sink
+        self.trainer = parts.trainer
         self.model_id: int | None = None  #: the model trained in this session's training phase
-        self.autopilot = autopilot
+        #: the :class:`~app.session.autopilot.Autopilot` driving this controller, if one does (it
+        #: sets this; the window asks the researcher no confirmation then)
+        self.autopilot = None
         self.protocol = study.protocol
-        self.robot = robot
-        self.robot_control = robot_control or RobotControl(live, sink, store, study.protocol, participant_code,
-                                                           day_index, robot=robot, parent=self)
+        self.robot = parts.robot
+        self.robot_control = RobotControl(live, self.sink, self.store, study.protocol, self.code, self.day_index,
+                                          robot=self.robot, parent=self)
         self.robot_control.message.connect(self.message)
         self._stall_reported = False
         study.listener = self
@@ -137,9 +162,6 @@ class StudyController(QtCore.QObject):
         self._tick = QtCore.QTimer(self)  # countdowns, health checks, robot heartbeat: 10 Hz
         self._tick.timeout.connect(self._on_tick)
         self._tick.start(100)
-        self._auto = QtCore.QTimer(self)
-        self._auto.setSingleShot(True)
-        self._auto.timeout.connect(self._autopilot_step)
         self._model_wait = QtCore.QTimer(self)  # begin() of a robot run while its decoder process starts
         self._model_wait.setSingleShot(True)
         self._model_wait.timeout.connect(self._on_model_wait)
@@ -173,6 +195,12 @@ class StudyController(QtCore.QObject):
                 step()
             except Exception:  # pragma: no cover - the next step still runs
                 log.exception("standing the robot (%s)", why)
+
+    def fault(self, text: str) -> None:
+        """Something outside the controller went wrong while driving it (the autopilot): as
+        :meth:`_fault`, and the views are told."""
+        self._fault(text)
+        self.changed.emit()
 
     def _fault(self, text: str) -> None:
         """Something went wrong on the GUI thread: stand first, then stop the run (kept, redone)
@@ -297,12 +325,13 @@ class StudyController(QtCore.QObject):
         return self._act(self.study.mark_bad, key, note)
 
     def skip_phase(self, reason: str):
-        if self.study.state == TRAINING:
+        if self.study.state == TRAINING and self.trainer is not None:
             self.trainer.cancel()  # its late "done" finds the phase over and is ignored
         return self._act(self.study.skip_phase, reason)
 
     def end_day(self, reason: str = "ended by the researcher"):
-        self.trainer.cancel()
+        if self.trainer is not None:
+            self.trainer.cancel()
         return self._act(self.study.end_day, reason)
 
     def add_note(self, text: str) -> None:
@@ -357,13 +386,15 @@ class StudyController(QtCore.QObject):
             self.screen.set_message("Paused", "the researcher will continue")
         elif new == TRAINING:
             self.screen.set_message("Please relax", "the decoder is being prepared")
-            self.trainer.start(self, self._training_done)
+            if self.trainer is None:
+                self._training_done(False, NO_TRAINER)
+            else:
+                self.trainer.start(self, self._training_done)
         elif new in (DONE, ENDED):
             self.screen.set_message("Thank you", "the session is complete" if new == DONE else "the session has ended")
             self.finished.emit(new)
         self.changed.emit()
-        if self.autopilot:
-            self._auto.start(300)
+        self.state_changed.emit(old, new)
 
     # ---- get ready / rest ---------------------------------------------------------------
     def _countdown(self, title: str, seconds: float, sub: str) -> None:
@@ -559,40 +590,13 @@ class StudyController(QtCore.QObject):
             self.message.emit("the participant screen was closed: the run is kept, marked, and will be redone")
             self._act(self.study.abort_run, "participant screen closed")
 
-    # ---- autopilot ----------------------------------------------------------------------
-    @guarded
-    def _autopilot_step(self) -> None:
-        state = self.study.state
-        if state == SIGNAL_CHECK:
-            if self.live.acq.end >= 2 * unicorn.SFREQ:
-                self.signal_ok()
-            else:
-                self._auto.start(250)
-        elif state in (READY, PAUSED):
-            marker_reader = self.live.acq.marker_reader
-            if (all(s.state == "connected" for s in self.live.acq.status()) and self.markers.have_consumers()
-                    and (marker_reader is None or marker_reader.connected)):
-                pr = self.study.current
-                if pr is not None and pr.phase_kind == "robot":
-                    problem = self.robot_control.load_model(self.model_id)
-                    if problem:  # nothing can drive the robot: the phase is skipped, saying why
-                        self.skip_phase(f"autopilot: {problem}")
-                        return
-                    if not self.robot_control.ready:  # its decoder process is starting
-                        self._auto.start(250)
-                        return
-                if self.begin() is None and self.study.state in (READY, PAUSED):
-                    self._auto.start(1000)  # refused (the database, the e-stop): try again
-            else:
-                self._auto.start(250)
-
     # ---- shutdown -----------------------------------------------------------------------
     def close(self) -> None:
-        self.trainer.cancel()
-        if hasattr(self.trainer, "wait"):
-            self.trainer.wait(10.0)
+        if self.trainer is not None:
+            self.trainer.cancel()
+            if hasattr(self.trainer, "wait"):
+                self.trainer.wait(10.0)
         self._tick.stop()
-        self._auto.stop()
         self._model_wait.stop()
         self._cue_timer.stop()
         self._phase_timer.stop()
@@ -604,6 +608,7 @@ class StudyController(QtCore.QObject):
         if self.recorder is not None:
             self.live.stop_recording()
             self.recorder = None
+        self.closed.emit()
 
     def wait_for_recordings(self, timeout: float = 5.0) -> bool:
         t = time.monotonic()

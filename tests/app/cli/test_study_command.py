@@ -12,17 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.session.live import LiveSession
-from app.storage.study_store import StudyStore, open_session
-from app.session.controller import StudyController
+from app.session.builder import SessionSpec, build_session
 from app.windows.study_window import StudyWindow
 from drivers.eeg.recording import read_recording
 from drivers.eeg.simulator import SimSettings, SimulatedHeadsets
-from drivers.markers import MarkerOutlet
 from protocols.commands import RecordingSink, RobotCommand
-from protocols.schedule import build_day
 from protocols.schema import parse_protocol
-from protocols.study import Study
 
 from tests import REPO
 
@@ -39,18 +34,17 @@ def quick_protocol_text(cue=1, get_ready=1, rest=1):
 def rig(qtbot, tmp_path, serials):
     """A study window and controller on the in-process simulated participant."""
     sims = [SimulatedHeadsets(SimSettings(serials=serials, seed=2), follow_markers=False).start()]
-    markers = MarkerOutlet()
-    live = LiveSession(serials, tmp_path / "data", markers=True, marker_source_id=markers.source_id).start()
     protocol = parse_protocol(quick_protocol_text(), "quick.yaml")
-    sid, seed, _ = open_session(live.db, "P05", 0, protocol, serials, seed=5)
-    live.session_id = sid
-    store = StudyStore(live.db, sid)
-    study = Study(build_day(protocol, seed))
-    win = StudyWindow(live)
-    qtbot.addWidget(win)
-    sink = RecordingSink()
-    c = StudyController(live, study, store, "P05", 0, win.participant, markers, sink)
-    win.attach(c)
+    spec = SessionSpec(protocol, "P05", 0, serials, data_dir=tmp_path / "data", seed=5)  # no robot: commands logged
+
+    def window(parts):
+        win = StudyWindow(parts.live)
+        qtbot.addWidget(win)
+        return win
+
+    session = build_session(spec, view=window)
+    win, c, sink, live = session.view, session.controller, session.sink, session.live
+    assert isinstance(sink, RecordingSink)
     win.show()
     win.participant.show()
     qtbot.waitUntil(lambda: all(s.state == "connected" for s in live.acq.status()) and live.acq.end > 600,
@@ -58,11 +52,7 @@ def rig(qtbot, tmp_path, serials):
     qtbot.waitUntil(lambda: live.acq.marker_reader.connected, timeout=10000)
     c.sims = sims  # the test may replace the headsets
     yield win, c, sink
-    c.close()
-    c.wait_for_recordings()
-    win.close()
-    live.close()
-    markers.close()
+    session.close()
     for sim in sims:
         sim.stop()
 

@@ -1,13 +1,12 @@
 """Online control in the real application, offscreen: the study controller and window on a
 simulated participant in a separate process (killed with SIGKILL in one test), a registered
-ATCNet model, the command streamer and the Go1 driver talking to a fake Go1 on 127.0.0.1.
+ATCNet model, the command streamer and the Go1 driver talking to a fake Go1 on 127.0.0.1, all
+built by :func:`app.session.builder.build_session` as ``mi-teleop study`` builds them.
 Every decision is checked against the database rows and the packets the fake Go1 decoded."""
 from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -17,21 +16,15 @@ import torch
 from PySide6 import QtCore
 from pytestqt.qtbot import QtBot
 
-from app.session.live import LiveSession
-from app.storage.study_store import StudyStore, open_session
-from app.session.controller import StudyController
+from app.session.builder import RobotSpec, SessionSpec, SimSpec, build_session
 from app.windows.study_window import StudyWindow
 from decoder.live_scores import live_accuracy
 from decoder.model_files import save_model
 from decoder.models.atcnet import ATCNet
 from drivers.eeg import unicorn
-from drivers.markers import MarkerOutlet
-from drivers.robot.go1 import MODE_DAMPING, MODE_WALK, Go1Robot
-from drivers.robot.streamer import CommandStreamer
+from drivers.robot.go1 import MODE_DAMPING, MODE_WALK
 from protocols.markers import CLASSES
-from protocols.schedule import build_day
 from protocols.schema import parse_protocol
-from protocols.study import Study
 from tests.fakes.go1 import FakeGo1
 
 from tests import REPO
@@ -66,49 +59,47 @@ def register_model(live, code: str, bias_to: str | None = None) -> int:
                              channel_names=unicorn.CHANNEL_NAMES, n_windows=0)
 
 
-def start_sim_process(serials, marker_source_id):
-    cmd = [sys.executable, "-m", "app.cli", "sim-eeg", "--headsets", ",".join(serials), "--seed", "4",
-           "--dropouts", "0", "--marker-source-id", marker_source_id]
-    return subprocess.Popen(cmd, cwd=REPO, env=dict(os.environ, MI_TELEOP_PARENT_PID=str(os.getpid())),
-                            stdout=subprocess.DEVNULL)
+def fake_go1_spec(fake: FakeGo1) -> RobotSpec:
+    """The Go1 driver on 127.0.0.1, talking to ``fake``."""
+    return RobotSpec("go1", address=("127.0.0.1", fake.port),
+                     options=dict(local_host="127.0.0.1", local_port=0, standup_time=0.2))
+
+
+#: the simulated participant in its own process (like a real headset pair), no dropouts
+SIM = SimSpec(seed=4, skill=1.0, dropouts=0.0)
+
+
+def study_window(qtbot):
+    """The ``view`` for :func:`build_session`: the study window on the session's robot."""
+    def window(parts):
+        win = StudyWindow(parts.live, robot=parts.robot)
+        qtbot.addWidget(win)
+        return win
+    return window
+
+
+def wait_connected(qtbot, live) -> None:
+    qtbot.waitUntil(lambda: all(s.state == "connected" for s in live.acq.status()) and live.acq.end > 2000,
+                    timeout=30000)
+    qtbot.waitUntil(lambda: live.acq.marker_reader.connected, timeout=10000)
 
 
 @pytest.fixture
 def rig(qtbot: QtBot, tmp_path, serials, request):
     fake = FakeGo1()
-    markers = MarkerOutlet()
-    sim = start_sim_process(serials, markers.source_id)
-    live = LiveSession(serials, tmp_path / "data", markers=True, marker_source_id=markers.source_id).start()
     protocol = parse_protocol(protocol_text(), "online.yaml")
-    sid, seed, _ = open_session(live.db, "P09", 0, protocol, serials, seed=9)
-    live.session_id = sid
-    store = StudyStore(live.db, sid)
-    study = Study(build_day(protocol, seed))
-    robot = Go1Robot("127.0.0.1", fake.port, local_host="127.0.0.1", local_port=0, standup_time=0.2)
-    streamer = CommandStreamer(robot)
-    win = StudyWindow(live, robot=robot)
-    qtbot.addWidget(win)
+    spec = SessionSpec(protocol, "P09", 0, serials, data_dir=tmp_path / "data", seed=9, robot=fake_go1_spec(fake),
+                       sim=SIM)
+    session = build_session(spec, view=study_window(qtbot))
+    live, win, c = session.live, session.view, session.controller
     model_id = register_model(live, "P09", bias_to=getattr(request, "param", None))
-    c = StudyController(live, study, store, "P09", 0, win.participant, markers, streamer, robot=robot)
-    win.attach(c)
     win.show()
     win.participant.show()
-    qtbot.waitUntil(lambda: all(s.state == "connected" for s in live.acq.status()) and live.acq.end > 2000,
-                    timeout=30000)
-    qtbot.waitUntil(lambda: live.acq.marker_reader.connected, timeout=10000)
-    rig = type("Rig", (), dict(win=win, c=c, fake=fake, robot=robot, streamer=streamer, live=live, sim=sim,
-                               model_id=model_id))
+    wait_connected(qtbot, live)
+    rig = type("Rig", (), dict(win=win, c=c, fake=fake, robot=session.robot, streamer=session.sink, live=live,
+                               sim=session.sim, model_id=model_id))
     yield rig
-    c.close()
-    c.wait_for_recordings()
-    win.close()
-    streamer.close()
-    robot.close()
-    live.close()
-    markers.close()
-    if sim.poll() is None:
-        sim.kill()
-    sim.wait(5)
+    session.close()
     fake.close()
 
 

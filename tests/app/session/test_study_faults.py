@@ -15,18 +15,12 @@ from pathlib import Path
 import pytest
 from pytestqt.qtbot import QtBot
 
-from app.session.live import LiveSession
-from app.storage.study_store import StudyStore, open_session
-from app.session.controller import CUE_HOLD_S, StudyController
-from app.windows.study_window import StudyWindow
-from drivers.markers import MarkerOutlet
-from drivers.robot.go1 import MODE_WALK, Go1Robot
-from drivers.robot.streamer import CommandStreamer
-from protocols.schedule import build_day
+from app.session.builder import SessionSpec, build_session
+from app.session.controller import CUE_HOLD_S
+from drivers.robot.go1 import MODE_WALK
 from protocols.schema import parse_protocol
-from protocols.study import Study
 from tests.fakes.go1 import FakeGo1
-from tests.app.session.test_online_control import start_sim_process
+from tests.app.session.test_online_control import SIM, fake_go1_spec, study_window, wait_connected
 
 from tests import REPO
 pytestmark = pytest.mark.timeout(180)
@@ -52,42 +46,21 @@ def rig(qtbot: QtBot, tmp_path, serials, request):
     out_dir = getattr(request, "param", None)
     out_dir = out_dir(tmp_path) if out_dir else None
     fake = FakeGo1()
-    markers = MarkerOutlet()
-    sim = start_sim_process(serials, markers.source_id)  # its own process, like a real headset pair
-    live = LiveSession(serials, tmp_path / "data", markers=True, marker_source_id=markers.source_id,
-                       out_dir=out_dir).start()
     protocol = parse_protocol(protocol_text(), "faults.yaml")
     assert set(protocol.mapping.values()) == {"forward"}
-    sid, seed, _ = open_session(live.db, "P11", 0, protocol, serials, seed=11)
-    live.session_id = sid
-    store = StudyStore(live.db, sid)
-    study = Study(build_day(protocol, seed))
-    robot = Go1Robot("127.0.0.1", fake.port, local_host="127.0.0.1", local_port=0, standup_time=0.2)
-    streamer = CommandStreamer(robot)
-    win = StudyWindow(live, robot=robot)
-    qtbot.addWidget(win)
-    c = StudyController(live, study, store, "P11", 0, win.participant, markers, streamer, robot=robot)
-    win.attach(c)
+    spec = SessionSpec(protocol, "P11", 0, serials, data_dir=tmp_path / "data", seed=11, robot=fake_go1_spec(fake),
+                       sim=SIM, out_dir=out_dir)  # the participant in its own process, like a real headset pair
+    session = build_session(spec, view=study_window(qtbot))
+    live, win, c = session.live, session.view, session.controller
     win.show()
     win.participant.show()
-    qtbot.waitUntil(lambda: all(s.state == "connected" for s in live.acq.status()) and live.acq.end > 2000,
-                    timeout=30000)
-    qtbot.waitUntil(lambda: live.acq.marker_reader.connected, timeout=10000)
+    wait_connected(qtbot, live)
     messages: list[str] = []
     c.message.connect(messages.append)
-    rig = type("Rig", (), dict(win=win, c=c, fake=fake, robot=robot, streamer=streamer, live=live, sid=sid,
-                               messages=messages, db_path=live.db.path, out_dir=out_dir))
+    rig = type("Rig", (), dict(win=win, c=c, fake=fake, robot=session.robot, streamer=session.sink, live=live,
+                               sid=session.session_id, messages=messages, db_path=live.db.path, out_dir=out_dir))
     yield rig
-    c.close()
-    c.wait_for_recordings()
-    win.close()
-    streamer.close()
-    robot.close()
-    live.close()
-    markers.close()
-    if sim.poll() is None:
-        sim.kill()
-    sim.wait(5)
+    session.close()
     fake.close()
 
 
