@@ -2,9 +2,10 @@
 
 Budget (issue 3): jitter p99 under 2 ms. The real study window and controller run a practice
 phase of short cues (0.5 s, 60 cues a run) on the in-process simulated participant, with the
-scope redrawn at 60 frames/s and the participant screen showing the simulated camera. Each cue's
-marker timestamp (the moment it was drawn) is compared with its scheduled onset. Side by side in
-one run: the same with the controller's lead-and-spin switched off (a plain precise QTimer).
+scope redrawn at 60 frames/s and the participant screen showing the simulated camera (the session
+built by :func:`app.session.builder.build_session`). Each cue's marker timestamp (the moment it was
+drawn) is compared with its scheduled onset. Side by side in one run: the same with the
+controller's lead-and-spin switched off (a plain precise QTimer).
 
     QT_QPA_PLATFORM=offscreen python benchmarks/cue_timing.py [--runs 2]
 """
@@ -20,17 +21,10 @@ import numpy as np
 from PySide6 import QtCore, QtWidgets
 
 import app.session.controller as sc
-from app.session.live import LiveSession
-from app.storage.study_store import StudyStore, open_session
+from app.session.builder import RobotSpec, SessionSpec, build_session
 from app.windows.study_window import StudyWindow
 from drivers.eeg.simulator import SimSettings, SimulatedHeadsets
-from drivers.markers import MarkerOutlet
-from drivers.robot.sim import SimulatedRobot
-from drivers.robot.streamer import CommandStreamer
-from drivers.video.simcam import SimulatedCamera
-from protocols.schedule import build_day
 from protocols.schema import parse_protocol
-from protocols.study import Study
 
 PROTOCOL = """
 schema: 1
@@ -59,20 +53,17 @@ def measure(runs: int, lead: float) -> np.ndarray:
     app = QtWidgets.QApplication.instance()
     with tempfile.TemporaryDirectory() as d:
         sim = SimulatedHeadsets(SimSettings(serials=serials), follow_markers=False).start()
-        markers = MarkerOutlet()
-        live = LiveSession(serials, Path(d), markers=True, marker_source_id=markers.source_id).start()
         protocol = parse_protocol(PROTOCOL.replace("RUNS", str(runs)), "timing.yaml")
-        sid, seed, _ = open_session(live.db, "B01", 0, protocol, serials, seed=1)
-        live.session_id = sid
-        robot = SimulatedRobot()
-        cam = SimulatedCamera.for_robot(robot)
-        cam.start()
-        sink = CommandStreamer(robot)
-        win = StudyWindow(live, video=cam)
-        win.scope_timer.start(16)  # the scope at 60 frames/s
-        c = sc.StudyController(live, Study(build_day(protocol, seed)), StudyStore(live.db, sid), "B01", 0,
-                               win.participant, markers, sink)
-        win.attach(c)
+        spec = SessionSpec(protocol, "B01", 0, serials, data_dir=Path(d), seed=1, train=False,
+                           robot=RobotSpec("sim", camera="sim"))  # the simulated robot and its camera
+
+        def window(parts):
+            win = StudyWindow(parts.live, video=parts.camera)
+            win.scope_timer.start(16)  # the scope at 60 frames/s
+            return win
+
+        session = build_session(spec, view=window)
+        live, win, c = session.live, session.view, session.controller
         win.resize(1400, 850)
         win.show()
         win.participant.resize(1280, 720)
@@ -93,14 +84,7 @@ def measure(runs: int, lead: float) -> np.ndarray:
         QtCore.QTimer.singleShot(500, step)
         loop.exec()
         jitter = np.array(c.cue_jitter) * 1000
-        c.close()
-        c.wait_for_recordings()
-        win.close()
-        sink.close()
-        cam.stop()
-        robot.close()
-        live.close()
-        markers.close()
+        session.close()
         sim.stop()
         app.processEvents()
     return jitter

@@ -8,8 +8,10 @@ Set-up: the simulated participant in a separate process (two Unicorn-like LSL st
 headsets), the study window with the scope at 30 frames/s and the participant screen (800x600)
 showing the simulated camera at 30 fps, a registered ATCNet (the paper's variant, seeded random
 weights: the timing does not depend on what it learnt), the command streamer and the Go1 driver
-sending to a fake Go1 on 127.0.0.1 (tests/fakes/go1.py) that timestamps each packet it decodes.
-One practice run (cued commands, no decoding) is the baseline; then robot runs with the decoder.
+sending to a fake Go1 on 127.0.0.1 (tests/fakes/go1.py) that timestamps each packet it decodes,
+built by :func:`app.session.builder.build_session` as ``mi-teleop study`` builds them (the camera is
+the benchmark's own moving view). One practice run (cued commands, no decoding) is the baseline;
+then robot runs with the decoder.
 
 Measured per decision: ``ready -> sent``: the window's last sample written to the ring buffer
 (merged, high-passed) -> the decoded command handed to the UDP socket (``sendto`` returned);
@@ -43,6 +45,7 @@ import json
 import sys
 import tempfile
 import time
+import uuid
 from pathlib import Path
 
 import _common
@@ -50,22 +53,14 @@ import numpy as np
 import torch
 from PySide6 import QtCore, QtWidgets
 
-from app.session.simulated import start_simulated_participant
-from app.session.live import LiveSession
-from app.storage.study_store import StudyStore, open_session
-from app.session.controller import StudyController
+from app.session.builder import RobotSpec, SessionSpec, SimSpec, build_session
 from app.windows.study_window import StudyWindow
 from decoder.model_files import save_model
 from decoder.models.atcnet import ATCNet
 from drivers.eeg import unicorn
-from drivers.markers import MarkerOutlet
-from drivers.robot.go1 import Go1Robot
-from drivers.robot.streamer import CommandStreamer
 from drivers.video.simcam import SimulatedCamera
 from protocols.commands import RobotCommand
-from protocols.schedule import build_day
 from protocols.schema import parse_protocol
-from protocols.study import Study
 from tests.fakes.go1 import FakeGo1
 
 REPO = _common.REPO
@@ -85,98 +80,85 @@ def summary(ms) -> dict:
     return {"n": len(ms), "median_ms": pct(ms, 50), "p99_ms": pct(ms, 99), "max_ms": float(np.max(ms)) if len(ms) else None}
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--robot-runs", type=int, default=2)
-    ap.add_argument("--json", type=Path, default=None)
-    ap.add_argument("--switch-interval", type=float, default=None, metavar="S",
-                    help="Python's GIL switch interval (default: what the app sets)")
-    args = ap.parse_args(argv)
-    torch.set_num_threads(1)
-    if args.switch_interval:
-        sys.setswitchinterval(args.switch_interval)
-    print(f"GIL switch interval {sys.getswitchinterval() * 1e3:.1f} ms")
-    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
-    tmp = Path(tempfile.mkdtemp(prefix="mi-bench-online-"))
-    fake = FakeGo1()
-    markers = MarkerOutlet()
-    serials = (f"UN-B{markers.source_id[-6:]}.1", f"UN-B{markers.source_id[-6:]}.2")
-    stop_sim = start_simulated_participant(serials, seed=1, skill=0.8, marker_source_id=markers.source_id)
-    live = LiveSession(serials, tmp, markers=True, marker_source_id=markers.source_id).start()
-    protocol = parse_protocol(protocol_text(args.robot_runs), "bench.yaml")
-    sid, seed, _ = open_session(live.db, "B01", 0, protocol, serials, seed=3)
-    live.session_id = sid
-    store = StudyStore(live.db, sid)
+def register_model(live, tmp: Path) -> int:
+    """An ATCNet with seeded random weights, registered for B01 (the timing does not depend on what it learnt)."""
     torch.manual_seed(0)
     model = ATCNet(n_chans=16, n_outputs=4, n_times=1750)
-    path = tmp / "models" / "bench.pt"
-    sha = save_model(path, model, channel_names=unicorn.CHANNEL_NAMES)
-    live.db.add_model(kind="pretrained", path="models/bench.pt", sha256=sha, arch="ATCNet", participants=["B01"],
-                      days=[0], runs=[], hyperparameters={}, metrics={}, channel_names=unicorn.CHANNEL_NAMES,
-                      n_windows=0)
-    robot = Go1Robot("127.0.0.1", fake.port, local_host="127.0.0.1", local_port=0, standup_time=0.0)
-    streamer = CommandStreamer(robot)
-    t_start = time.monotonic()
-    camera = SimulatedCamera(lambda: (3.0 + 0.5 * np.sin(time.monotonic() - t_start), 2.0,
-                                      0.3 * (time.monotonic() - t_start)))
-    camera.start()
-    win = StudyWindow(live, video=camera, robot=robot)
-    c = StudyController(live, Study(build_day(protocol, seed)), store, "B01", 0, win.participant, markers, streamer,
-                        robot=robot)
-    win.attach(c)
-    win.show()
-    win.participant.resize(800, 600)
-    win.participant.show()
+    sha = save_model(tmp / "models" / "bench.pt", model, channel_names=unicorn.CHANNEL_NAMES)
+    return live.db.add_model(kind="pretrained", path="models/bench.pt", sha256=sha, arch="ATCNet", participants=["B01"],
+                             days=[0], runs=[], hyperparameters={}, metrics={}, channel_names=unicorn.CHANNEL_NAMES,
+                             n_windows=0)
 
-    phase = {"name": "setup"}
-    frames: dict[str, list[float]] = {"baseline": [], "robot": []}
-    late: dict[str, list[float]] = {"baseline": [], "robot": []}
 
-    def timed(fn, kind):
+class GuiTiming:
+    """The duration of each scope refresh and participant-screen paint, and the lateness of a 16 ms
+    precise timer on the GUI thread, per phase (``baseline``, ``robot``; nothing while ``setup``)."""
+
+    def __init__(self, win):
+        self.phase = "setup"
+        self.frames: dict[str, list[float]] = {"baseline": [], "robot": []}
+        self.late: dict[str, list[float]] = {"baseline": [], "robot": []}
+        self._last = None
+        win.scope_timer.timeout.disconnect()
+        win.scope_timer.timeout.connect(self._timed(win.refresh_scope))
+        win.participant.paintEvent = self._timed(win.participant.paintEvent)
+        self.probe = QtCore.QTimer()
+        self.probe.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
+        self.probe.timeout.connect(self._on_probe)
+        self.probe.start(16)
+
+    def _timed(self, fn):
         def wrapper(*a, **k):
             t = time.perf_counter()
             out = fn(*a, **k)
-            if phase["name"] in frames:
-                frames[phase["name"]].append((time.perf_counter() - t) * 1e3)
+            if self.phase in self.frames:
+                self.frames[self.phase].append((time.perf_counter() - t) * 1e3)
             return out
         return wrapper
 
-    win.scope_timer.timeout.disconnect()
-    win.scope_timer.timeout.connect(timed(win.refresh_scope, "scope"))
-    paint = win.participant.paintEvent
-    win.participant.paintEvent = timed(paint, "paint")
-    probe = QtCore.QTimer()
-    probe.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
-    last = {"t": None}
-
-    def on_probe():
+    def _on_probe(self):
         now = time.perf_counter()
-        if last["t"] is not None and phase["name"] in late:
-            late[phase["name"]].append(max(0.0, (now - last["t"]) * 1e3 - 16.0))
-        last["t"] = now
-    probe.timeout.connect(on_probe)
-    probe.start(16)
+        if self._last is not None and self.phase in self.late:
+            self.late[self.phase].append(max(0.0, (now - self._last) * 1e3 - 16.0))
+        self._last = now
 
-    results = []
-    c.robot_control.decided.connect(results.append)
 
-    class Alternate:
-        """The decoded class -> command policy, except that every decision changes the command
-        (forward, stand, forward, ...), so that each one goes out on the socket at once and its
-        arrival at the fake Go1 can be timed (a random model decodes one class all the time)."""
+class Alternate:
+    """The decoded class -> command policy, except that every decision changes the command
+    (forward, stand, forward, ...), so that each one goes out on the socket at once and its
+    arrival at the fake Go1 can be timed (a random model decodes one class all the time)."""
 
-        def __init__(self, policy):
-            self.policy, self.n = policy, 0
+    def __init__(self, policy):
+        self.policy, self.n = policy, 0
 
-        def reset(self):
-            self.policy.reset()
+    def reset(self):
+        self.policy.reset()
 
-        def __call__(self, decision):
-            _cmd, followed = self.policy(decision)
-            self.n += 1
-            return (RobotCommand.FORWARD if self.n % 2 else RobotCommand.STAND), followed
+    def __call__(self, decision):
+        _cmd, followed = self.policy(decision)
+        self.n += 1
+        return (RobotCommand.FORWARD if self.n % 2 else RobotCommand.STAND), followed
 
-    c.robot_control.worker.policy = Alternate(c.robot_control.worker.policy)
+
+def open_bench_session(robot_runs: int, tmp: Path, fake: FakeGo1, camera):
+    tag = uuid.uuid4().hex[:6]
+    serials = (f"UN-B{tag}.1", f"UN-B{tag}.2")
+    protocol = parse_protocol(protocol_text(robot_runs), "bench.yaml")
+    spec = SessionSpec(protocol, "B01", 0, serials, data_dir=tmp, seed=3, sim=SimSpec(seed=1, skill=0.8),
+                       train=False, robot=RobotSpec("go1", address=("127.0.0.1", fake.port),
+                                       options=dict(local_host="127.0.0.1", local_port=0, standup_time=0.0)))
+    session = build_session(spec, view=lambda parts: StudyWindow(parts.live, video=camera, robot=parts.robot))
+    register_model(session.live, tmp)
+    win = session.view
+    win.show()
+    win.participant.resize(800, 600)
+    win.participant.show()
+    return session
+
+
+def drive(app, session, timing: GuiTiming, robot_runs: int) -> None:
+    """One practice run (the baseline), then the robot runs."""
+    c, live, markers = session.controller, session.live, session.markers
 
     def wait(cond, timeout):
         t_end = time.monotonic() + timeout
@@ -192,22 +174,25 @@ def main(argv=None) -> int:
     assert c.study.current.phase_kind == "practice"
     c.begin()
     wait(lambda: c.study.state == "running", 10)
-    phase["name"] = "baseline"
+    timing.phase = "baseline"
     wait(lambda: c.study.state != "running", 120)
-    phase["name"] = "setup"
+    timing.phase = "setup"
     while c.study.current is not None and c.study.current.phase_kind != "robot":
         c.skip_phase("benchmark: straight to the robot runs")
-    for _ in range(args.robot_runs):
+    for _ in range(robot_runs):
         wait(lambda: c.study.state in ("ready", "paused", "rest"), 30)
         if c.study.state == "rest":
             c._act(c.study.rest_elapsed)
         c.begin()
         wait(lambda: c.study.state == "running", 90)  # the first once the decoder process is ready
-        phase["name"] = "robot"
+        timing.phase = "robot"
         wait(lambda: c.study.state != "running", 120)
-        phase["name"] = "setup"
+        timing.phase = "setup"
     wait(lambda: not c.robot_control._pending, 5)
 
+
+def analyse(results, fake: FakeGo1, timing: GuiTiming) -> tuple[dict, int]:
+    """The figures, and how many decisions changed the command."""
     sent = [(r.t_sent - r.decision.t_ready) * 1e3 for r in results if r.sent]
     received, changed = [], 0
     prev = None
@@ -228,6 +213,7 @@ def main(argv=None) -> int:
     compute = [r.decision.compute_s * 1e3 for r in results if r.decision.cls is not None]
     wake = [(r.decision.t_inference - r.decision.t_ready) * 1e3 for r in results if r.decision.cls is not None]
     infer = [r.decision.inference_s * 1e3 for r in results if r.decision.cls is not None]
+    frames, late = timing.frames, timing.late
     out = {
         "decisions": len(results), "no_decision": sum(r.decision.cls is None for r in results),
         "ready_to_sent": summary(sent), "ready_to_received": summary(received),
@@ -235,6 +221,10 @@ def main(argv=None) -> int:
         "gui_frame_baseline": summary(frames["baseline"]), "gui_frame_robot": summary(frames["robot"]),
         "event_loop_late_baseline": summary(late["baseline"]), "event_loop_late_robot": summary(late["robot"]),
     }
+    return out, changed
+
+
+def print_report(out: dict, changed: int) -> None:
     print(f"decisions: {out['decisions']} ({out['no_decision']} without a decision), command changes: {changed}")
     for key, label in (("ready_to_sent", "last sample -> command on the socket"),
                        ("ready_to_received", "last sample -> packet at the fake Go1"),
@@ -249,19 +239,43 @@ def main(argv=None) -> int:
         print(f"  {label:<42} median {s['median_ms']:6.2f} ms   p99 {s['p99_ms']:6.2f} ms   (n={s['n']})")
     b, r = out["gui_frame_baseline"], out["gui_frame_robot"]
     print(f"  GUI frame p99 robot/baseline ratio: {r['p99_ms'] / b['p99_ms']:.2f}")
-    if args.json:
-        args.json.write_text(json.dumps(out, indent=2))
-    probe.stop()
-    c.close()
-    c.wait_for_recordings()
-    win.close()
-    camera.stop()
-    streamer.close()
-    robot.close()
-    live.close()
-    markers.close()
-    stop_sim()
-    fake.close()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--robot-runs", type=int, default=2)
+    ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--switch-interval", type=float, default=None, metavar="S",
+                    help="Python's GIL switch interval (default: what the app sets)")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    if args.switch_interval:
+        sys.setswitchinterval(args.switch_interval)
+    print(f"GIL switch interval {sys.getswitchinterval() * 1e3:.1f} ms")
+    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
+    tmp = Path(tempfile.mkdtemp(prefix="mi-bench-online-"))
+    fake = FakeGo1()
+    t_start = time.monotonic()
+    camera = SimulatedCamera(lambda: (3.0 + 0.5 * np.sin(time.monotonic() - t_start), 2.0,
+                                      0.3 * (time.monotonic() - t_start)))
+    camera.start()
+    session = open_bench_session(args.robot_runs, tmp, fake, camera)
+    try:
+        timing = GuiTiming(session.view)
+        results = []
+        rc = session.controller.robot_control
+        rc.decided.connect(results.append)
+        rc.worker.policy = Alternate(rc.worker.policy)
+        drive(app, session, timing, args.robot_runs)
+        out, changed = analyse(results, fake, timing)
+        print_report(out, changed)
+        if args.json:
+            args.json.write_text(json.dumps(out, indent=2))
+        timing.probe.stop()
+    finally:
+        session.close()
+        camera.stop()
+        fake.close()
     return 0
 
 

@@ -134,7 +134,8 @@ class StudySession:
         self._closed = True
         p = self.parts
         c = self.controller
-        steps = [c and c.close, c and c.wait_for_recordings, self.view is not None and getattr(self.view, "close", None),
+        steps = [c and c.close, c and c.wait_for_recordings,
+                 self.view is not None and getattr(self.view, "close", None),
                  getattr(p.sink, "close", None), p.camera is not None and p.camera.stop,
                  p.robot is not None and p.robot.close, p.markers.close, p.live is not None and p.live.close,
                  self.sim is not None and self.sim.stop]

@@ -35,7 +35,8 @@ def rig(qtbot, tmp_path, serials):
     """A study window and controller on the in-process simulated participant."""
     sims = [SimulatedHeadsets(SimSettings(serials=serials, seed=2), follow_markers=False).start()]
     protocol = parse_protocol(quick_protocol_text(), "quick.yaml")
-    spec = SessionSpec(protocol, "P05", 0, serials, data_dir=tmp_path / "data", seed=5)  # no robot: commands logged
+    # no robot (the commands are logged) and no trainer (a training phase is skipped, saying so)
+    spec = SessionSpec(protocol, "P05", 0, serials, data_dir=tmp_path / "data", seed=5, train=False)
 
     def window(parts):
         win = StudyWindow(parts.live)

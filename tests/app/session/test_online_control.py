@@ -89,7 +89,7 @@ def rig(qtbot: QtBot, tmp_path, serials, request):
     fake = FakeGo1()
     protocol = parse_protocol(protocol_text(), "online.yaml")
     spec = SessionSpec(protocol, "P09", 0, serials, data_dir=tmp_path / "data", seed=9, robot=fake_go1_spec(fake),
-                       sim=SIM)
+                       sim=SIM, train=False)  # no trainer: a training phase is skipped at once
     session = build_session(spec, view=study_window(qtbot))
     live, win, c = session.live, session.view, session.controller
     model_id = register_model(live, "P09", bias_to=getattr(request, "param", None))

@@ -48,8 +48,9 @@ def rig(qtbot: QtBot, tmp_path, serials, request):
     fake = FakeGo1()
     protocol = parse_protocol(protocol_text(), "faults.yaml")
     assert set(protocol.mapping.values()) == {"forward"}
+    # the participant in its own process, like a real headset pair; no trainer
     spec = SessionSpec(protocol, "P11", 0, serials, data_dir=tmp_path / "data", seed=11, robot=fake_go1_spec(fake),
-                       sim=SIM, out_dir=out_dir)  # the participant in its own process, like a real headset pair
+                       sim=SIM, out_dir=out_dir, train=False)
     session = build_session(spec, view=study_window(qtbot))
     live, win, c = session.live, session.view, session.controller
     win.show()
