@@ -9,6 +9,7 @@ controller's lead-and-spin switched off (a plain precise QTimer).
 
     QT_QPA_PLATFORM=offscreen python benchmarks/cue_timing.py [--runs 2]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -54,8 +55,9 @@ def measure(runs: int, lead: float) -> np.ndarray:
     with tempfile.TemporaryDirectory() as d:
         sim = SimulatedHeadsets(SimSettings(serials=serials), follow_markers=False).start()
         protocol = parse_protocol(PROTOCOL.replace("RUNS", str(runs)), "timing.yaml")
-        spec = SessionSpec(protocol, "B01", 0, serials, data_dir=Path(d), seed=1, train=False,
-                           robot=RobotSpec("sim", camera="sim"))  # the simulated robot and its camera
+        spec = SessionSpec(
+            protocol, "B01", 0, serials, data_dir=Path(d), seed=1, train=False, robot=RobotSpec("sim", camera="sim")
+        )  # the simulated robot and its camera
 
         def window(parts):
             win = StudyWindow(parts.live, video=parts.camera)
@@ -99,10 +101,14 @@ def main():
     plain = measure(args.runs, 0.0)
     for name, x in (("lead 40 ms + spin (ours)", ours), ("plain precise QTimer", plain)):
         a = np.abs(x)
-        print(f"{name:26s} n={len(x):4d}  |jitter| p50 {np.percentile(a, 50):6.3f} ms  "
-              f"p99 {np.percentile(a, 99):6.3f} ms  max {a.max():6.3f} ms")
-    print(f"p99 ratio plain / ours: {np.percentile(np.abs(plain), 99) / max(np.percentile(np.abs(ours), 99), 1e-6):.0f}"
-          " (budget: p99 < 2 ms)")
+        print(
+            f"{name:26s} n={len(x):4d}  |jitter| p50 {np.percentile(a, 50):6.3f} ms  "
+            f"p99 {np.percentile(a, 99):6.3f} ms  max {a.max():6.3f} ms"
+        )
+    print(
+        f"p99 ratio plain / ours: {np.percentile(np.abs(plain), 99) / max(np.percentile(np.abs(ours), 99), 1e-6):.0f}"
+        " (budget: p99 < 2 ms)"
+    )
 
 
 if __name__ == "__main__":

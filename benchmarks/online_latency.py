@@ -38,6 +38,7 @@ renderer, two LSL readers, the recorder, the simulated participant's process and
 process take turns, and a window's decision waits for a core. Before the model moved to its own
 process (inference in the worker thread) the same benchmark gave median 7.9 ms, p99 41.8 ms.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -68,7 +69,7 @@ REPO = _common.REPO
 
 def protocol_text(robot_runs: int) -> str:
     text = (REPO / "protocols" / "demo.yaml").read_text()
-    return (text.replace("runs_per_session: 2", f"runs_per_session: {robot_runs}").replace("name: demo", "name: bench"))
+    return text.replace("runs_per_session: 2", f"runs_per_session: {robot_runs}").replace("name: demo", "name: bench")
 
 
 def pct(a, q):
@@ -77,7 +78,12 @@ def pct(a, q):
 
 
 def summary(ms) -> dict:
-    return {"n": len(ms), "median_ms": pct(ms, 50), "p99_ms": pct(ms, 99), "max_ms": float(np.max(ms)) if len(ms) else None}
+    return {
+        "n": len(ms),
+        "median_ms": pct(ms, 50),
+        "p99_ms": pct(ms, 99),
+        "max_ms": float(np.max(ms)) if len(ms) else None,
+    }
 
 
 def register_model(live, tmp: Path) -> int:
@@ -85,9 +91,19 @@ def register_model(live, tmp: Path) -> int:
     torch.manual_seed(0)
     model = ATCNet(n_chans=16, n_outputs=4, n_times=1750)
     sha = save_model(tmp / "models" / "bench.pt", model, channel_names=unicorn.CHANNEL_NAMES)
-    return live.db.add_model(kind="pretrained", path="models/bench.pt", sha256=sha, arch="ATCNet", participants=["B01"],
-                             days=[0], runs=[], hyperparameters={}, metrics={}, channel_names=unicorn.CHANNEL_NAMES,
-                             n_windows=0)
+    return live.db.add_model(
+        kind="pretrained",
+        path="models/bench.pt",
+        sha256=sha,
+        arch="ATCNet",
+        participants=["B01"],
+        days=[0],
+        runs=[],
+        hyperparameters={},
+        metrics={},
+        channel_names=unicorn.CHANNEL_NAMES,
+        n_windows=0,
+    )
 
 
 class GuiTiming:
@@ -114,6 +130,7 @@ class GuiTiming:
             if self.phase in self.frames:
                 self.frames[self.phase].append((time.perf_counter() - t) * 1e3)
             return out
+
         return wrapper
 
     def _on_probe(self):
@@ -144,9 +161,21 @@ def open_bench_session(robot_runs: int, tmp: Path, fake: FakeGo1, camera):
     tag = uuid.uuid4().hex[:6]
     serials = (f"UN-B{tag}.1", f"UN-B{tag}.2")
     protocol = parse_protocol(protocol_text(robot_runs), "bench.yaml")
-    spec = SessionSpec(protocol, "B01", 0, serials, data_dir=tmp, seed=3, sim=SimSpec(seed=1, skill=0.8),
-                       train=False, robot=RobotSpec("go1", address=("127.0.0.1", fake.port),
-                                       options=dict(local_host="127.0.0.1", local_port=0, standup_time=0.0)))
+    spec = SessionSpec(
+        protocol,
+        "B01",
+        0,
+        serials,
+        data_dir=tmp,
+        seed=3,
+        sim=SimSpec(seed=1, skill=0.8),
+        train=False,
+        robot=RobotSpec(
+            "go1",
+            address=("127.0.0.1", fake.port),
+            options=dict(local_host="127.0.0.1", local_port=0, standup_time=0.0),
+        ),
+    )
     session = build_session(spec, view=lambda parts: StudyWindow(parts.live, video=camera, robot=parts.robot))
     register_model(session.live, tmp)
     win = session.view
@@ -167,8 +196,15 @@ def drive(app, session, timing: GuiTiming, robot_runs: int) -> None:
                 raise RuntimeError(f"timed out waiting ({c.study.state})")
             app.processEvents(QtCore.QEventLoop.ProcessEventsFlag.AllEvents, 20)
 
-    wait(lambda: all(s.state == "connected" for s in live.acq.status()) and live.acq.end > 2500
-         and live.acq.marker_reader.connected and markers.have_consumers(), 60)
+    wait(
+        lambda: (
+            all(s.state == "connected" for s in live.acq.status())
+            and live.acq.end > 2500
+            and live.acq.marker_reader.connected
+            and markers.have_consumers()
+        ),
+        60,
+    )
     c.start()
     c.signal_ok()
     assert c.study.current.phase_kind == "practice"
@@ -204,8 +240,12 @@ def analyse(results, fake: FakeGo1, timing: GuiTiming) -> tuple[dict, int]:
             want = r.command.value
             for p in fake.since(r.decision.t_ready):
                 mode, vx, yaw = p[1], p[3], p[5]
-                ok = {"stand": mode != 2, "forward": mode == 2 and vx > 0,
-                      "yaw_left": mode == 2 and yaw > 0, "yaw_right": mode == 2 and yaw < 0}[want]
+                ok = {
+                    "stand": mode != 2,
+                    "forward": mode == 2 and vx > 0,
+                    "yaw_left": mode == 2 and yaw > 0,
+                    "yaw_right": mode == 2 and yaw < 0,
+                }[want]
                 if ok:
                     received.append((p[0] - r.decision.t_ready) * 1e3)
                     break
@@ -215,26 +255,34 @@ def analyse(results, fake: FakeGo1, timing: GuiTiming) -> tuple[dict, int]:
     infer = [r.decision.inference_s * 1e3 for r in results if r.decision.cls is not None]
     frames, late = timing.frames, timing.late
     out = {
-        "decisions": len(results), "no_decision": sum(r.decision.cls is None for r in results),
-        "ready_to_sent": summary(sent), "ready_to_received": summary(received),
-        "inference": summary(compute), "ready_to_model": summary(wake), "model_round_trip": summary(infer),
-        "gui_frame_baseline": summary(frames["baseline"]), "gui_frame_robot": summary(frames["robot"]),
-        "event_loop_late_baseline": summary(late["baseline"]), "event_loop_late_robot": summary(late["robot"]),
+        "decisions": len(results),
+        "no_decision": sum(r.decision.cls is None for r in results),
+        "ready_to_sent": summary(sent),
+        "ready_to_received": summary(received),
+        "inference": summary(compute),
+        "ready_to_model": summary(wake),
+        "model_round_trip": summary(infer),
+        "gui_frame_baseline": summary(frames["baseline"]),
+        "gui_frame_robot": summary(frames["robot"]),
+        "event_loop_late_baseline": summary(late["baseline"]),
+        "event_loop_late_robot": summary(late["robot"]),
     }
     return out, changed
 
 
 def print_report(out: dict, changed: int) -> None:
     print(f"decisions: {out['decisions']} ({out['no_decision']} without a decision), command changes: {changed}")
-    for key, label in (("ready_to_sent", "last sample -> command on the socket"),
-                       ("ready_to_received", "last sample -> packet at the fake Go1"),
-                       ("inference", "window checks + ATCNet inference"),
-                       ("ready_to_model", "  of which: wake, copy, checks"),
-                       ("model_round_trip", "  of which: decoder process round trip"),
-                       ("gui_frame_baseline", "GUI frame (scope/paint), practice run"),
-                       ("gui_frame_robot", "GUI frame (scope/paint), robot runs"),
-                       ("event_loop_late_baseline", "event loop busy, practice run"),
-                       ("event_loop_late_robot", "event loop busy, robot runs")):
+    for key, label in (
+        ("ready_to_sent", "last sample -> command on the socket"),
+        ("ready_to_received", "last sample -> packet at the fake Go1"),
+        ("inference", "window checks + ATCNet inference"),
+        ("ready_to_model", "  of which: wake, copy, checks"),
+        ("model_round_trip", "  of which: decoder process round trip"),
+        ("gui_frame_baseline", "GUI frame (scope/paint), practice run"),
+        ("gui_frame_robot", "GUI frame (scope/paint), robot runs"),
+        ("event_loop_late_baseline", "event loop busy, practice run"),
+        ("event_loop_late_robot", "event loop busy, robot runs"),
+    ):
         s = out[key]
         print(f"  {label:<42} median {s['median_ms']:6.2f} ms   p99 {s['p99_ms']:6.2f} ms   (n={s['n']})")
     b, r = out["gui_frame_baseline"], out["gui_frame_robot"]
@@ -245,8 +293,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--robot-runs", type=int, default=2)
     ap.add_argument("--json", type=Path, default=None)
-    ap.add_argument("--switch-interval", type=float, default=None, metavar="S",
-                    help="Python's GIL switch interval (default: what the app sets)")
+    ap.add_argument(
+        "--switch-interval",
+        type=float,
+        default=None,
+        metavar="S",
+        help="Python's GIL switch interval (default: what the app sets)",
+    )
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     if args.switch_interval:
@@ -256,8 +309,9 @@ def main(argv=None) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="mi-bench-online-"))
     fake = FakeGo1()
     t_start = time.monotonic()
-    camera = SimulatedCamera(lambda: (3.0 + 0.5 * np.sin(time.monotonic() - t_start), 2.0,
-                                      0.3 * (time.monotonic() - t_start)))
+    camera = SimulatedCamera(
+        lambda: (3.0 + 0.5 * np.sin(time.monotonic() - t_start), 2.0, 0.3 * (time.monotonic() - t_start))
+    )
     camera.start()
     session = open_bench_session(args.robot_runs, tmp, fake, camera)
     try:

@@ -41,7 +41,7 @@ def test_pure_packages_import_without_loading_qt():
         ".".join(p.relative_to(REPO).with_suffix("").parts)
         for pkg in ("drivers", "decoder", "protocols")
         for p in (REPO / pkg).rglob("*.py")
-        if p.name != "__init__.py"
+        if p.name not in ("__init__.py", "__main__.py")  # __main__ runs its command
     )
     code = (
         "import importlib, sys\n"

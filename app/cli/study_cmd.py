@@ -6,6 +6,7 @@ choices without opening anything): a bad value is refused with exit status 2 bef
 simulated participant, the database session row, the robot link or the camera exist. Then
 :func:`app.session.builder.build_session` builds the day (this module only makes the study
 window for it) and :class:`app.session.autopilot.Autopilot` drives it with ``--autopilot``."""
+
 from __future__ import annotations
 
 import ipaddress
@@ -15,23 +16,20 @@ import socket
 import sys
 from pathlib import Path
 
+from app.session.spec import RobotSpec, SessionSpec, SimSpec
 from drivers.robot.base import RobotLimits
 from protocols.argtypes import finite_float, shown
-
-from app.session.spec import RobotSpec, SessionSpec, SimSpec
 
 #: the Go1's high-level UDP endpoint on its wired network
 DEFAULT_ROBOT_ADDRESS = "192.168.123.161:8082"
 
 
 def cmd_study(args) -> int:
-    from protocols.schema import ProtocolError, load_named
-
+    from app.cli.decoder_cmds import check_torch_device
     from app.paths import DataDirError
     from app.storage.db import validate_code
     from app.storage.lock import lock_data_dir
-
-    from app.cli.decoder_cmds import check_torch_device
+    from protocols.schema import ProtocolError, load_named
 
     try:
         protocol = load_named(args.protocol)
@@ -46,8 +44,11 @@ def cmd_study(args) -> int:
         print("study: --day must be 0 or more", file=sys.stderr)
         return 2
     if (protocol.day_kind == "first") != (args.day == 0):
-        print(f"study: protocol {protocol.name!r} is for {'day 0' if protocol.day_kind == 'first' else 'days after day 0'}"
-              f", not day {args.day}", file=sys.stderr)
+        for_days = "day 0" if protocol.day_kind == "first" else "days after day 0"
+        print(
+            f"study: protocol {protocol.name!r} is for {for_days}, not day {args.day}",
+            file=sys.stderr,
+        )
         return 2
     try:  # one writer per data folder, taken before anything is started or written
         lock = lock_data_dir(args.data_dir, f"mi-teleop {getattr(args, 'command', None) or 'study'}")
@@ -62,11 +63,29 @@ def cmd_study(args) -> int:
 
 def session_spec(args, protocol, code, partners, robot: RobotSpec, lock) -> SessionSpec:
     """The study day the checked arguments ask for."""
-    sim = (SimSpec(seed=args.seed or 0, skill=args.skill, dropouts=getattr(args, "dropouts", 0.0),
-                   bad_electrode=getattr(args, "bad_electrode", None)) if args.sim else None)
-    return SessionSpec(protocol, code, args.day, tuple(args.headsets), lock=lock, robot=robot, seed=args.seed,
-                       new_session=args.new_session, sim=sim, partners=tuple(partners),
-                       device=getattr(args, "device", None))
+    sim = (
+        SimSpec(
+            seed=args.seed or 0,
+            skill=args.skill,
+            dropouts=getattr(args, "dropouts", 0.0),
+            bad_electrode=getattr(args, "bad_electrode", None),
+        )
+        if args.sim
+        else None
+    )
+    return SessionSpec(
+        protocol,
+        code,
+        args.day,
+        tuple(args.headsets),
+        lock=lock,
+        robot=robot,
+        seed=args.seed,
+        new_session=args.new_session,
+        sim=sim,
+        partners=tuple(partners),
+        device=getattr(args, "device", None),
+    )
 
 
 def _run_study(args, spec: SessionSpec) -> int:
@@ -81,8 +100,9 @@ def _run_study(args, spec: SessionSpec) -> int:
     app.setApplicationName("mi-teleop")
 
     def window(parts):
-        return StudyWindow(parts.live, participant_screen=args.participant_screen, video=parts.camera,
-                           robot=parts.robot)
+        return StudyWindow(
+            parts.live, participant_screen=args.participant_screen, video=parts.camera, robot=parts.robot
+        )
 
     try:  # the robot link and the camera open before any row is written (a port in use is refused cleanly)
         session = build_session(spec, view=window)
@@ -90,8 +110,11 @@ def _run_study(args, spec: SessionSpec) -> int:
         print(f"study: {e}", file=sys.stderr)
         return 2
     try:
-        print(f"study: {spec.participant} day {spec.day}, protocol {spec.protocol.name} (seed {session.seed}), "
-              f"session {session.session_id}" + (" resumed" if session.resumed else ""), flush=True)
+        print(
+            f"study: {spec.participant} day {spec.day}, protocol {spec.protocol.name} (seed {session.seed}), "
+            f"session {session.session_id}" + (" resumed" if session.resumed else ""),
+            flush=True,
+        )
         return _run_day(args, app, session)
     finally:
         session.close()
@@ -151,16 +174,26 @@ def _check_camera(spec: str, robot_kind: str) -> None:
             raise ValueError(f"--camera {s!r}: the port after 'go1:' must be an integer from 1 to 65535")
     elif low.endswith(".sdp") and "://" not in s and not Path(s).expanduser().is_file():
         raise FileNotFoundError(f"--camera {s!r}: SDP file {Path(s).expanduser()} does not exist")
-    elif (low not in ("none", "sim", "go1") and not s.startswith("/dev/video") and not s.isdigit()
-          and "://" not in s and not s.startswith("file:") and not Path(s).expanduser().is_file()):
+    elif (
+        low not in ("none", "sim", "go1")
+        and not s.startswith("/dev/video")
+        and not s.isdigit()
+        and "://" not in s
+        and not s.startswith("file:")
+        and not Path(s).expanduser().is_file()
+    ):
         if os.sep in s or "/" in s or "." in s:
             raise FileNotFoundError(f"--camera {s!r}: no such file {Path(s).expanduser()}")
-        raise ValueError(f"--camera {s!r}: not sim, go1, an .sdp file, a webcam (/dev/videoN or an index), "
-                         "a URL (scheme://...), a video file or none")
+        raise ValueError(
+            f"--camera {s!r}: not sim, go1, an .sdp file, a webcam (/dev/videoN or an index), "
+            "a URL (scheme://...), a video file or none"
+        )
 
 
-_HOSTNAME = re.compile(r"^(?=.{1,253}$)[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
-                       r"(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$")
+_HOSTNAME = re.compile(
+    r"^(?=.{1,253}$)[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
+    r"(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$"
+)
 
 
 def parse_robot_address(text: str) -> tuple[str, int]:
@@ -172,13 +205,16 @@ def parse_robot_address(text: str) -> tuple[str, int]:
         host, port_text = t, DEFAULT_ROBOT_ADDRESS.rsplit(":", 1)[1]
     what = f"--robot-address {shown(text)}"
     if not (port_text.isdigit() and 1 <= int(port_text) <= 65535):
-        raise ValueError(f"{what}: the port must be an integer from 1 to 65535 (HOST:PORT, e.g. {DEFAULT_ROBOT_ADDRESS})")
+        raise ValueError(
+            f"{what}: the port must be an integer from 1 to 65535 (HOST:PORT, e.g. {DEFAULT_ROBOT_ADDRESS})"
+        )
     try:
         ip = ipaddress.IPv4Address(host)
     except ValueError:
         if not _HOSTNAME.match(host) or host.replace(".", "").isdigit():
-            raise ValueError(f"{what}: {shown(host)} is not an IPv4 address or a host name "
-                             f"(HOST:PORT, e.g. {DEFAULT_ROBOT_ADDRESS})") from None
+            raise ValueError(
+                f"{what}: {shown(host)} is not an IPv4 address or a host name (HOST:PORT, e.g. {DEFAULT_ROBOT_ADDRESS})"
+            ) from None
     else:
         if ip.is_unspecified or ip.is_multicast or ip == ipaddress.IPv4Address("255.255.255.255"):
             raise ValueError(f"{what}: {host} is not a robot's address")
@@ -197,22 +233,42 @@ def _robot_address_arg(text: str) -> str:
 
 def add_robot_arguments(p) -> None:
     """The robot and camera choices shared by ``demo`` and ``study``."""
-    p.add_argument("--robot", choices=("sim", "go1", "none"), default=None,
-                   help="the robot: the simulated one (default with --sim and for demo), a Unitree Go1 over UDP "
-                   "(default otherwise), or none (commands are only logged)")
-    p.add_argument("--robot-address", type=_robot_address_arg, default=None, metavar="HOST:PORT",
-                   help=f"the Go1's high-level UDP endpoint (default {DEFAULT_ROBOT_ADDRESS}, wired; Wi-Fi: "
-                   "192.168.12.1:8082)")
-    p.add_argument("--camera", default=None, metavar="sim|go1|URL|SDP-FILE|none",
-                   help="the video on the participant screen: the simulated robot's view, the Go1's front "
-                   "camera (H.264 over RTP on UDP 9201), any FFmpeg URL or file, an SDP file, a webcam "
-                   "(/dev/video0) or none (default: sim for the simulated robot, go1 for the Go1)")
-    p.add_argument("--forward-speed", type=finite_float(0.0, RobotLimits.MAX_FORWARD, note="m/s, the hard limit"),
-                   default=0.3, metavar="M_S",
-                   help=f"walking speed for 'forward' (default 0.3 m/s; at most {RobotLimits.MAX_FORWARD:g})")
-    p.add_argument("--yaw-rate", type=finite_float(0.0, RobotLimits.MAX_YAW_RATE, note="rad/s, the hard limit"),
-                   default=0.6, metavar="RAD_S",
-                   help=f"turning rate for 'yaw left/right' (default 0.6 rad/s; at most {RobotLimits.MAX_YAW_RATE:g})")
+    p.add_argument(
+        "--robot",
+        choices=("sim", "go1", "none"),
+        default=None,
+        help="the robot: the simulated one (default with --sim and for demo), a Unitree Go1 over UDP "
+        "(default otherwise), or none (commands are only logged)",
+    )
+    p.add_argument(
+        "--robot-address",
+        type=_robot_address_arg,
+        default=None,
+        metavar="HOST:PORT",
+        help=f"the Go1's high-level UDP endpoint (default {DEFAULT_ROBOT_ADDRESS}, wired; Wi-Fi: 192.168.12.1:8082)",
+    )
+    p.add_argument(
+        "--camera",
+        default=None,
+        metavar="sim|go1|URL|SDP-FILE|none",
+        help="the video on the participant screen: the simulated robot's view, the Go1's front "
+        "camera (H.264 over RTP on UDP 9201), any FFmpeg URL or file, an SDP file, a webcam "
+        "(/dev/video0) or none (default: sim for the simulated robot, go1 for the Go1)",
+    )
+    p.add_argument(
+        "--forward-speed",
+        type=finite_float(0.0, RobotLimits.MAX_FORWARD, note="m/s, the hard limit"),
+        default=0.3,
+        metavar="M_S",
+        help=f"walking speed for 'forward' (default 0.3 m/s; at most {RobotLimits.MAX_FORWARD:g})",
+    )
+    p.add_argument(
+        "--yaw-rate",
+        type=finite_float(0.0, RobotLimits.MAX_YAW_RATE, note="rad/s, the hard limit"),
+        default=0.6,
+        metavar="RAD_S",
+        help=f"turning rate for 'yaw left/right' (default 0.6 rad/s; at most {RobotLimits.MAX_YAW_RATE:g})",
+    )
 
 
 def _screenshots(win, path) -> None:
@@ -227,18 +283,29 @@ def summary(store, study) -> str:
     by = {}
     for r in rows:
         by.setdefault(r["phase_kind"], []).append(r["status"])
-    parts = [f"{k}: {v.count('complete')} complete" + (f", {v.count('incomplete')} incomplete" if 'incomplete' in v else "")
-             + (f", {v.count('bad')} bad" if 'bad' in v else "") for k, v in by.items()]
+    parts = [
+        f"{k}: {v.count('complete')} complete"
+        + (f", {v.count('incomplete')} incomplete" if "incomplete" in v else "")
+        + (f", {v.count('bad')} bad" if "bad" in v else "")
+        for k, v in by.items()
+    ]
     lines = [f"study: {study.state}; " + "; ".join(parts)]
     for r in rows:
         if r["phase_kind"] == "robot" and r["status"] == "complete":
             acc = r.get("robot_accuracy")
-            lines.append(f"study: robot run {r['block'] + 1}.{r['run'] + 1}: robot-control accuracy "
-                         + (f"{acc:.1%}" if acc is not None else "— (no scored decision)"))
+            lines.append(
+                f"study: robot run {r['block'] + 1}.{r['run'] + 1}: robot-control accuracy "
+                + (f"{acc:.1%}" if acc is not None else "— (no scored decision)")
+            )
     for m in store.db.models():
         if m["session_id"] == store.session_id:
             val = (m["metrics"] or {}).get("validation")
-            lines.append(f"study: model {m['id']} ({m['kind']}, {m['n_windows']} windows): "
-                         + (f"validation accuracy {val['balanced_accuracy']:.1%}, kappa {val['kappa']:.2f}"
-                            if val else "no validation dataset"))
+            lines.append(
+                f"study: model {m['id']} ({m['kind']}, {m['n_windows']} windows): "
+                + (
+                    f"validation accuracy {val['balanced_accuracy']:.1%}, kappa {val['kappa']:.2f}"
+                    if val
+                    else "no validation dataset"
+                )
+            )
     return "\n".join(lines)

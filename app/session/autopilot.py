@@ -9,6 +9,7 @@ for the last recordings and calls ``on_end`` (the CLI closes the window). Everyt
 thread; an exception in a step is handled by the controller (:meth:`~StudyController.fault`: the
 robot stands first) and never reaches Qt's event loop.
 """
+
 from __future__ import annotations
 
 from PySide6 import QtCore
@@ -87,5 +88,8 @@ class Autopilot(QtCore.QObject):
         """Both headsets, a consumer of the cue markers and the acquisition's marker reader."""
         c = self.controller
         reader = c.live.acq.marker_reader
-        return (all(s.state == "connected" for s in c.live.acq.status()) and c.markers.have_consumers()
-                and (reader is None or reader.connected))
+        return (
+            all(s.state == "connected" for s in c.live.acq.status())
+            and c.markers.have_consumers()
+            and (reader is None or reader.connected)
+        )

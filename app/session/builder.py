@@ -12,22 +12,22 @@ same order as :meth:`StudySession.close`, and is raised.
 
 Arguments are checked by the caller before this is called (``mi-teleop study`` refuses a bad
 protocol, participant, robot address or camera before anything here runs)."""
+
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
-
-from drivers.markers import MarkerOutlet
-from protocols.commands import RecordingSink
-from protocols.schedule import build_day
-from protocols.study import Study
 
 from app.session.controller import SessionParts, StudyController
 from app.session.live import LiveSession
 from app.session.simulated import SimulatedParticipantProcess, start_simulated_participant
 from app.session.spec import RobotSpec, SessionSpec, SimSpec
 from app.storage.study_store import StudyStore, open_session
+from drivers.markers import MarkerOutlet
+from protocols.commands import RecordingSink
+from protocols.schedule import build_day
+from protocols.study import Study
 
 __all__ = ["RobotSpec", "SessionSpec", "SimSpec", "StudySession", "build_session", "open_robot_and_camera"]
 
@@ -134,11 +134,17 @@ class StudySession:
         self._closed = True
         p = self.parts
         c = self.controller
-        steps = [c and c.close, c and c.wait_for_recordings,
-                 self.view is not None and getattr(self.view, "close", None),
-                 getattr(p.sink, "close", None), p.camera is not None and p.camera.stop,
-                 p.robot is not None and p.robot.close, p.markers.close, p.live is not None and p.live.close,
-                 self.sim is not None and self.sim.stop]
+        steps = [
+            c and c.close,
+            c and c.wait_for_recordings,
+            self.view is not None and getattr(self.view, "close", None),
+            getattr(p.sink, "close", None),
+            p.camera is not None and p.camera.stop,
+            p.robot is not None and p.robot.close,
+            p.markers.close,
+            p.live is not None and p.live.close,
+            self.sim is not None and self.sim.stop,
+        ]
         for step in steps:
             if not step:
                 continue
@@ -155,19 +161,32 @@ def build_session(spec: SessionSpec, view: Callable[[SessionParts], object]) -> 
     from a resumed session) after closing what was opened."""
     markers = MarkerOutlet()
     # filled in as they are built: a failure half-way closes what is there
-    parts = SessionParts(live=None, store=None, study=None, participant=spec.participant, day_index=spec.day,
-                         markers=markers, sink=None)
+    parts = SessionParts(
+        live=None, store=None, study=None, participant=spec.participant, day_index=spec.day, markers=markers, sink=None
+    )
     session = StudySession(parts)
     try:
         if spec.sim is not None:
             s = spec.sim
-            session.sim = start_simulated_participant(spec.headsets, seed=s.seed, skill=s.skill, day=spec.day,
-                                                      dropouts=s.dropouts, bad_electrode=s.bad_electrode,
-                                                      marker_source_id=markers.source_id)
+            session.sim = start_simulated_participant(
+                spec.headsets,
+                seed=s.seed,
+                skill=s.skill,
+                day=spec.day,
+                dropouts=s.dropouts,
+                bad_electrode=s.bad_electrode,
+                marker_source_id=markers.source_id,
+            )
         # the robot link and the camera open before any row is written (a port in use is refused cleanly)
         parts.robot, parts.camera, parts.sink = open_robot_and_camera(spec.robot)
-        parts.live = LiveSession(spec.headsets, spec.data_dir, markers=True, marker_source_id=markers.source_id,
-                                 lock=spec.lock, out_dir=spec.out_dir).start()
+        parts.live = LiveSession(
+            spec.headsets,
+            spec.data_dir,
+            markers=True,
+            marker_source_id=markers.source_id,
+            lock=spec.lock,
+            out_dir=spec.out_dir,
+        ).start()
         _open_study(session, spec)
         if spec.train:
             from app.session.trainer import BackgroundTrainer
@@ -187,7 +206,8 @@ def _open_study(session: StudySession, spec: SessionSpec) -> None:
     parts = session.parts
     live = parts.live
     session.session_id, session.seed, session.resumed = open_session(
-        live.db, spec.participant, spec.day, spec.protocol, spec.headsets, seed=spec.seed, new=spec.new_session)
+        live.db, spec.participant, spec.day, spec.protocol, spec.headsets, seed=spec.seed, new=spec.new_session
+    )
     live.session_id = session.session_id
     parts.store = StudyStore(live.db, session.session_id)
     runs, phases = parts.store.load()

@@ -16,6 +16,7 @@ markers, the command sink, the robot, the trainer), all built by
 reacts to the researcher's actions (its public methods) and to its timers: the autopilot
 (:mod:`app.session.autopilot`) drives it from outside, through the same methods.
 """
+
 from __future__ import annotations
 
 import functools
@@ -26,18 +27,31 @@ from dataclasses import dataclass
 import pylsl
 from PySide6 import QtCore
 
-from drivers.eeg.quality import bad_channels
+from app.session.live import LiveSession
+from app.session.robot_control import RobotControl
+from app.storage.study_store import StudyStore
 from drivers.eeg import unicorn
+from drivers.eeg.quality import bad_channels
 from drivers.markers import MarkerOutlet
 from protocols import markers as mk
 from protocols.commands import CommandSink, RobotCommand
 from protocols.schedule import PlannedRun, build_run
-from protocols.study import (DONE, ENDED, GET_READY, PAUSED, READY, REST, RUNNING, SIGNAL_CHECK, TRAINING,
-                             PhaseRecord, RunRecord, Study, TransitionError, key_of)
-
-from app.session.live import LiveSession
-from app.session.robot_control import RobotControl
-from app.storage.study_store import StudyStore
+from protocols.study import (
+    DONE,
+    ENDED,
+    GET_READY,
+    PAUSED,
+    READY,
+    REST,
+    RUNNING,
+    SIGNAL_CHECK,
+    TRAINING,
+    PhaseRecord,
+    RunRecord,
+    Study,
+    TransitionError,
+    key_of,
+)
 
 log = logging.getLogger(__name__)
 
@@ -137,8 +151,9 @@ class StudyController(QtCore.QObject):
         self.autopilot = None
         self.protocol = study.protocol
         self.robot = parts.robot
-        self.robot_control = RobotControl(live, self.sink, self.store, study.protocol, self.code, self.day_index,
-                                          robot=self.robot, parent=self)
+        self.robot_control = RobotControl(
+            live, self.sink, self.store, study.protocol, self.code, self.day_index, robot=self.robot, parent=self
+        )
         self.robot_control.message.connect(self.message)
         self._stall_reported = False
         study.listener = self
@@ -189,8 +204,7 @@ class StudyController(QtCore.QObject):
         """Stand the robot; never raises (each step is tried on its own). ``disarm=False`` lets the
         decoder still decode (and store) a finished robot run's last window, sending nothing."""
         worker = self.robot_control.worker
-        for step in (worker.disarm if disarm else worker.finish,
-                     lambda: self.sink.command(RobotCommand.STAND, source)):
+        for step in (worker.disarm if disarm else worker.finish, lambda: self.sink.command(RobotCommand.STAND, source)):
             try:
                 step()
             except Exception:  # pragma: no cover - the next step still runs
@@ -230,9 +244,11 @@ class StudyController(QtCore.QObject):
             self.stand_now("database")
             self.study.pause_requested = True
             log.exception("storing %s failed", what)
-            self.message.emit(f"the database refused {what} ({type(e).__name__}: {e}): the robot stands, "
-                              "the study pauses after this run; the change is kept and saved when the database "
-                              "is writable again")
+            self.message.emit(
+                f"the database refused {what} ({type(e).__name__}: {e}): the robot stands, "
+                "the study pauses after this run; the change is kept and saved when the database "
+                "is writable again"
+            )
 
     def _flush_unsaved(self) -> None:
         while self._unsaved:
@@ -256,8 +272,10 @@ class StudyController(QtCore.QObject):
 
     def signal_ok(self):
         report = self.live.quality()
-        self._persist("the signal check", lambda: self.live.db.add_quality_check(
-            report, session_id=self.store.session_id, accepted=True))
+        self._persist(
+            "the signal check",
+            lambda: self.live.db.add_quality_check(report, session_id=self.store.session_id, accepted=True),
+        )
         return self._act(self.study.signal_ok)
 
     def begin(self):
@@ -269,8 +287,10 @@ class StudyController(QtCore.QObject):
             return None
         self._flush_unsaved()
         if self._unsaved:
-            self.message.emit(f"no run starts while {len(self._unsaved)} study change(s) wait for the database "
-                              f"(first: {self._unsaved[0][0]}); free the database and try again")
+            self.message.emit(
+                f"no run starts while {len(self._unsaved)} study change(s) wait for the database "
+                f"(first: {self._unsaved[0][0]}); free the database and try again"
+            )
             self.changed.emit()
             return None
         pr = self.study.current
@@ -350,9 +370,12 @@ class StudyController(QtCore.QObject):
     def on_phase(self, study: Study, rec: PhaseRecord) -> None:
         self._persist(f"phase {rec.index} ({rec.status})", self.store.on_phase, study, rec)
         if rec.status == "skipped":
-            self._persist("a note", self.store.add_note,
-                          f"phase {rec.index} ({self.protocol.phases[rec.index].kind}) skipped: {rec.reason}",
-                          "phase_skipped")
+            self._persist(
+                "a note",
+                self.store.add_note,
+                f"phase {rec.index} ({self.protocol.phases[rec.index].kind}) skipped: {rec.reason}",
+                "phase_skipped",
+            )
 
     def on_phase_reopened(self, study: Study, index: int) -> None:
         self._persist(f"phase {index} reopened", self.store.on_phase_reopened, study, index)
@@ -371,8 +394,12 @@ class StudyController(QtCore.QObject):
         if new == SIGNAL_CHECK:
             self.screen.set_message("Please sit still", "the electrodes are being checked")
         elif new == READY:
-            title = {"practice": "Practice", "calibration": "Calibration", "validation": "Validation",
-                     "robot": "Robot control"}.get(ph.kind, ph.kind)
+            title = {
+                "practice": "Practice",
+                "calibration": "Calibration",
+                "validation": "Validation",
+                "robot": "Robot control",
+            }.get(ph.kind, ph.kind)
             self.screen.set_message(title, ph.instructions or "The next run starts soon.")
         elif new == GET_READY:
             self._enter_get_ready()
@@ -407,13 +434,20 @@ class StudyController(QtCore.QObject):
         pr = self.study.current
         report = self.live.quality()
         bad = bad_channels(report)
-        self.current_quality = ("all 16 electrodes good" if not bad else
-                                f"{16 - len(bad)}/16 good; " + ", ".join(f"{q.channel} {q.verdict}" for q in bad))
+        self.current_quality = (
+            "all 16 electrodes good"
+            if not bad
+            else f"{16 - len(bad)}/16 good; " + ", ".join(f"{q.channel} {q.verdict}" for q in bad)
+        )
         if self.live.recorder is not None:  # left over from an aborted get-ready
             self.live.finish_recording()
         self.recorder = self.live.start_recording(
-            participant=self.code, day_index=self.day_index, kind=pr.phase_kind, report=report,
-            on_done=self._recording_done.emit)
+            participant=self.code,
+            day_index=self.day_index,
+            kind=pr.phase_kind,
+            report=report,
+            on_done=self._recording_done.emit,
+        )
         self.pending_recordings += 1
         seconds = self.protocol.get_ready_seconds
         if pr.phase_kind == "robot":  # the recording must hold every decoded window (replay, analysis)
@@ -423,8 +457,10 @@ class StudyController(QtCore.QObject):
     def _discard_get_ready(self) -> None:
         if self.recorder is not None:
             rid = self.recorder.recording_id
-            self._persist("a recording's note", lambda: self.live.db.update_recording(
-                rid, message="stopped before its run started"))
+            self._persist(
+                "a recording's note",
+                lambda: self.live.db.update_recording(rid, message="stopped before its run started"),
+            )
             self.live.finish_recording()
             self.recorder = None
 
@@ -542,8 +578,10 @@ class StudyController(QtCore.QObject):
             if key is not None:
                 self._act(self.study.redo_run, key, text)
         self.last_error = text
-        self.message.emit(f"{text}; the robot stands and the run will be redone "
-                          f"({result.n_samples / unicorn.SFREQ:.1f} s are safely in the file)")
+        self.message.emit(
+            f"{text}; the robot stands and the run will be redone "
+            f"({result.n_samples / unicorn.SFREQ:.1f} s are safely in the file)"
+        )
 
     # ---- training -----------------------------------------------------------------------
     @guarded

@@ -28,6 +28,7 @@ the worker decode the windows still due after the run ended (for up to ``drain_s
 Falling behind (a machine too busy to decode in a second) skips to the newest grid point; the
 skipped windows are counted, never decoded late.
 """
+
 from __future__ import annotations
 
 import logging
@@ -38,8 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from decoder.inference_process import InferenceError
-from decoder.online import (STEP, WINDOW, CommandPolicy, CueSpan, Decision, OnlineDecoder, grid_end,
-                            label_window)
+from decoder.online import STEP, WINDOW, CommandPolicy, CueSpan, Decision, OnlineDecoder, grid_end, label_window
 from protocols.commands import RobotCommand
 
 log = logging.getLogger(__name__)
@@ -80,9 +80,20 @@ class OnlineResult:
 
 
 class DecoderWorker:
-    def __init__(self, buffer, sink, policy: CommandPolicy, *, cols=slice(None), channel_names=None,
-                 on_result=None, on_error=None, on_safety=None, hold_s: float = HOLD_S,
-                 stale_s: float = STALE_S):
+    def __init__(
+        self,
+        buffer,
+        sink,
+        policy: CommandPolicy,
+        *,
+        cols=slice(None),
+        channel_names=None,
+        on_result=None,
+        on_error=None,
+        on_safety=None,
+        hold_s: float = HOLD_S,
+        stale_s: float = STALE_S,
+    ):
         self.buffer = buffer
         self.cols = cols
         self.sink = sink
@@ -191,8 +202,9 @@ class DecoderWorker:
                 else:
                     log.exception("decoder failed")
                 self.errors += 1
-                decision = Decision(end, None, None, f"decoder error: {type(e).__name__}: {e}", t_ready,
-                                    time.monotonic())
+                decision = Decision(
+                    end, None, None, f"decoder error: {type(e).__name__}: {e}", t_ready, time.monotonic()
+                )
                 if self.on_error:
                     self.on_error(decision.reason)
         with self._lock:

@@ -4,19 +4,19 @@ signal quality, recording and the database, with no Qt (the window only polls it
 It writes the data folder, so it holds the folder's writer lock (:mod:`app.storage.lock`) from
 before it opens the database and recovers interrupted recordings until :meth:`LiveSession.close`:
 recovery only ever touches recordings that no live process is writing."""
+
 from __future__ import annotations
 
 import logging
 from pathlib import Path
 
-from drivers.eeg.quality import ChannelQuality, assess, bad_channels
-from drivers.eeg import unicorn
-from drivers.eeg.acquisition import Acquisition
-
 from app.paths import DB_NAME
 from app.storage.db import Database
 from app.storage.lock import DataLock, lock_data_dir
 from app.storage.recorder import Recorder, RecorderResult, recording_path, recover_incomplete
+from drivers.eeg import unicorn
+from drivers.eeg.acquisition import Acquisition
+from drivers.eeg.quality import ChannelQuality, assess, bad_channels
 
 log = logging.getLogger(__name__)
 
@@ -25,9 +25,16 @@ GUI_DB_TIMEOUT_S = 1.0
 
 
 class LiveSession:
-    def __init__(self, serials=unicorn.DEFAULT_SIM_SERIALS, data_dir=None, markers: bool = True,
-                 out_dir: Path | None = None, marker_source_id: str | None = None,
-                 lock: DataLock | None = None, command: str = "mi-teleop"):
+    def __init__(
+        self,
+        serials=unicorn.DEFAULT_SIM_SERIALS,
+        data_dir=None,
+        markers: bool = True,
+        out_dir: Path | None = None,
+        marker_source_id: str | None = None,
+        lock: DataLock | None = None,
+        command: str = "mi-teleop",
+    ):
         """``lock``: the data folder's writer lock, already taken by the caller (who releases it);
         without one the session takes it for ``command`` (DataDirError / DataFolderInUse when it
         cannot) and releases it on close."""
@@ -55,7 +62,7 @@ class LiveSession:
         self.last_result: RecorderResult | None = None
         self.session_id: int | None = None
 
-    def start(self) -> "LiveSession":
+    def start(self) -> LiveSession:
         self.acq.start()
         return self
 
@@ -80,8 +87,14 @@ class LiveSession:
     def recording(self) -> bool:
         return self.recorder is not None
 
-    def start_recording(self, participant: str | None = None, day_index: int = 0, kind: str = "recording",
-                        report: list[ChannelQuality] | None = None, on_done=None) -> Recorder:
+    def start_recording(
+        self,
+        participant: str | None = None,
+        day_index: int = 0,
+        kind: str = "recording",
+        report: list[ChannelQuality] | None = None,
+        on_done=None,
+    ) -> Recorder:
         """Start recording; the signal-quality verdict of every electrode at this moment is
         stored with the recording (``accepted`` = 1: the researcher went ahead)."""
         if self.recorder is not None:
@@ -93,15 +106,29 @@ class LiveSession:
         report = report if report is not None else self.quality()
         folder = self.out_dir or self.data_dir / "recordings" / (participant or "nocode")
         path = recording_path(folder, participant, kind)
-        rec = Recorder(self.acq, self.db, self.data_dir, path, session_id=self.session_id, kind=kind,
-                       subject_code=participant or "X", on_done=on_done).start()
-        self.db.add_quality_check(report, session_id=self.session_id, recording_id=rec.recording_id,
-                                  accepted=True)
+        rec = Recorder(
+            self.acq,
+            self.db,
+            self.data_dir,
+            path,
+            session_id=self.session_id,
+            kind=kind,
+            subject_code=participant or "X",
+            on_done=on_done,
+        ).start()
+        self.db.add_quality_check(report, session_id=self.session_id, recording_id=rec.recording_id, accepted=True)
         if bad_channels(report):
-            self.db.add_events([{"session_id": self.session_id, "recording_id": rec.recording_id,
-                                 "kind": "quality_override",
-                                 "value": ", ".join(f"{q.channel}:{q.verdict}" for q in bad_channels(report)),
-                                 "sample_index": 0}])
+            self.db.add_events(
+                [
+                    {
+                        "session_id": self.session_id,
+                        "recording_id": rec.recording_id,
+                        "kind": "quality_override",
+                        "value": ", ".join(f"{q.channel}:{q.verdict}" for q in bad_channels(report)),
+                        "sample_index": 0,
+                    }
+                ]
+            )
         self.recorder = rec
         return rec
 
@@ -119,4 +146,3 @@ class LiveSession:
             raise RuntimeError("no recording is running")
         self.last_result = rec.stop()
         return self.last_result
-

@@ -15,6 +15,7 @@ paper's metric over its scored decisions) is stored on its ``runs`` row.
 Emergency stop: :meth:`emergency_stop` goes straight to the robot (not through the command
 streamer's queue), latches until :meth:`rearm`, and makes the controller abort a running run.
 """
+
 from __future__ import annotations
 
 import logging
@@ -22,15 +23,14 @@ import time
 
 from PySide6 import QtCore
 
+from app.session.decoder_worker import DecoderWorker, OnlineResult, RunPlan
+from app.storage.db import now_iso
 from decoder.live_scores import LiveScore
 from decoder.online import STEP, CommandPolicy, CueSpan, OnlineDecoder
 from drivers.eeg import unicorn
 from drivers.eeg.acquisition import FILTERED
 from protocols.commands import RobotCommand
 from protocols.markers import CLASSES
-
-from app.session.decoder_worker import DecoderWorker, OnlineResult, RunPlan
-from app.storage.db import now_iso
 
 log = logging.getLogger(__name__)
 
@@ -44,8 +44,19 @@ class RobotControl(QtCore.QObject):
     _error = QtCore.Signal(str)
     _safety = QtCore.Signal(str)
 
-    def __init__(self, live, sink, store, protocol, participant: str, day_index: int, robot=None,
-                 max_abs_uv: float | None = None, smoothing: float = 0.0, parent=None):
+    def __init__(
+        self,
+        live,
+        sink,
+        store,
+        protocol,
+        participant: str,
+        day_index: int,
+        robot=None,
+        max_abs_uv: float | None = None,
+        smoothing: float = 0.0,
+        parent=None,
+    ):
         super().__init__(parent)
         self.live = live
         self.sink = sink
@@ -66,9 +77,16 @@ class RobotControl(QtCore.QObject):
         self.latencies: list[float] = []
         self.last_result_t = None
         self._errors_this_run = 0
-        self.worker = DecoderWorker(live.acq.buffer, sink, self.policy, cols=FILTERED,
-                                    channel_names=unicorn.CHANNEL_NAMES, on_result=self._result.emit,
-                                    on_error=self._error.emit, on_safety=self._safety.emit)
+        self.worker = DecoderWorker(
+            live.acq.buffer,
+            sink,
+            self.policy,
+            cols=FILTERED,
+            channel_names=unicorn.CHANNEL_NAMES,
+            on_result=self._result.emit,
+            on_error=self._error.emit,
+            on_safety=self._safety.emit,
+        )
         self._result.connect(self._on_result)
         self._error.connect(self._on_error)
         self._safety.connect(self._on_safety)
@@ -80,35 +98,42 @@ class RobotControl(QtCore.QObject):
         (importing torch takes seconds) and every window is no decision until it is
         :attr:`ready`; the controller begins a robot run only once it is. A process that could
         not load the model makes the next call return why (and the one after start afresh)."""
+        from app.training.job import choose_model, load_registered
         from decoder.model_files import ModelFileError
 
-        from app.training.job import choose_model, load_registered
-
         db = self.live.db
-        row = db.model(session_model_id) if session_model_id is not None else choose_model(
-            db, self.code, self.day_index, self.store.session_id)
+        row = (
+            db.model(session_model_id)
+            if session_model_id is not None
+            else choose_model(db, self.code, self.day_index, self.store.session_id)
+        )
         if row is None:
-            return (f"no decoder model for {self.code}: train one (the training phase, or mi-teleop train) "
-                    "before robot runs")
+            return (
+                f"no decoder model for {self.code}: train one (the training phase, or mi-teleop train) "
+                "before robot runs"
+            )
         if self.model_row is not None and self.model_row["id"] == row["id"]:
             if self._backend is not None and self._backend.error:  # the decoder process could not load it
                 self.model_row = None
                 return f"model {row['id']} cannot be used: {self._backend.error}"
             return None
-        from decoder.inference_process import InferenceProcess
-
         from app.paths import stored_path
+        from decoder.inference_process import InferenceProcess
 
         try:  # every check in this process first (hash, montage, rate, classes), for a clear message at once
             load_registered(db, self.live.data_dir, row)
         except (ModelFileError, OSError) as e:
             return f"model {row['id']} cannot be used: {e}"
         # the model runs in its own process: no Python thread here can delay its inference
-        backend = InferenceProcess(stored_path(self.live.data_dir, row["path"]), expected_sha256=row["sha256"],
-                                   channel_names=unicorn.CHANNEL_NAMES)
+        backend = InferenceProcess(
+            stored_path(self.live.data_dir, row["path"]),
+            expected_sha256=row["sha256"],
+            channel_names=unicorn.CHANNEL_NAMES,
+        )
         old, self._backend = self._backend, backend
-        decoder = OnlineDecoder(backend, self.classes, unicorn.CHANNEL_NAMES,
-                                **({"max_abs_uv": self.max_abs_uv} if self.max_abs_uv else {}))
+        decoder = OnlineDecoder(
+            backend, self.classes, unicorn.CHANNEL_NAMES, **({"max_abs_uv": self.max_abs_uv} if self.max_abs_uv else {})
+        )
         self.worker.set_decoder(decoder)
         if old is not None:
             old.close()  # kills it at once, also when it hangs
@@ -128,23 +153,34 @@ class RobotControl(QtCore.QObject):
         cues = planned.schedule.cues
         anchor = acq.slot_at(t0 + cues[0].onset)
         sf = acq.sfreq
-        spans = [CueSpan(anchor + int(round((c.onset - cues[0].onset) * sf)),
-                         anchor + int(round((c.onset - cues[0].onset + c.duration) * sf)), c.cls) for c in cues]
+        spans = [
+            CueSpan(
+                anchor + int(round((c.onset - cues[0].onset) * sf)),
+                anchor + int(round((c.onset - cues[0].onset + c.duration) * sf)),
+                c.cls,
+            )
+            for c in cues
+        ]
         n_windows = (spans[-1].stop - anchor) // STEP
         self.run_context = {
             "run_id": run_row["id"] if run_row else None,
             "recording_id": getattr(recording, "recording_id", None),
-            "first_slot": None, "recording": recording,
+            "first_slot": None,
+            "recording": recording,
             "label": f"session {planned.block + 1} run {planned.run + 1}",
-            "ordinal": planned.ordinal, "block": planned.block, "t_first_cue": float(cues[0].onset),
+            "ordinal": planned.ordinal,
+            "block": planned.block,
+            "t_first_cue": float(cues[0].onset),
             "score": LiveScore(),
         }
         self._errors_this_run = 0
         self.last_result_t = time.monotonic()
         self.worker.arm(RunPlan(anchor, n_windows, spans, context=self.run_context))
-        self.run_started.emit(f"robot run {planned.ordinal + 1} (session {planned.block + 1}, run {planned.run + 1})",
-                              float(planned.schedule.duration),
-                              [(c.onset, c.onset + c.duration, c.cls) for c in cues])
+        self.run_started.emit(
+            f"robot run {planned.ordinal + 1} (session {planned.block + 1}, run {planned.run + 1})",
+            float(planned.schedule.duration),
+            [(c.onset, c.onset + c.duration, c.cls) for c in cues],
+        )
 
     def end_run(self, completed: bool) -> None:
         """The run is over: the robot stands. A completed run's last window (its last sample
@@ -173,11 +209,18 @@ class RobotControl(QtCore.QObject):
             self.run_context = None
         completed = bool(ctx.get("completed"))
         acc, n_scored, n_correct, n_none = ctx["score"].result()
-        out = {**{k: v for k, v in ctx.items() if k not in ("recording", "score")}, "accuracy": acc, "n_scored": n_scored,
-               "n_correct": n_correct, "n_none": n_none, "completed": completed}
+        out = {
+            **{k: v for k, v in ctx.items() if k not in ("recording", "score")},
+            "accuracy": acc,
+            "n_scored": n_scored,
+            "n_correct": n_correct,
+            "n_none": n_none,
+            "completed": completed,
+        }
         if ctx["run_id"] is not None:
-            self.live.db.update_run(ctx["run_id"], robot_accuracy=acc,
-                                    model_id=self.model_row["id"] if self.model_row else None)
+            self.live.db.update_run(
+                ctx["run_id"], robot_accuracy=acc, model_id=self.model_row["id"] if self.model_row else None
+            )
         if completed:
             self.run_scored.emit(out)
         return out
@@ -188,13 +231,23 @@ class RobotControl(QtCore.QObject):
         first = getattr(rec, "first_slot", None)
         d = r.decision
         row = {
-            "session_id": self.store.session_id, "run_id": ctx.get("run_id"), "recording_id": ctx.get("recording_id"),
-            "model_id": self.model_row["id"] if self.model_row else None, "k": r.k, "end_sample": d.end,
-            "rec_end_sample": d.end - first if first is not None else None, "wall_time": now_iso(),
-            "cued": r.cued, "scored": int(r.scored), "cls": d.cls, "probs": list(d.probs) if d.probs else None,
+            "session_id": self.store.session_id,
+            "run_id": ctx.get("run_id"),
+            "recording_id": ctx.get("recording_id"),
+            "model_id": self.model_row["id"] if self.model_row else None,
+            "k": r.k,
+            "end_sample": d.end,
+            "rec_end_sample": d.end - first if first is not None else None,
+            "wall_time": now_iso(),
+            "cued": r.cued,
+            "scored": int(r.scored),
+            "cls": d.cls,
+            "probs": list(d.probs) if d.probs else None,
             "command": r.command.value,
             "source": ("decoder" if d.cls is not None else "safety") if r.sent else "after_run",
-            "reason": d.reason, "latency_ms": r.latency_s * 1e3, "compute_ms": d.compute_s * 1e3,
+            "reason": d.reason,
+            "latency_ms": r.latency_s * 1e3,
+            "compute_ms": d.compute_s * 1e3,
         }
         try:
             self.live.db.add_decisions([row])
@@ -222,8 +275,7 @@ class RobotControl(QtCore.QObject):
 
     def stalled(self, after_s: float = 2.0) -> bool:
         """A robot run is armed and no decision arrived for ``after_s``."""
-        return (self.worker.armed and self.last_result_t is not None
-                and time.monotonic() - self.last_result_t > after_s)
+        return self.worker.armed and self.last_result_t is not None and time.monotonic() - self.last_result_t > after_s
 
     # ---- emergency stop -----------------------------------------------------------------
     def emergency_stop(self) -> None:

@@ -1,4 +1,5 @@
 """The simulated participant as a separate process, as a real headset pair would be."""
+
 from __future__ import annotations
 
 import os
@@ -29,12 +30,27 @@ class SimulatedParticipantProcess:
     __call__ = stop
 
 
-def start_simulated_participant(headsets, seed=0, skill=0.8, dropouts=0.0, day=0, bad_electrode=None,
-                                marker_source_id=None) -> SimulatedParticipantProcess:
+def start_simulated_participant(
+    headsets, seed=0, skill=0.8, dropouts=0.0, day=0, bad_electrode=None, marker_source_id=None
+) -> SimulatedParticipantProcess:
     """The simulated participant as a separate process (exactly like a real headset pair); returns
     it (calling it stops it). It also ends by itself if this process dies."""
-    cmd = [sys.executable, "-m", "app.cli", "sim-eeg", "--headsets", ",".join(headsets),
-           "--seed", str(seed), "--skill", str(skill), "--dropouts", str(dropouts), "--day", str(day)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "app.cli",
+        "sim-eeg",
+        "--headsets",
+        ",".join(headsets),
+        "--seed",
+        str(seed),
+        "--skill",
+        str(skill),
+        "--dropouts",
+        str(dropouts),
+        "--day",
+        str(day),
+    ]
     if bad_electrode:
         cmd += ["--bad-electrode", bad_electrode]
     if marker_source_id:

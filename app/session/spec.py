@@ -1,26 +1,26 @@
 """What a study day is made of, as plain data checked by the caller (``mi-teleop study`` parses its
 arguments into these before anything opens); :func:`app.session.builder.build_session` builds it.
 Importing this module opens nothing and loads no Qt."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from app.storage.lock import DataLock
 from drivers.eeg import unicorn
 from drivers.robot.base import RobotLimits
 from protocols.schema import Protocol
-
-from app.storage.lock import DataLock
 
 
 @dataclass(frozen=True)
 class RobotSpec:
     """The robot and camera a study will open, parsed and checked (nothing opened yet)."""
 
-    kind: str = "none"          # sim | go1 | none
+    kind: str = "none"  # sim | go1 | none
     limits: RobotLimits = field(default_factory=RobotLimits)
     address: tuple[str, int] | None = None  # the Go1's (resolved IPv4 host, port); used for go1 only
-    camera: str = "none"        # sim | go1[:PORT] | URL | file | webcam | none
+    camera: str = "none"  # sim | go1[:PORT] | URL | file | webcam | none
     #: more keyword arguments for the robot driver (tests: a fake Go1's local port, a short stand-up)
     options: dict = field(default_factory=dict)
 

@@ -4,6 +4,7 @@ The worker thread never touches a widget: progress, status lines and the result 
 GUI thread through queued Qt signals. Cancelling sets an event the training loop checks
 between batches; a cancelled pre-training keeps its checkpoint and resumes next time.
 """
+
 from __future__ import annotations
 
 import logging
@@ -48,18 +49,32 @@ class BackgroundTrainer(QtCore.QObject):
     def start(self, controller, done) -> None:
         """Called by the controller when the study enters a training phase."""
         phase = controller.protocol.phases[controller.study.progress().phase_index]
-        req = TrainRequest(mode=phase.mode, participant=controller.code, day_index=controller.day_index,
-                           partners=self.partners if phase.mode == "pretrain" else [], epochs=phase.epochs,
-                           seed=controller.study.plan.seed, session_id=controller.live.session_id,
-                           device=self.device, num_threads=training_threads())
+        req = TrainRequest(
+            mode=phase.mode,
+            participant=controller.code,
+            day_index=controller.day_index,
+            partners=self.partners if phase.mode == "pretrain" else [],
+            epochs=phase.epochs,
+            seed=controller.study.plan.seed,
+            session_id=controller.live.session_id,
+            device=self.device,
+            num_threads=training_threads(),
+        )
         self._done = done
         self._cancel.clear()
-        job = TrainingJob(controller.live.db, controller.live.data_dir, req, progress=self.progress.emit,
-                          cancel=self._cancel, status=self.status.emit)
+        job = TrainingJob(
+            controller.live.db,
+            controller.live.data_dir,
+            req,
+            progress=self.progress.emit,
+            cancel=self._cancel,
+            status=self.status.emit,
+        )
         self.started.emit()
         who = " + ".join([req.participant, *req.partners])
-        self.status.emit(f"{'pre-training on ' + who if req.mode == 'pretrain' else 'fine-tuning for ' + who}"
-                         f" (day {req.day_index})…")
+        self.status.emit(
+            f"{'pre-training on ' + who if req.mode == 'pretrain' else 'fine-tuning for ' + who} (day {req.day_index})…"
+        )
 
         def work():
             try:

@@ -1,6 +1,7 @@
 """Qt's event loop for a command's main window: Ctrl+C and SIGTERM close the window (so its
 ``closeEvent`` shuts down what it runs, the robot standing first), and an optional timer closes
 it after some seconds (the tests' and screenshots' ``--quit-after``)."""
+
 from __future__ import annotations
 
 import signal
@@ -24,6 +25,7 @@ def run_event_loop(app, window, quit_after: float | None = None, before_close=No
     tick.timeout.connect(lambda: None)
     tick.start(SIGNAL_POLL_MS)
     if quit_after:
+
         def finish():
             if before_close is not None:
                 before_close()

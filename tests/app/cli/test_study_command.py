@@ -1,5 +1,6 @@
 """The study in the real application, offscreen: the controller with its timers, the participant
 screen, markers over LSL, per-run recordings and the database, on the simulated participant."""
+
 import json
 import os
 import signal
@@ -7,7 +8,6 @@ import sqlite3
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,16 +18,18 @@ from drivers.eeg.recording import read_recording
 from drivers.eeg.simulator import SimSettings, SimulatedHeadsets
 from protocols.commands import RecordingSink, RobotCommand
 from protocols.schema import parse_protocol
-
 from tests import REPO
 
 
 def quick_protocol_text(cue=1, get_ready=1, rest=1):
     """demo.yaml with 1 s cues and 1 s rests: the same phases, a day in well under a minute."""
     text = (REPO / "protocols" / "demo.yaml").read_text()
-    return (text.replace("cue_seconds: 7", f"cue_seconds: {cue}")
-                .replace("get_ready_seconds: 3", f"get_ready_seconds: {get_ready}")
-                .replace("_s: 5", f"_s: {rest}").replace("name: demo", "name: quick"))
+    return (
+        text.replace("cue_seconds: 7", f"cue_seconds: {cue}")
+        .replace("get_ready_seconds: 3", f"get_ready_seconds: {get_ready}")
+        .replace("_s: 5", f"_s: {rest}")
+        .replace("name: demo", "name: quick")
+    )
 
 
 @pytest.fixture
@@ -48,8 +50,9 @@ def rig(qtbot, tmp_path, serials):
     assert isinstance(sink, RecordingSink)
     win.show()
     win.participant.show()
-    qtbot.waitUntil(lambda: all(s.state == "connected" for s in live.acq.status()) and live.acq.end > 600,
-                    timeout=15000)
+    qtbot.waitUntil(
+        lambda: all(s.state == "connected" for s in live.acq.status()) and live.acq.end > 600, timeout=15000
+    )
     qtbot.waitUntil(lambda: live.acq.marker_reader.connected, timeout=10000)
     c.sims = sims  # the test may replace the headsets
     yield win, c, sink
@@ -74,15 +77,18 @@ def test_a_run_shows_the_cues_sends_the_cued_commands_and_records_markers_on_the
     assert practice["phase_kind"] == "practice" and practice["status"] == "complete"
     schedule = json.loads(practice["schedule"])
     cued = [x for x in seen if x]
-    assert cued[:len(schedule)] == [cue["cls"] for cue in schedule]
+    assert cued[: len(schedule)] == [cue["cls"] for cue in schedule]
     # practice is a collection run: the robot is told the cued class's command
-    assert [cmd for cmd, src in sink.commands if src == "cue"][:len(schedule)] == [
-        RobotCommand(c.protocol.mapping[cue["cls"]]) for cue in schedule]
+    assert [cmd for cmd, src in sink.commands if src == "cue"][: len(schedule)] == [
+        RobotCommand(c.protocol.mapping[cue["cls"]]) for cue in schedule
+    ]
     # every cue drawn at its onset, never early, late by less than a loaded CI machine can be
     # (the precise figure, 0.3 ms p99 on a quiet machine, is benchmarks/cue_timing.py's)
     assert min(c.cue_jitter) >= 0 and max(c.cue_jitter) < 0.1
-    qtbot.waitUntil(lambda: c.pending_recordings == 0 and c.live.db.recording(practice["recording_id"])["status"] == "complete",
-                    timeout=10000)
+    qtbot.waitUntil(
+        lambda: c.pending_recordings == 0 and c.live.db.recording(practice["recording_id"])["status"] == "complete",
+        timeout=10000,
+    )
     rec_row = c.live.db.recording(practice["recording_id"])
     events = c.live.db.events(rec_row["id"], kind="marker")
     cues = [e for e in events if e["value"].startswith("cue/") and e["value"] != "cue/end"]
@@ -98,7 +104,9 @@ def test_a_run_shows_the_cues_sends_the_cued_commands_and_records_markers_on_the
 
 def test_a_lost_headset_stops_the_run_marks_it_and_it_is_redone(qtbot, rig):
     win, c, sink = rig
-    c.start(); c.signal_ok(); c.begin()
+    c.start()
+    c.signal_ok()
+    c.begin()
     qtbot.waitUntil(lambda: c.study.state == "running", timeout=3000)
     c.sims[0].stop()  # the headsets' streams disappear
     qtbot.waitUntil(lambda: c.study.state == "paused", timeout=2000)
@@ -118,7 +126,9 @@ def test_a_lost_headset_stops_the_run_marks_it_and_it_is_redone(qtbot, rig):
 
 def test_closing_the_participant_screen_keeps_and_marks_the_run(qtbot, rig):
     win, c, sink = rig
-    c.start(); c.signal_ok(); c.begin()
+    c.start()
+    c.signal_ok()
+    c.begin()
     qtbot.waitUntil(lambda: c.study.state == "running", timeout=3000)
     win.participant.close()
     assert c.study.state == "paused"
@@ -131,15 +141,23 @@ def test_mark_bad_skip_and_notes_reach_the_database(qtbot, rig):
     c.start()
     c.skip_phase("electrodes checked with the Unicorn Suite")
     c.begin()
-    qtbot.waitUntil(lambda: bool(c.study.state in ("rest", "ready", "get_ready") and c.store.runs()
-                                 and c.store.runs()[0]["status"] == "complete"), timeout=15000)
+    qtbot.waitUntil(
+        lambda: bool(
+            c.study.state in ("rest", "ready", "get_ready")
+            and c.store.runs()
+            and c.store.runs()[0]["status"] == "complete"
+        ),
+        timeout=15000,
+    )
     key = (1, 0, 0)
     c.mark_bad(key, "participant moved")
     c.add_note("gel added at C4")
     db = c.live.db.db
     assert db.execute("select status, note from runs where phase_index = 1").fetchone() == ("bad", "participant moved")
     assert db.execute("select status, reason from phases where phase_index = 0").fetchone() == (
-        "skipped", "electrodes checked with the Unicorn Suite")
+        "skipped",
+        "electrodes checked with the Unicorn Suite",
+    )
     notes = [r[0] for r in db.execute("select value from events where kind in ('note', 'phase_skipped')")]
     assert "gel added at C4" in notes and any("skipped" in n for n in notes)
 
@@ -161,8 +179,12 @@ def test_a_crash_in_the_middle_of_a_run_resumes_at_that_run_and_repeats_nothing(
             return False
         try:
             with sqlite3.connect(db_path) as con:
-                return con.execute("select count(*) from runs where phase_kind = 'calibration' and status = 'running'"
-                                   ).fetchone()[0] > 0
+                return (
+                    con.execute(
+                        "select count(*) from runs where phase_kind = 'calibration' and status = 'running'"
+                    ).fetchone()[0]
+                    > 0
+                )
         except sqlite3.OperationalError:
             return False
 

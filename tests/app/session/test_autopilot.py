@@ -1,8 +1,8 @@
 """A whole demo day through the real application, offscreen: `mi-teleop study --sim --autopilot`
 on demo.yaml, then the database rows, the LSL markers and the recordings checked together."""
+
 import json
 import sqlite3
-from pathlib import Path
 
 import mne
 import numpy as np
@@ -12,8 +12,6 @@ from drivers.eeg import unicorn
 from drivers.eeg.recording import read_recording
 from protocols.schedule import build_day
 from protocols.schema import load_named
-
-from tests import REPO
 
 
 @pytest.mark.timeout(1500)  # two demo days: about 5 + 4 minutes of cues and rests (the fixture)
@@ -30,15 +28,22 @@ def test_autopilot_runs_the_demo_days_and_everything_it_stored_agrees(autopilot_
     assert session["protocol_sha256"] == protocol.sha256
     runs = con.execute("select * from runs where session_id = ? order by id", [session["id"]]).fetchall()
     assert [(r["phase_index"], r["block"], r["run"]) for r in runs] == [
-        (p.phase_index, p.block, p.run) for p in plan.runs]
+        (p.phase_index, p.block, p.run) for p in plan.runs
+    ]
     assert all(r["status"] == "complete" and r["attempt"] == 0 for r in runs)
-    phases = {r["kind"]: (r["status"], r["reason"])
-              for r in con.execute("select * from phases where session_id = ?", [session["id"]])}
+    phases = {
+        r["kind"]: (r["status"], r["reason"])
+        for r in con.execute("select * from phases where session_id = ?", [session["id"]])
+    }
     assert phases["signal_check"] == ("done", "") and phases["calibration"] == ("done", "")
     assert phases["training"][0] == "done"
     # the training phase pre-trained a model on the day's calibration runs and validated it
     (model,) = con.execute("select * from models where session_id = ?", [session["id"]]).fetchall()
-    assert (model["kind"], model["session_id"], json.loads(model["participants"])) == ("pretrained", session["id"], ["P01"])
+    assert (model["kind"], model["session_id"], json.loads(model["participants"])) == (
+        "pretrained",
+        session["id"],
+        ["P01"],
+    )
     val = json.loads(model["metrics"])["validation"]
     # demo runs hold 1 cue of each of R, L, K (6 windows after the first): at most 4 x 6 balanced
     # windows per run, fewer when a simulated dropout falls into one
@@ -55,8 +60,11 @@ def test_autopilot_runs_the_demo_days_and_everything_it_stored_agrees(autopilot_
         rec_row = con.execute("select * from recordings where id = ?", [r["recording_id"]]).fetchone()
         assert rec_row["status"] == "complete" and rec_row["kind"] == planned.phase_kind
         path = data / rec_row["path"]
-        markers = con.execute("select value, sample_index, lsl_time from events where recording_id = ? and "
-                              "kind = 'marker' order by sample_index, id", [rec_row["id"]]).fetchall()
+        markers = con.execute(
+            "select value, sample_index, lsl_time from events where recording_id = ? and "
+            "kind = 'marker' order by sample_index, id",
+            [rec_row["id"]],
+        ).fetchall()
         cues = [m for m in markers if m["value"].startswith("cue/") and m["value"] != "cue/end"]
         assert [m["value"][4:] for m in cues] == [c["cls"] for c in schedule]
         onsets = np.array([m["sample_index"] for m in cues])
@@ -84,7 +92,7 @@ def test_autopilot_runs_the_demo_days_and_everything_it_stored_agrees(autopilot_
         assert file_cues == [(m["sample_index"], m["value"]) for m in cues]
         raw = mne.io.read_raw(path, verbose="error")
         assert raw.ch_names == list(unicorn.CHANNEL_NAMES) and raw.n_times == rec_row["n_samples"]
-        assert not np.isnan(rec.data[starts[0]:ends[0]]).any()  # no gaps inside the run
+        assert not np.isnan(rec.data[starts[0] : ends[0]]).any()  # no gaps inside the run
         if planned.phase_kind == "robot":
             check_robot_run(con, r, cues, model["id"], res.stdout, data)
 
@@ -101,8 +109,11 @@ def test_autopilot_runs_the_demo_days_and_everything_it_stored_agrees(autopilot_
     assert len(robot1) == 2 and all(r["status"] == "complete" for r in robot1)
     for r in robot1:
         rec_row = con.execute("select * from recordings where id = ?", [r["recording_id"]]).fetchone()
-        markers = con.execute("select value, sample_index from events where recording_id = ? and kind = 'marker' "
-                              "order by sample_index, id", [rec_row["id"]]).fetchall()
+        markers = con.execute(
+            "select value, sample_index from events where recording_id = ? and kind = 'marker' "
+            "order by sample_index, id",
+            [rec_row["id"]],
+        ).fetchall()
         cues = [m for m in markers if m["value"].startswith("cue/") and m["value"] != "cue/end"]
         check_robot_run(con, r, cues, tuned["id"], res1.stdout, data)
 

@@ -1,6 +1,7 @@
 """The one place that builds a study session (:func:`app.session.builder.build_session`): what it
 refuses before any row is written, the order :meth:`StudySession.close` shuts the parts down in
 (the robot stands first), and the autopilot driving a built controller from outside."""
+
 from __future__ import annotations
 
 import socket
@@ -25,6 +26,7 @@ def study_window(qtbot):
         win = StudyWindow(parts.live, robot=parts.robot)
         qtbot.addWidget(win)
         return win
+
     return window
 
 
@@ -37,9 +39,17 @@ def test_a_robot_port_in_use_is_refused_before_the_data_folder_is_touched(qtbot,
     busy.bind(("127.0.0.1", 0))
     made = []
     try:
-        spec = SessionSpec(load_named("demo"), "P01", 0, serials, data_dir=tmp_path / "data", train=False,
-                           robot=RobotSpec("go1", address=("127.0.0.1", 9), options=dict(
-                               local_host="127.0.0.1", local_port=busy.getsockname()[1])))
+        spec = SessionSpec(
+            load_named("demo"),
+            "P01",
+            0,
+            serials,
+            data_dir=tmp_path / "data",
+            train=False,
+            robot=RobotSpec(
+                "go1", address=("127.0.0.1", 9), options=dict(local_host="127.0.0.1", local_port=busy.getsockname()[1])
+            ),
+        )
         with pytest.raises(OSError, match="address already in use"):
             build_session(spec, view=lambda parts: made.append(parts))
     finally:
@@ -51,9 +61,20 @@ def test_a_robot_port_in_use_is_refused_before_the_data_folder_is_touched(qtbot,
 def test_closing_a_session_stands_the_robot_first_and_then_nothing_is_sent(qtbot, tmp_path, serials):
     fake = FakeGo1()
     try:
-        spec = SessionSpec(load_named("demo"), "P01", 0, serials, data_dir=tmp_path / "data", seed=1, train=False,
-                           robot=RobotSpec("go1", address=("127.0.0.1", fake.port),
-                                           options=dict(local_host="127.0.0.1", local_port=0, standup_time=0.0)))
+        spec = SessionSpec(
+            load_named("demo"),
+            "P01",
+            0,
+            serials,
+            data_dir=tmp_path / "data",
+            seed=1,
+            train=False,
+            robot=RobotSpec(
+                "go1",
+                address=("127.0.0.1", fake.port),
+                options=dict(local_host="127.0.0.1", local_port=0, standup_time=0.0),
+            ),
+        )
         session = build_session(spec, view=study_window(qtbot))
         assert session.controller.trainer is None and not session.resumed
         assert [r["id"] for r in session.live.db.db["sessions"].rows] == [session.session_id]

@@ -2,6 +2,7 @@
 250 Hz in real time, one decision per second on the sample clock, the command on the socket; and
 the faults that must make the robot stand within 0.5 s (a gap, the EEG stopping, the model
 raising, the model hanging)."""
+
 from __future__ import annotations
 
 import threading
@@ -108,12 +109,31 @@ def rig():
     buffer = RingBuffer(250 * 60, 16)
     model = LevelModel()
     results, errors, safety = [], [], []
-    worker = DecoderWorker(buffer, streamer, CommandPolicy(MAPPING, list(CLASSES)),
-                           channel_names=unicorn.CHANNEL_NAMES, on_result=results.append,
-                           on_error=errors.append, on_safety=safety.append)
+    worker = DecoderWorker(
+        buffer,
+        streamer,
+        CommandPolicy(MAPPING, list(CLASSES)),
+        channel_names=unicorn.CHANNEL_NAMES,
+        on_result=results.append,
+        on_error=errors.append,
+        on_safety=safety.append,
+    )
     worker.set_decoder(OnlineDecoder(model, CLASSES, unicorn.CHANNEL_NAMES))
-    rig = type("Rig", (), dict(fake=fake, robot=robot, streamer=streamer, buffer=buffer, model=model,
-                               results=results, errors=errors, safety=safety, worker=worker))
+    rig = type(
+        "Rig",
+        (),
+        dict(
+            fake=fake,
+            robot=robot,
+            streamer=streamer,
+            buffer=buffer,
+            model=model,
+            results=results,
+            errors=errors,
+            safety=safety,
+            worker=worker,
+        ),
+    )
     yield rig
     worker.close()
     beat.set()
@@ -172,6 +192,7 @@ def test_one_decision_per_second_follows_the_eeg_and_reaches_the_robot(rig):
     # every scored window is decoded as its cue (the signal is unambiguous), the first of each is not scored
     assert [r.scored for r in res] == [False, True] * 4
     assert all(r.decision.cls == r.cued for r in res if r.scored)
+
     # the Go1 got the mapped command: walking forward during K, turning left (+yaw) during R, ...
     def carries(p, want):
         if want == "forward":
@@ -192,15 +213,21 @@ def test_one_decision_per_second_follows_the_eeg_and_reaches_the_robot(rig):
         assert all(carries(p, want) for p in packets[first:]), want
         assert len(packets) > 30  # the driver's 50 Hz
     latencies = [r.latency_s for r in res]
-    assert len(latencies) == plan.n_windows and max(latencies) < 0.2  # loose here; benchmarks/online_latency.py measures
+    assert (
+        len(latencies) == plan.n_windows and max(latencies) < 0.2
+    )  # loose here; benchmarks/online_latency.py measures
 
 
 def test_a_gap_in_the_eeg_stands_the_robot_within_half_a_second(rig):
     plan, cues = plan_of(["K"] * 16, cue=250)
     eeg = LiveEEG(rig.buffer, cues).start()
     rig.worker.arm(plan)
-    assert wait_until(lambda: rig.results and rig.results[-1].decision.cls == "K"
-                      and rig.results[-1].decision.end > plan.anchor + 500, 20)
+    assert wait_until(
+        lambda: (
+            rig.results and rig.results[-1].decision.cls == "K" and rig.results[-1].decision.end > plan.anchor + 500
+        ),
+        20,
+    )
     assert wait_until(lambda: walking(rig.fake.last()), 2)
     eeg.gap(250)
     assert wait_until(lambda: stood_after(rig.fake, eeg.t_gap) is not None, 2)

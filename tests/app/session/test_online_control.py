@@ -3,12 +3,12 @@ simulated participant in a separate process (killed with SIGKILL in one test), a
 ATCNet model, the command streamer and the Go1 driver talking to a fake Go1 on 127.0.0.1, all
 built by :func:`app.session.builder.build_session` as ``mi-teleop study`` builds them.
 Every decision is checked against the database rows and the packets the fake Go1 decoded."""
+
 from __future__ import annotations
 
 import os
 import signal
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,9 +25,9 @@ from drivers.eeg import unicorn
 from drivers.robot.go1 import MODE_DAMPING, MODE_WALK
 from protocols.markers import CLASSES
 from protocols.schema import parse_protocol
+from tests import REPO
 from tests.fakes.go1 import FakeGo1
 
-from tests import REPO
 pytestmark = pytest.mark.timeout(240)
 
 MAPPING = {"R": "yaw_left", "L": "yaw_right", "K": "forward", "N": "stand"}
@@ -38,8 +38,12 @@ MODEL_START_MS = 90000
 def protocol_text():
     """demo.yaml with 2 s cues (12 s runs, 12 decisions, 6 scored) and 1 s rests."""
     text = (REPO / "protocols" / "demo.yaml").read_text()
-    return (text.replace("cue_seconds: 7", "cue_seconds: 2").replace("get_ready_seconds: 3", "get_ready_seconds: 1")
-                .replace("_s: 5", "_s: 1").replace("name: demo", "name: online"))
+    return (
+        text.replace("cue_seconds: 7", "cue_seconds: 2")
+        .replace("get_ready_seconds: 3", "get_ready_seconds: 1")
+        .replace("_s: 5", "_s: 1")
+        .replace("name: demo", "name: online")
+    )
 
 
 def register_model(live, code: str, bias_to: str | None = None) -> int:
@@ -54,15 +58,26 @@ def register_model(live, code: str, bias_to: str | None = None) -> int:
                 lin.bias.copy_(torch.tensor([50.0 if c == bias_to else 0.0 for c in CLASSES]))
     path = live.data_dir / "models" / f"test-{bias_to or 'random'}.pt"
     sha = save_model(path, model, channel_names=unicorn.CHANNEL_NAMES)
-    return live.db.add_model(kind="pretrained", path=str(path.relative_to(live.data_dir)), sha256=sha, arch="ATCNet",
-                             participants=[code], days=[0], runs=[], hyperparameters={}, metrics={},
-                             channel_names=unicorn.CHANNEL_NAMES, n_windows=0)
+    return live.db.add_model(
+        kind="pretrained",
+        path=str(path.relative_to(live.data_dir)),
+        sha256=sha,
+        arch="ATCNet",
+        participants=[code],
+        days=[0],
+        runs=[],
+        hyperparameters={},
+        metrics={},
+        channel_names=unicorn.CHANNEL_NAMES,
+        n_windows=0,
+    )
 
 
 def fake_go1_spec(fake: FakeGo1) -> RobotSpec:
     """The Go1 driver on 127.0.0.1, talking to ``fake``."""
-    return RobotSpec("go1", address=("127.0.0.1", fake.port),
-                     options=dict(local_host="127.0.0.1", local_port=0, standup_time=0.2))
+    return RobotSpec(
+        "go1", address=("127.0.0.1", fake.port), options=dict(local_host="127.0.0.1", local_port=0, standup_time=0.2)
+    )
 
 
 #: the simulated participant in its own process (like a real headset pair), no dropouts
@@ -71,16 +86,19 @@ SIM = SimSpec(seed=4, skill=1.0, dropouts=0.0)
 
 def study_window(qtbot):
     """The ``view`` for :func:`build_session`: the study window on the session's robot."""
+
     def window(parts):
         win = StudyWindow(parts.live, robot=parts.robot)
         qtbot.addWidget(win)
         return win
+
     return window
 
 
 def wait_connected(qtbot, live) -> None:
-    qtbot.waitUntil(lambda: all(s.state == "connected" for s in live.acq.status()) and live.acq.end > 2000,
-                    timeout=30000)
+    qtbot.waitUntil(
+        lambda: all(s.state == "connected" for s in live.acq.status()) and live.acq.end > 2000, timeout=30000
+    )
     qtbot.waitUntil(lambda: live.acq.marker_reader.connected, timeout=10000)
 
 
@@ -88,16 +106,29 @@ def wait_connected(qtbot, live) -> None:
 def rig(qtbot: QtBot, tmp_path, serials, request):
     fake = FakeGo1()
     protocol = parse_protocol(protocol_text(), "online.yaml")
-    spec = SessionSpec(protocol, "P09", 0, serials, data_dir=tmp_path / "data", seed=9, robot=fake_go1_spec(fake),
-                       sim=SIM, train=False)  # no trainer: a training phase is skipped at once
+    spec = SessionSpec(
+        protocol, "P09", 0, serials, data_dir=tmp_path / "data", seed=9, robot=fake_go1_spec(fake), sim=SIM, train=False
+    )  # no trainer: a training phase is skipped at once
     session = build_session(spec, view=study_window(qtbot))
     live, win, c = session.live, session.view, session.controller
     model_id = register_model(live, "P09", bias_to=getattr(request, "param", None))
     win.show()
     win.participant.show()
     wait_connected(qtbot, live)
-    rig = type("Rig", (), dict(win=win, c=c, fake=fake, robot=session.robot, streamer=session.sink, live=live,
-                               sim=session.sim, model_id=model_id))
+    rig = type(
+        "Rig",
+        (),
+        dict(
+            win=win,
+            c=c,
+            fake=fake,
+            robot=session.robot,
+            streamer=session.sink,
+            live=live,
+            sim=session.sim,
+            model_id=model_id,
+        ),
+    )
     yield rig
     session.close()
     fake.close()
@@ -147,7 +178,10 @@ def test_a_robot_run_follows_the_decoder_and_stores_every_decision(qtbot, rig):
             assert r["command"] == MAPPING[r["cls"]] and r["source"] == "decoder"
         else:  # the last window ends with the run: decoded and scored, but the robot stands after the run
             assert r["command"] == "stand" and r["source"] == "after_run"
-        assert 0 < r["latency_ms"] < 500 and r["rec_end_sample"] == r["end_sample"] - rows[0]["end_sample"] + rows[0]["rec_end_sample"]
+        assert (
+            0 < r["latency_ms"] < 500
+            and r["rec_end_sample"] == r["end_sample"] - rows[0]["end_sample"] + rows[0]["rec_end_sample"]
+        )
     # the first window of each 2 s cue is not scored; the stored accuracy is the paper's metric of the rows
     assert [r["scored"] for r in rows] == [0, 1] * 6
     acc = live_accuracy((r["cued"], r["cls"], bool(r["scored"])) for r in rows)[0]
@@ -159,7 +193,12 @@ def test_a_robot_run_follows_the_decoder_and_stores_every_decision(qtbot, rig):
         first = next(i for i, p in enumerate(packets) if carries(p, d.command.value))
         assert packets[first][0] - d.t_sent < 0.05
         assert all(carries(p, d.command.value) for p in packets[first:]), (
-            d.k, d.command, [p for p in packets[first:] if not carries(p, d.command.value)][:3], c.robot_control.safety_events, rig.streamer.expired)
+            d.k,
+            d.command,
+            [p for p in packets[first:] if not carries(p, d.command.value)][:3],
+            c.robot_control.safety_events,
+            rig.streamer.expired,
+        )
     # after the run (rest, ready) the robot stands
     t_end = time.monotonic()
     qtbot.wait(600)

@@ -4,11 +4,11 @@ streamer and the Go1 driver talking to a fake Go1 on 127.0.0.1). Each test asser
 did (the packets the fake Go1 decoded) and what the files and rows hold afterwards.
 
 Every cue maps to ``forward`` here, so the robot is walking whenever a collection run is."""
+
 from __future__ import annotations
 
 import sqlite3
 import subprocess
-import threading
 import time
 from pathlib import Path
 
@@ -19,10 +19,10 @@ from app.session.builder import SessionSpec, build_session
 from app.session.controller import CUE_HOLD_S
 from drivers.robot.go1 import MODE_WALK
 from protocols.schema import parse_protocol
-from tests.fakes.go1 import FakeGo1
-from tests.app.session.test_online_control import SIM, fake_go1_spec, study_window, wait_connected
-
 from tests import REPO
+from tests.app.session.test_online_control import SIM, fake_go1_spec, study_window, wait_connected
+from tests.fakes.go1 import FakeGo1
+
 pytestmark = pytest.mark.timeout(180)
 CUE_S = 2
 
@@ -33,8 +33,12 @@ def protocol_text():
     for cmd in ("yaw_left,  ", "yaw_right, ", "stand, "):
         text = text.replace(f"command: {cmd}", "command: forward, ")
     text = text.replace("command: stand", "command: forward")
-    return (text.replace("cue_seconds: 7", f"cue_seconds: {CUE_S}").replace("get_ready_seconds: 3", "get_ready_seconds: 1")
-                .replace("_s: 5", "_s: 1").replace("name: demo", "name: faults"))
+    return (
+        text.replace("cue_seconds: 7", f"cue_seconds: {CUE_S}")
+        .replace("get_ready_seconds: 3", "get_ready_seconds: 1")
+        .replace("_s: 5", "_s: 1")
+        .replace("name: demo", "name: faults")
+    )
 
 
 def walking(p) -> bool:
@@ -49,8 +53,18 @@ def rig(qtbot: QtBot, tmp_path, serials, request):
     protocol = parse_protocol(protocol_text(), "faults.yaml")
     assert set(protocol.mapping.values()) == {"forward"}
     # the participant in its own process, like a real headset pair; no trainer
-    spec = SessionSpec(protocol, "P11", 0, serials, data_dir=tmp_path / "data", seed=11, robot=fake_go1_spec(fake),
-                       sim=SIM, out_dir=out_dir, train=False)
+    spec = SessionSpec(
+        protocol,
+        "P11",
+        0,
+        serials,
+        data_dir=tmp_path / "data",
+        seed=11,
+        robot=fake_go1_spec(fake),
+        sim=SIM,
+        out_dir=out_dir,
+        train=False,
+    )
     session = build_session(spec, view=study_window(qtbot))
     live, win, c = session.live, session.view, session.controller
     win.show()
@@ -58,8 +72,22 @@ def rig(qtbot: QtBot, tmp_path, serials, request):
     wait_connected(qtbot, live)
     messages: list[str] = []
     c.message.connect(messages.append)
-    rig = type("Rig", (), dict(win=win, c=c, fake=fake, robot=session.robot, streamer=session.sink, live=live,
-                               sid=session.session_id, messages=messages, db_path=live.db.path, out_dir=out_dir))
+    rig = type(
+        "Rig",
+        (),
+        dict(
+            win=win,
+            c=c,
+            fake=fake,
+            robot=session.robot,
+            streamer=session.sink,
+            live=live,
+            sid=session.session_id,
+            messages=messages,
+            db_path=live.db.path,
+            out_dir=out_dir,
+        ),
+    )
     yield rig
     session.close()
     fake.close()
@@ -138,7 +166,6 @@ def test_an_exception_in_a_transition_stands_the_robot_first_and_keeps_the_run(q
 
     monkeypatch.setattr(c.screen, "set_cue", broken)  # the next cue onset raises in the cue timer
     qtbot.waitUntil(lambda: c.study.state != "running", timeout=30000)
-    t_fault = time.monotonic()
     assert c.study.state == "paused"
     assert any("injected fault in a cue" in m and "the robot stands" in m for m in rig.messages)
     qtbot.wait(1000)
@@ -210,8 +237,9 @@ def test_a_full_disk_during_a_run_stands_the_robot_and_the_run_is_redone(unmount
     rows = run_rows(rig.db_path, rig.sid)
     assert rows[-1]["status"] == "incomplete" and "full" in rows[-1]["note"].lower()
     with sqlite3.connect(rig.db_path) as conn:
-        status, path, n = conn.execute("select status, path, n_samples from recordings where id = ?",
-                                       [rows[-1]["recording_id"]]).fetchone()
+        status, path, n = conn.execute(
+            "select status, path, n_samples from recordings where id = ?", [rows[-1]["recording_id"]]
+        ).fetchone()
     assert status == "failed"
     raw = mne.io.read_raw_bdf(path if Path(path).is_absolute() else rig.db_path.parent / path, verbose="error")
     assert raw.n_times == n and n >= 250  # what reached the disk is readable, in whole records
