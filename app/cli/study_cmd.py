@@ -16,6 +16,8 @@ import socket
 import sys
 from pathlib import Path
 
+from app.cli.options import DAY, SEED, SKILL, add_gui_options, add_headsets
+from app.paths import add_data_dir_argument
 from app.session.spec import RobotSpec, SessionSpec, SimSpec
 from drivers.robot.base import RobotLimits
 from protocols.argtypes import finite_float, shown
@@ -309,3 +311,82 @@ def summary(store, study) -> str:
                 )
             )
     return "\n".join(lines)
+
+
+def add_demo_parser(sub) -> None:
+    from drivers.eeg.simulator import cli as simulator
+
+    p = sub.add_parser(
+        "demo",
+        help="a study day on simulated hardware (participant, headsets, robot, camera)",
+        description="Starts a simulated participant (a separate process publishing two "
+        "Unicorn-like LSL streams that follow the cues), a simulated robot with its camera, and "
+        "opens the study window on a new demo session (protocol demo.yaml, participant D01).",
+    )
+    add_data_dir_argument(p)
+    add_headsets(p)
+    p.add_argument("--protocol", default=None, metavar="FILE|NAME", help="protocol to demonstrate (default demo)")
+    p.add_argument("--autopilot", action="store_true", help="click through the day automatically")
+    p.add_argument("--seed", type=SEED, default=None, help="schedule and simulated participant seed")
+    p.add_argument("--skill", type=SKILL, default=0.8, help="simulated ERD effect size 0-1 (default 0.8)")
+    p.add_argument(
+        "--bad-electrode", type=simulator.electrode_arg, default=None, metavar="NAME", help="simulate one bad electrode"
+    )
+    p.add_argument(
+        "--dropouts",
+        type=finite_float(0.0, simulator.MAX_DROPOUTS_PER_MIN),
+        default=0.5,
+        metavar="PER_MIN",
+        help="simulated Bluetooth dropouts per minute and headset (default 0.5)",
+    )
+    add_robot_arguments(p)
+    add_gui_options(p)
+
+
+def add_study_parser(sub) -> None:
+    p = sub.add_parser(
+        "study",
+        help="run a study day: the protocol's phases, cues on the participant screen, per-run recordings",
+        description="Runs one study day of a protocol for a participant: signal check, practice, "
+        "calibration datasets, validation, training, robot runs. Reopening the same participant, "
+        "day and protocol continues at the first incomplete run.",
+    )
+    p.add_argument(
+        "--protocol",
+        required=True,
+        metavar="FILE|NAME",
+        help="a protocol YAML file, or a bundled one: paper-day0, paper-dayN, demo",
+    )
+    p.add_argument("--participant", required=True, metavar="CODE", help="pseudonymous participant code")
+    p.add_argument("--day", type=DAY, required=True, metavar="N", help="study day index (0 = first day)")
+    add_headsets(p)
+    p.add_argument("--sim", action="store_true", help="start the simulated participant (its EEG follows the cues)")
+    p.add_argument("--skill", type=SKILL, default=0.8, help="with --sim: the simulated ERD effect size 0-1")
+    p.add_argument(
+        "--autopilot",
+        action="store_true",
+        help="take the researcher's confirmations automatically and quit at the end of the day",
+    )
+    p.add_argument("--seed", type=SEED, default=None, help="schedule seed for a new session (default: random, stored)")
+    p.add_argument("--new-session", action="store_true", help="start a new session even if one is open")
+    p.add_argument(
+        "--partner",
+        action="append",
+        default=[],
+        metavar="CODE",
+        help="day 0: the participant paired with this one; pre-training uses both participants' "
+        "day-0 calibration data (repeatable; the paper pairs A+B and C+D)",
+    )
+    p.add_argument("--device", default=None, help="torch device for training (default: cuda if available, else cpu)")
+    add_robot_arguments(p)
+    add_data_dir_argument(p)
+    add_gui_options(p)
+
+
+def cmd_demo(args) -> int:
+    """A study day of demo.yaml on the simulated participant, robot and camera (a new session
+    each time; the researcher clicks through it)."""
+    args.protocol = args.protocol or "demo"
+    args.participant, args.day, args.sim, args.new_session = "D01", 0, True, True
+    args.autopilot = getattr(args, "autopilot", False)
+    return cmd_study(args)

@@ -4,14 +4,14 @@ models and notes (it never writes the database)."""
 
 from __future__ import annotations
 
-import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from PySide6 import QtCore, QtGui, QtWidgets
+from PySide6 import QtGui, QtWidgets
 
 from app.results.browser_model import StudyBrowserError, StudyCatalog
+from app.windows.qt_loop import run_event_loop
 from widgets.study_browser import StudyBrowser
 
 
@@ -65,18 +65,10 @@ def show_browser(
             if warn is not None:
                 warn(e.args[0])
     win.show()
-    if quit_after:
 
-        def finish():
-            if screenshot:
-                screenshot.parent.mkdir(parents=True, exist_ok=True)
-                win.grab().save(str(screenshot))
-            win.close()
+    def save_screenshot():
+        if screenshot:
+            screenshot.parent.mkdir(parents=True, exist_ok=True)
+            win.grab().save(str(screenshot))
 
-        QtCore.QTimer.singleShot(int(quit_after * 1000), finish)
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: win.close())
-    tick = QtCore.QTimer()  # let Python see signals while Qt's event loop runs
-    tick.timeout.connect(lambda: None)
-    tick.start(200)
-    return app.exec()
+    return run_event_loop(app, win, quit_after=quit_after, before_close=save_screenshot)
