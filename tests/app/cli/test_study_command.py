@@ -166,6 +166,7 @@ STUDY = [sys.executable, "-m", "app.cli", "study", "--participant", "P09", "--da
 
 
 @pytest.mark.timeout(600)
+@pytest.mark.slow  # two runs of the real app in a subprocess
 def test_a_crash_in_the_middle_of_a_run_resumes_at_that_run_and_repeats_nothing(tmp_path, serials):
     proto = tmp_path / "quick.yaml"
     proto.write_text(quick_protocol_text())

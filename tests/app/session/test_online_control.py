@@ -28,7 +28,7 @@ from protocols.schema import parse_protocol
 from tests import REPO
 from tests.fakes.go1 import FakeGo1
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]  # the real app with a decoder process and robot runs
 
 MAPPING = {"R": "yaw_left", "L": "yaw_right", "K": "forward", "N": "stand"}
 #: the first robot run begins once its decoder process has loaded the model (seconds; a minute on a loaded machine)
