@@ -25,7 +25,7 @@ from decoder.models.atcnet import ATCNet
 from decoder.training import forward_module
 from drivers.eeg import unicorn
 from protocols.schema import parse_protocol
-from tests.app.session.test_online_control import protocol_text, register_model
+from tests.fakes.study_rig import protocol_text, register_model
 
 pytestmark = pytest.mark.timeout(240)
 

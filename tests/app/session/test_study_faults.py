@@ -20,8 +20,8 @@ from app.session.controller import CUE_HOLD_S
 from drivers.robot.go1 import MODE_WALK
 from protocols.schema import parse_protocol
 from tests import REPO
-from tests.app.session.test_online_control import SIM, fake_go1_spec, study_window, wait_connected
 from tests.fakes.go1 import FakeGo1
+from tests.fakes.study_rig import SIM, fake_go1_spec, study_window, wait_connected
 
 pytestmark = pytest.mark.timeout(180)
 CUE_S = 2
