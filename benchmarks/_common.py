@@ -1,7 +1,11 @@
-"""Helpers shared by the benchmarks: a separate process that publishes two Unicorn-like streams."""
+"""Helpers shared by the benchmarks: a separate process that publishes two Unicorn-like streams,
+bare inlets and CPU shares for the baselines, and the ``--json FILE`` option every benchmark takes
+(the figures it prints, as one JSON object)."""
 
 from __future__ import annotations
 
+import argparse
+import json
 import os
 import subprocess
 import sys
@@ -79,6 +83,43 @@ def open_inlets(serials, timeout: float = 20.0):
     for inlet in inlets.values():
         inlet.open_stream(5)
     return [inlets[s] for s in serials]
+
+
+def add_json_option(ap: argparse.ArgumentParser) -> None:
+    """``--json FILE``: also write the figures the benchmark prints to FILE."""
+    ap.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the figures to this JSON file")
+
+
+def write_json(path: Path | None, figures: dict) -> None:
+    """Write ``figures`` (numbers, numpy scalars, nested dicts and lists) to ``path`` if given."""
+    if path is None:
+        return
+    Path(path).write_text(json.dumps(figures, indent=2, default=float))
+    print(f"wrote {path}")
+
+
+def distribution_ms(x) -> dict:
+    """n, median, p99 and max of a sample of durations in ms (the keys the benchmarks share)."""
+    import numpy as np
+
+    a = np.asarray(x, dtype=float)
+    if not a.size:
+        return {"n": 0, "median_ms": None, "p99_ms": None, "max_ms": None}
+    return {
+        "n": int(a.size),
+        "median_ms": float(np.median(a)),
+        "p99_ms": float(np.percentile(a, 99)),
+        "max_ms": float(a.max()),
+    }
+
+
+def load_average() -> list[float] | None:
+    """The 1, 5 and 15 min load averages (None where the OS has none): the figures of a shared
+    machine are read against them."""
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except (AttributeError, OSError):  # Windows
+        return None
 
 
 def cpu_percent_during(seconds: float) -> float:

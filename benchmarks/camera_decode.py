@@ -22,7 +22,7 @@ Printed:
   It includes encoding, RTP over loopback and FFmpeg's H.264 parser holding each picture
   until the next one starts (one frame period, 33 ms at 30 fps; not part of the frame age).
 
-    python benchmarks/camera_decode.py [--seconds 20] [--size 640x480] [--fps 30] [--mbit 3] [--flat]
+    python benchmarks/camera_decode.py [--seconds 20] [--size 640x480] [--fps 30] [--mbit 3] [--flat] [--json FILE]
 
 Measured on this machine (a noisy, shared 2-core VM, load ~1.5 from other work; PyAV 18.1.1,
 libavcodec 62), one decoder thread, ``--seconds 20``, textured at 3.2 Mbit/s:
@@ -83,6 +83,7 @@ def main() -> None:
     ap.add_argument("--flat", action="store_true", help="flat grey background (a trivially cheap stream)")
     ap.add_argument("--mbit", type=float, default=3.0, help="sender bit rate (Mbit/s); 0: x264's crf 23")
     ap.add_argument("--threads", type=int, default=1, help="decoder (slice) threads")
+    _common.add_json_option(ap)
     args = ap.parse_args()
     size = tuple(int(v) for v in args.size.lower().split("x"))
     warmup = 2.0
@@ -159,6 +160,30 @@ def main() -> None:
             f"end to end (encode start -> RGB frame): median {np.median(e2e):.1f} ms, "
             f"p99 {np.percentile(e2e, 99):.1f} ms"
         )
+    _common.write_json(
+        args.json,
+        {
+            "size": list(size),
+            "fps_sent": args.fps,
+            "textured": not args.flat,
+            "mbit_s": mbit,
+            "decoder_threads": args.threads,
+            "seconds": wall,
+            "decoded_fps": len(rec) / wall,
+            "frames": len(rec),
+            "lost": lost,
+            "unreadable": unreadable,
+            "decode_errors": cam.decode_errors,
+            "cpu_percent": {
+                "decode_rgb": 100 * (d1 - d0) / wall,
+                "decoding_thread": 100 * (th1 - th0) / wall,
+                "receiving_process": 100 * (p1 - p0) / wall,
+            },
+            "frame_age": _common.distribution_ms(age),
+            "end_to_end": _common.distribution_ms(e2e),
+            "load_average": _common.load_average(),
+        },
+    )
 
 
 if __name__ == "__main__":

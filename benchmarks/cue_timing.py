@@ -7,7 +7,7 @@ built by :func:`app.session.builder.build_session`). Each cue's marker timestamp
 drawn) is compared with its scheduled onset. Side by side in one run: the same with the
 controller's lead-and-spin switched off (a plain precise QTimer).
 
-    QT_QPA_PLATFORM=offscreen python benchmarks/cue_timing.py [--runs 2]
+    QT_QPA_PLATFORM=offscreen python benchmarks/cue_timing.py [--runs 2] [--json FILE]
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import tempfile
 import uuid
 from pathlib import Path
 
-import _common  # noqa: F401
+import _common
 import numpy as np
 from PySide6 import QtCore, QtWidgets
 
@@ -95,6 +95,7 @@ def measure(runs: int, lead: float) -> np.ndarray:
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=2)
+    _common.add_json_option(ap)
     args = ap.parse_args()
     QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
     ours = measure(args.runs, 0.040)
@@ -109,6 +110,20 @@ def main():
         f"p99 ratio plain / ours: {np.percentile(np.abs(plain), 99) / max(np.percentile(np.abs(ours), 99), 1e-6):.0f}"
         " (budget: p99 < 2 ms)"
     )
+    figures = {}
+    for key, x in (("ours", ours), ("plain", plain)):
+        d = _common.distribution_ms(np.abs(x))
+        figures[key] = {
+            "n": d["n"],
+            "abs_jitter_p50_ms": d["median_ms"],
+            "abs_jitter_p99_ms": d["p99_ms"],
+            "abs_jitter_max_ms": d["max_ms"],
+        }
+    figures["p99_ratio_plain_over_ours"] = float(
+        np.percentile(np.abs(plain), 99) / max(np.percentile(np.abs(ours), 99), 1e-6)
+    )
+    figures["load_average"] = _common.load_average()
+    _common.write_json(args.json, figures)
 
 
 if __name__ == "__main__":

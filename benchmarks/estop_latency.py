@@ -118,6 +118,7 @@ def main(argv=None) -> int:
         camera.stop()
         fake.close()
     out = {"estop_to_packet": {"median_ms": pct(ms, 50), "p99_ms": pct(ms, 99), "n": int(len(ms))}}
+    out["estop_to_packet"]["max_ms"] = float(ms.max())
     print(
         f"emergency stop: Space -> damping packet at the robot, {len(ms)} trials: median {pct(ms, 50):.2f} ms, "
         f"p99 {pct(ms, 99):.2f} ms, max {ms.max():.2f} ms (budget p99 <= 20 ms)"

@@ -6,7 +6,7 @@ on the acquisition, called right after each block is written into the ring buffe
 back. Side by side in the same run: the same measurement on a bare pylsl inlet (the floor that
 LSL itself sets on this machine).
 
-    python benchmarks/lsl_latency.py [--seconds 30]
+    python benchmarks/lsl_latency.py [--seconds 30] [--json FILE]
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import time
 
-import _common  # noqa: F401
+import _common
 import numpy as np
 import pylsl
 
@@ -69,6 +69,7 @@ def ours(serials, seconds):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=30.0)
+    _common.add_json_option(ap)
     args = ap.parse_args()
     pub, serials = _common.start_publisher("single")
     try:
@@ -80,6 +81,15 @@ def main():
         p50, p99, mx = np.percentile(x, 50), np.percentile(x, 99), x.max()
         print(f"{name:22s} n={len(x):6d}  p50 {p50:5.2f} ms  p99 {p99:5.2f} ms  max {mx:6.2f} ms")
     print(f"p99 ratio ours / bare: {np.percentile(lat, 99) / np.percentile(floor, 99):.2f} (budget: p99 < 20 ms)")
+    _common.write_json(
+        args.json,
+        {
+            "bare_inlet": _common.distribution_ms(floor),
+            "push_to_ring": _common.distribution_ms(lat),
+            "p99_ratio_ours_over_bare": float(np.percentile(lat, 99) / np.percentile(floor, 99)),
+            "load_average": _common.load_average(),
+        },
+    )
 
 
 if __name__ == "__main__":

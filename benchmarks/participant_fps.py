@@ -7,7 +7,7 @@ new, the cue changes every 30 frames, and the screen is repainted synchronously.
 one run: rescaling the camera image smoothly on every paint (the obvious way) instead of once per
 camera frame.
 
-    QT_QPA_PLATFORM=offscreen python benchmarks/participant_fps.py [--frames 600] [--size 1920x1080]
+    QT_QPA_PLATFORM=offscreen python benchmarks/participant_fps.py [--frames 600] [--size 1920x1080] [--json FILE]
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import time
 
-import _common  # noqa: F401
+import _common
 import numpy as np
 from PySide6 import QtCore, QtWidgets
 
@@ -74,6 +74,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=600)
     ap.add_argument("--size", default="1920x1080")
+    _common.add_json_option(ap)
     args = ap.parse_args()
     size = tuple(int(v) for v in args.size.split("x"))
     QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
@@ -86,6 +87,16 @@ def main():
         )
     print(
         f"p99 ratio smooth / ours: {np.percentile(smooth, 99) / np.percentile(ours, 99):.1f} (budget: >= 60 frames/s)"
+    )
+    _common.write_json(
+        args.json,
+        {
+            "size": list(size),
+            "ours_paint": _common.distribution_ms(ours) | {"fps_at_p99": float(1000 / np.percentile(ours, 99))},
+            "smooth_paint": _common.distribution_ms(smooth) | {"fps_at_p99": float(1000 / np.percentile(smooth, 99))},
+            "p99_ratio_smooth_over_ours": float(np.percentile(smooth, 99) / np.percentile(ours, 99)),
+            "load_average": _common.load_average(),
+        },
     )
 
 

@@ -4,7 +4,7 @@ Budget (issue 2): 60 frames/s or more, frame time p99 under 16 ms. Each frame ap
 samples, calls ``ScopeWidget.set_data`` and lets Qt paint the update it scheduled. Side by side in one run: the
 same lanes drawn the textbook pyqtgraph way (one PlotDataItem per channel), for the ratio.
 
-    QT_QPA_PLATFORM=offscreen python benchmarks/scope_fps.py [--frames 600] [--size 1000x700]
+    QT_QPA_PLATFORM=offscreen python benchmarks/scope_fps.py [--frames 600] [--size 1000x700] [--json FILE]
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import time
 
-import _common  # noqa: F401  (offscreen, sys.path)
+import _common  # (offscreen, sys.path)
 import numpy as np
 import pyqtgraph as pg
 from PySide6 import QtWidgets
@@ -67,6 +67,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=600)
     ap.add_argument("--size", default="1000x700")
+    _common.add_json_option(ap)
     args = ap.parse_args()
     size = tuple(int(v) for v in args.size.split("x"))
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
@@ -81,6 +82,16 @@ def main():
     print(
         f"p99 ratio plain / ours: {np.percentile(plain, 99) / np.percentile(ours, 99):.2f} "
         f"(budget: >= 60 frames/s, p99 < 16 ms)"
+    )
+    _common.write_json(
+        args.json,
+        {
+            "size": list(size),
+            "ours_frame": _common.distribution_ms(ours) | {"fps_possible": float(1000 / ours.mean())},
+            "plain_frame": _common.distribution_ms(plain) | {"fps_possible": float(1000 / plain.mean())},
+            "p99_ratio_plain_over_ours": float(np.percentile(plain, 99) / np.percentile(ours, 99)),
+            "load_average": _common.load_average(),
+        },
     )
     del app
 
