@@ -4,7 +4,7 @@ Budget (issue 2): under 5 % of one core. Measured side by side in one run, again
 two bare pylsl inlets pulling the same streams (nothing else), so the ratio says what the merge,
 filter, ring buffer and recorder add on this shared machine.
 
-    python benchmarks/acquisition_cpu.py [--seconds 30]
+    python benchmarks/acquisition_cpu.py [--seconds 30] [--repeat 3] [--json FILE]
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ import _common  # noqa: F401  (sets sys.path)
 from app.storage.db import Database
 from app.storage.recorder import Recorder, recording_path
 from drivers.eeg.acquisition import Acquisition
+from drivers.markers import MarkerOutlet
 
 
 def bare_inlets(serials, seconds):
@@ -45,14 +46,20 @@ def full_pipeline(serials, seconds):
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         db = Database(d / "bench.sqlite")
-        acq = Acquisition(serials, markers=True).start()
+        # the app's own marker stream, read back by the acquisition as in a study
+        markers = MarkerOutlet()
+        acq = Acquisition(serials, markers=True, marker_source_id=markers.source_id).start()
         acq.wait_for_samples(500, timeout=20)
         rec = Recorder(acq, db, d, recording_path(d / "recordings", "B01", "bench")).start()
+        t_end = time.monotonic() + 10
+        while not acq.marker_reader.connected and time.monotonic() < t_end:
+            time.sleep(0.05)
         time.sleep(1)
         pct = _common.cpu_percent_during(seconds)
         res = rec.stop()
         st = acq.status()
         acq.stop()
+        markers.close()
         db.close()
         return pct, res, st
 
@@ -60,21 +67,51 @@ def full_pipeline(serials, seconds):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("--repeat", type=int, default=1, help="measure the pair (bare, ours) this many times")
+    _common.add_json_option(ap)
     args = ap.parse_args()
     pub, serials = _common.start_publisher("chunks")
+    rounds = []
     try:
-        floor = bare_inlets(serials, args.seconds)
-        pct, res, st = full_pipeline(serials, args.seconds)
+        for i in range(args.repeat):
+            load = _common.load_average()
+            floor = bare_inlets(serials, args.seconds)
+            pct, res, st = full_pipeline(serials, args.seconds)
+            rounds.append(
+                {
+                    "bare_inlets_percent": floor,
+                    "acquisition_percent": pct,
+                    "ratio": pct / max(floor, 1e-9),
+                    "recorded_samples": res.n_samples,
+                    "gaps": len(res.gaps),
+                    "rates_hz": [round(s.rate_hz, 1) for s in st],
+                    "load_average": load,
+                }
+            )
+            print(f"round {i + 1} (load average {load}):")
+            print(f"  two bare pylsl inlets:                        {floor:5.2f} % of one core")
+            print(
+                f"  acquisition + merge + filter + ring + record: {pct:5.2f} % of one core "
+                f"(budget 5 %; {pct / max(floor, 1e-9):.2f} x the bare inlets, budget 1.5 x)"
+            )
+            print(
+                f"  recorded {res.n_samples} samples ({res.n_samples / 250:.1f} s), gaps {len(res.gaps)}, "
+                f"rates {[round(s.rate_hz, 1) for s in st]} Hz"
+            )
     finally:
         _common.stop(pub)
-    print(f"two bare pylsl inlets:                      {floor:5.2f} % of one core")
-    print(
-        f"acquisition + merge + filter + ring + record: {pct:5.2f} % of one core "
-        f"(budget 5 %; {pct / max(floor, 1e-9):.1f} x the bare inlets)"
-    )
-    print(
-        f"recorded {res.n_samples} samples ({res.n_samples / 250:.1f} s), gaps {len(res.gaps)}, "
-        f"rates {[round(s.rate_hz, 1) for s in st]} Hz"
+    last = rounds[-1]
+    _common.write_json(
+        args.json,
+        {
+            "seconds": args.seconds,
+            "bare_inlets_percent": last["bare_inlets_percent"],
+            "acquisition_percent": last["acquisition_percent"],
+            "ratio": last["ratio"],
+            "max_acquisition_percent": max(r["acquisition_percent"] for r in rounds),
+            "max_ratio": max(r["ratio"] for r in rounds),
+            "rounds": rounds,
+        },
     )
 
 

@@ -132,7 +132,7 @@ class HeadsetReader(threading.Thread):
                 del inlet
 
     def _connect(self) -> pylsl.StreamInlet | None:
-        infos = self.finder.find(source_id=self.serial)
+        infos = self.finder.find(source_id=self.serial, searcher=self)
         if not infos:
             if self.state not in ("lost", "error"):
                 self.state = "searching"
@@ -152,6 +152,7 @@ class HeadsetReader(threading.Thread):
             self.message = f"could not open stream {self.serial!r}: {e}"
             self._stop_event.wait(0.2)
             return None
+        self.finder.found(self)
         if self._ever_connected:
             self.reconnects += 1
         self._ever_connected = True
@@ -213,7 +214,7 @@ class MarkerReader(threading.Thread):
 
     def run(self) -> None:
         while not self._stop_event.is_set():
-            infos = self.finder.find(type=MARKER_STREAM_TYPE, name=self.name_, source_id=self.source_id)
+            infos = self.finder.find(type=MARKER_STREAM_TYPE, name=self.name_, source_id=self.source_id, searcher=self)
             if not infos:
                 self._stop_event.wait(0.1)
                 continue
@@ -222,6 +223,7 @@ class MarkerReader(threading.Thread):
             )
             try:
                 inlet.open_stream(timeout=2.0)
+                self.finder.found(self)
                 self.connected = True
                 while not self._stop_event.is_set():
                     sample, ts = inlet.pull_sample(timeout=self.poll)

@@ -27,7 +27,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 from scipy import signal
 
 NUMTAPS = 65
@@ -105,8 +104,15 @@ class StreamingFIR:
         if self._history is None:
             # steady state of the first sample: as if it had always been there
             self._history = np.repeat(x[:1], m, axis=0)
-        ext = np.concatenate([self._history, x])
-        y = sliding_window_view(ext, m + 1, axis=0) @ self._reversed  # (n, n_channels)
+        ext = np.empty((m + n, self.n_channels))
+        ext[:m] = self._history
+        ext[m:] = x
+        # the (n, n_channels, numtaps) sliding-window view of ``ext``: what
+        # ``sliding_window_view(ext, m + 1, axis=0)`` gives, built directly (that function's
+        # argument checks cost more than the product for the 5-sample chunks of the live stream)
+        s0, s1 = ext.strides
+        windows = np.ndarray((n, self.n_channels, m + 1), ext.dtype, ext, 0, (s0, s1, s0))
+        y = windows @ self._reversed  # (n, n_channels)
         self._history = ext[-m:].copy()
         return y
 

@@ -102,6 +102,7 @@ class PairAligner:
         self.sfreq = sfreq
         self.n_eeg = unicorn.N_EEG_PER_DEVICE
         self.max_lag_samples = int(round(max_lag * sfreq))
+        self._max_lag_s = self.max_lag_samples / sfreq
         self.max_jump = int(round(max_counter_jump * sfreq))
         self.slip_threshold = slip_threshold
         self.holdback_samples = int(round(holdback * sfreq))
@@ -161,7 +162,8 @@ class PairAligner:
             # the common case: the counter runs on without a jump (counters only increase, so
             # matching ends mean every sample in between is there)
             dev.last_counter = st.last_counter = c_last
-            self._smooth_clock(dev, float(np.mean(timestamps)) - (c_first + c_last) / 2 / self.sfreq, n)
+            # np.add.reduce(ts) / n is np.mean's own sum and division, without its Python wrapper
+            self._smooth_clock(dev, float(np.add.reduce(timestamps)) / n - (c_first + c_last) / 2 / self.sfreq, n)
             self._place_run(device, c_first + dev.offset, samples[:, unicorn.EEG_SLICE])
             self._reference_and_slip(device, c_last + dev.offset)
             return
@@ -327,6 +329,19 @@ class PairAligner:
         A headset whose newest sample is more than ``max_lag`` older than ``now`` (LSL time;
         default: the newest timestamp seen) is not waited for: its channels stay NaN.
         """
+        if now is not None:
+            # the common case, once per chunk: every headset delivering within max_lag; the
+            # slots all of them have filled go out (what the general rule below gives then)
+            limit = now - self._max_lag_s
+            stop = None
+            for d in self.devices:
+                fu = d.filled_until
+                if fu is None or not d.stats.last_timestamp >= limit:
+                    break
+                if stop is None or fu < stop:
+                    stop = fu
+            else:
+                return None if stop is None else self._emit(stop)
         live = [d for d in self.devices if d.filled_until is not None]
         if not live:
             return None

@@ -78,3 +78,18 @@ def test_nan_gap_blanks_only_the_filter_memory_then_recovers_exactly():
 def test_wrong_shape_is_rejected_with_the_expected_shape():
     with pytest.raises(ValueError, match=r"\(n_samples, 16\)"):
         StreamingFIR(16).process(np.zeros((10, 8)))
+
+
+@pytest.mark.parametrize("sizes", [[1] * 40, [5] * 8, [3, 7, 64, 65, 200, 1]])
+def test_chunks_give_the_sliding_window_product_bit_for_bit(sizes):
+    """The live path's direct window view gives numpy's sliding-window product exactly."""
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    rng = np.random.default_rng(5)
+    x = rng.normal(0, 20, (sum(sizes), 16)) + 20000
+    x[30:33, 4] = np.nan
+    f = StreamingFIR(16)
+    got = np.concatenate([f.process(x[a : a + n]) for a, n in zip(np.cumsum([0] + sizes[:-1]), sizes)])
+    ext = np.concatenate([np.repeat(x[:1], NUMTAPS - 1, axis=0), x])
+    want = sliding_window_view(ext, NUMTAPS, axis=0) @ np.ascontiguousarray(f.taps[::-1])
+    np.testing.assert_array_equal(got, want)
