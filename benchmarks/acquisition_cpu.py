@@ -5,6 +5,15 @@ two bare pylsl inlets pulling the same streams (nothing else), so the ratio says
 filter, ring buffer and recorder add on this shared machine.
 
     python benchmarks/acquisition_cpu.py [--seconds 30] [--repeat 3] [--json FILE]
+
+The acquisition side runs as in a study: with the app's marker outlet in the process (so the
+marker reader connects and, with every stream found, nothing resolves any more).
+
+Measured on the shared 2-core VM on 2026-12-17 with three other helpers' work running (load
+average 16-21 on 2 cores, so these are noisy), ``--seconds 15 --repeat 3``: bare inlets 2.0-2.4 %,
+ours 5.2-6.0 % (2.3-2.7 x). Before this round (the resolver running all the time, np.mean and
+sliding_window_view per chunk) at load 0.2-0.7: 2.3 % vs 7.0 % (3.1 x). Per chunk, outside LSL
+(``Acquisition._on_chunk`` alone, 5-sample chunks, in-process): 233 us before, 69-77 us after.
 """
 
 from __future__ import annotations
