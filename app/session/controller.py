@@ -21,8 +21,9 @@ from __future__ import annotations
 
 import functools
 import logging
+import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import pylsl
 from PySide6 import QtCore
@@ -66,6 +67,30 @@ ROBOT_GET_READY_S = 6.5
 CUED_COMMAND_PHASES = ("practice", "calibration", "validation")
 #: a cued command holds for its cue and this much longer (the next cue renews it at once)
 CUE_HOLD_S = 0.5
+#: one frame of a 60 Hz monitor (ms): a cue later than this is drawn a frame late (logged as a warning)
+FRAME_MS = 1000.0 / 60.0
+#: benchmarks only (benchmarks/day_timing.py's baseline): ``lsl`` spins on pylsl.local_clock as before
+SPIN_CLOCK = os.environ.get("MI_TELEOP_CUE_SPIN", "perf")
+
+
+def spin_until(t_lsl: float) -> float:
+    """Busy-wait until the LSL time ``t_lsl`` and return the LSL time of that moment.
+
+    The spin reads ``time.perf_counter`` (a plain C call that keeps the GIL) against its offset to the
+    LSL clock, taken once: ``pylsl.local_clock`` is a ctypes call, and ctypes releases the GIL around
+    every foreign call, so spinning on it handed the GIL to any other thread of the app (camera
+    decoding, acquisition, the decoder worker, the robot's send loop) tens of thousands of times per
+    spin, each time waiting up to a switch interval (5 ms) or the other thread's C call to get it back."""
+    if SPIN_CLOCK == "lsl":
+        while pylsl.local_clock() < t_lsl:
+            pass
+        return pylsl.local_clock()
+    offset = pylsl.local_clock() - time.perf_counter()
+    deadline = t_lsl - offset
+    now = time.perf_counter()
+    while now < deadline:
+        now = time.perf_counter()
+    return now + offset
 
 
 def guarded(slot):
@@ -118,6 +143,9 @@ class RunClock:
     events: list  # (lsl_time, kind, payload) in time order
     next_event: int = 0
     cue_index: int = -1
+    #: each cue's onset error so far (marker LSL time - scheduled onset, seconds), in cue order;
+    #: stored with the run's row when it ends
+    onset_errors: list = field(default_factory=list)
 
     def time_left(self) -> float:
         return max(0.0, self.events[-1][0] - pylsl.local_clock())
@@ -365,7 +393,21 @@ class StudyController(QtCore.QObject):
     def on_run(self, study: Study, rec: RunRecord) -> None:
         if rec.status != "running":
             self.stand_now("run over", disarm=False)  # a run's end stands the robot before its row is written
-        self._persist(f"run {rec.key} ({rec.status})", self.store.on_run, study, rec)
+        run = self.run
+        errors = None
+        if (
+            rec.status != "running"
+            and run is not None
+            and run.record.key == rec.key
+            and run.record.attempt == rec.attempt
+        ):
+            errors = [e * 1000.0 for e in run.onset_errors]  # the run's cue timing, in its row's one write
+        self._persist(
+            f"run {rec.key} ({rec.status})",
+            functools.partial(self.store.on_run, cue_onset_errors_ms=errors),
+            study,
+            rec,
+        )
 
     def on_phase(self, study: Study, rec: PhaseRecord) -> None:
         self._persist(f"phase {rec.index} ({rec.status})", self.store.on_phase, study, rec)
@@ -515,9 +557,8 @@ class StudyController(QtCore.QObject):
         if run is None or self.study.state != RUNNING:
             return
         t_event, kind, payload = run.events[run.next_event]
-        while pylsl.local_clock() < t_event:  # spin off the last milliseconds
-            pass
-        now = pylsl.local_clock()
+        fired = pylsl.local_clock()
+        now = spin_until(t_event)
         run.next_event += 1
         if run.cue_index >= 0:
             self.markers.push(mk.CUE_END, now)
@@ -527,6 +568,17 @@ class StudyController(QtCore.QObject):
             self.screen.repaint()
             self.markers.push(mk.cue_marker(payload.cls), now)
             self.cue_jitter.append(now - t_event)
+            run.onset_errors.append(now - t_event)
+            late = (now - t_event) * 1000.0
+            log.log(
+                logging.WARNING if late > FRAME_MS else logging.INFO,
+                "cue %d of run %s: onset error %.2f ms (the timer fired %.1f ms before the onset, lead %.0f ms)",
+                run.cue_index + 1,
+                run.record.key,
+                late,
+                (t_event - fired) * 1000.0,
+                LEAD_S * 1000.0,
+            )
             self._send_command(run.planned, payload)
             self._schedule_next()
             self.changed.emit()

@@ -3,7 +3,8 @@
 Tables: ``participants`` (pseudonymous codes only), ``sessions`` (participant, day index, date,
 headset serials, app version), ``recordings`` (path relative to the data folder, sha256,
 samples, channels, gaps), ``quality_checks`` (one row per electrode per check), ``events``
-(markers, gaps, stream losses, researcher actions). ``meta.schema_version`` says which
+(markers, gaps, stream losses, researcher actions), ``runs`` (every run attempt, with its cue
+onset errors since v6), ``phases``, ``models``, ``decisions``. ``meta.schema_version`` says which
 migrations have run; opening a database runs the missing ones in order, each step and its
 ``schema_version`` bump in one real transaction (``BEGIN IMMEDIATE`` ... ``COMMIT``, ``ROLLBACK``
 on any error; SQLite DDL is transactional), so a failed step leaves the database at the version
@@ -293,7 +294,13 @@ def _v5(db: sqlite_utils.Database) -> None:
     db["runs"].add_column("model_id", int)
 
 
-MIGRATIONS: list[Callable[[sqlite_utils.Database], None]] = [_v1, _v2, _v3, _v4, _v5]
+def _v6(db: sqlite_utils.Database) -> None:
+    # v6: stimulus timing: each run's cue onset errors (marker LSL time - scheduled onset, ms, in cue
+    # order; a JSON list written with the run's row when it ends; NULL for runs of older apps)
+    db["runs"].add_column("cue_onset_errors_ms", str)
+
+
+MIGRATIONS: list[Callable[[sqlite_utils.Database], None]] = [_v1, _v2, _v3, _v4, _v5, _v6]
 MODEL_KINDS = ("pretrained", "finetuned")
 SCHEMA_VERSION = len(MIGRATIONS)
 

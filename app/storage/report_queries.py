@@ -3,8 +3,9 @@
 :func:`snapshot` opens the database read-only (:func:`app.storage.readonly.connect_readonly`: never
 migrated, no lock, nothing created) and reads inside one transaction (``BEGIN`` … ``COMMIT``), so
 the report is one consistent snapshot even while a study writes; it checks the schema version first
-(the report needs the robot-run decisions of the newest schema; an older database gets the message
-to open it once with the app). Every other function takes that connection and returns plain dicts
+(the report needs the robot-run decisions of schema 5; an older database gets the message to open it
+once with the app; a schema-5 database is read without the stimulus timing of schema 6). Every other
+function takes that connection and returns plain dicts
 (one per row) or plain values.
 """
 
@@ -15,8 +16,13 @@ import sqlite3
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-from app.storage.db import SCHEMA_VERSION, sqlite_failure
+from app.storage.db import sqlite_failure
 from app.storage.readonly import connect_readonly, schema_version
+
+#: the oldest schema the report reads (robot-run decisions)
+DECISIONS_SCHEMA = 5
+#: the schema that stores each run's cue onset errors (``runs.cue_onset_errors_ms``)
+CUE_TIMING_SCHEMA = 6
 
 
 def _rows(conn: sqlite3.Connection, sql: str, args=()) -> list[dict]:
@@ -31,7 +37,7 @@ def snapshot(db_path: Path) -> Iterator[tuple[sqlite3.Connection, int]]:
     conn = connect_readonly(db_path)
     try:
         conn.execute("BEGIN")  # one snapshot, even while an app writes
-        version = schema_version(conn, db_path, "make the report", needs=SCHEMA_VERSION)
+        version = schema_version(conn, db_path, "make the report", needs=DECISIONS_SCHEMA)
         yield conn, version
         conn.execute("COMMIT")
     except sqlite3.Error as e:
@@ -101,5 +107,21 @@ def calibration_runs(conn: sqlite3.Connection, session_ids: list[int]) -> list[d
         conn,
         f"select * from runs where session_id in ({q}) and status = 'complete' and phase_kind in "
         "('calibration', 'validation') order by session_id, phase_index, block, run",
+        session_ids,
+    )
+
+
+def cue_timing_runs(conn: sqlite3.Connection, session_ids: list[int], version: int) -> list[dict]:
+    """The runs of these sessions with stored cue onset errors (``id, session_id, phase_index,
+    phase_kind, block, run, attempt, status, cue_onset_errors_ms``), in study order; none before
+    schema :data:`CUE_TIMING_SCHEMA`."""
+    if version < CUE_TIMING_SCHEMA or not session_ids:
+        return []
+    q = ",".join("?" * len(session_ids))
+    return _rows(
+        conn,
+        "select id, session_id, phase_index, phase_kind, block, run, attempt, status, cue_onset_errors_ms "
+        f"from runs where session_id in ({q}) and cue_onset_errors_ms is not null "
+        "order by session_id, phase_index, block, run, attempt, id",
         session_ids,
     )

@@ -106,7 +106,9 @@ class StudyStore:
         with self.db._lock:
             self.db.db["sessions"].update(self.session_id, fields)
 
-    def on_run(self, study: Study, rec: RunRecord) -> None:
+    def on_run(self, study: Study, rec: RunRecord, cue_onset_errors_ms: list[float] | None = None) -> None:
+        """``cue_onset_errors_ms``: the run's cue onset errors (marker time - scheduled onset, ms, in
+        cue order), stored with the row's update when the run ends (one write per run)."""
         row = self.run_row(rec.key, rec.attempt)
         with self.db._lock:
             if row is None:
@@ -129,6 +131,8 @@ class StudyStore:
                 )
             else:
                 fields = {"status": rec.status, "note": rec.note}
+                if cue_onset_errors_ms is not None:
+                    fields["cue_onset_errors_ms"] = json.dumps([round(float(x), 4) for x in cue_onset_errors_ms])
                 if rec.status != "bad":
                     fields["ended_at"] = now_iso()
                 self.db.db["runs"].update(row["id"], fields)

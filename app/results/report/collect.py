@@ -14,6 +14,8 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from app.paths import locate_database, stored_path
 from app.storage import report_queries as Q
 from app.storage.readonly import json_field as _json
@@ -98,6 +100,52 @@ class CalibrationDay:
         return self.calibration_min + self.validation_min
 
 
+#: a cue later than this (ms) is drawn a frame late on a 60 Hz monitor
+FRAME_MS = 1000.0 / 60.0
+
+
+@dataclass
+class CueTiming:
+    """One run's stimulus timing: each cue's onset error (its marker's LSL time - its scheduled
+    onset, ms), as the study app measured and stored them when the run ended."""
+
+    participant: str
+    day_index: int
+    session_id: int
+    run_id: int
+    phase_kind: str
+    phase_index: int
+    block: int
+    run: int
+    attempt: int
+    status: str
+    errors_ms: list = field(repr=False)
+
+    @property
+    def n_cues(self) -> int:
+        return len(self.errors_ms)
+
+    def _pct(self, q: float) -> float | None:
+        return float(np.percentile(self.errors_ms, q)) if self.errors_ms else None
+
+    @property
+    def median_ms(self) -> float | None:
+        return self._pct(50)
+
+    @property
+    def p95_ms(self) -> float | None:
+        return self._pct(95)
+
+    @property
+    def max_ms(self) -> float | None:
+        return float(max(self.errors_ms)) if self.errors_ms else None
+
+    @property
+    def n_late(self) -> int:
+        """Cues later than one 60 Hz frame (:data:`FRAME_MS`)."""
+        return sum(1 for e in self.errors_ms if e > FRAME_MS)
+
+
 @dataclass
 class Summary:
     participant: str  #: a code, or "all" for the mean over participants
@@ -124,6 +172,7 @@ class StudyResults:
     notes: list  #: texts the report shows (missing files, exclusions, in-progress days, ...)
     messages: dict  #: participant -> why it has no figures (no robot runs, unknown participant)
     found: bool  #: False when the asked-for participant is not in the database
+    timing: list = field(default_factory=list)  #: CueTiming, every run with stored cue onset errors
 
     @property
     def runs(self) -> list:
@@ -150,6 +199,7 @@ def collect_study(data_dir: str | Path, participant: str | None = None) -> Study
     with Q.snapshot(db_path) as (conn, version):
         sha_before = file_sha256(db_path)
         codes, days, calibration, found = collect(conn, data_dir, participant, notes, messages)
+        timing = _cue_timing(conn, codes, version, notes)
     sha_after = file_sha256(db_path)
     if sha_after != sha_before:
         notes.append(
@@ -169,7 +219,39 @@ def collect_study(data_dir: str | Path, participant: str | None = None) -> Study
         notes=notes,
         messages=messages,
         found=found,
+        timing=timing,
     )
+
+
+def _cue_timing(conn, codes, version: int, notes: list) -> list[CueTiming]:
+    """Every run's stored cue onset errors, participant by participant, in study order."""
+    if version < Q.CUE_TIMING_SCHEMA:
+        notes.append(
+            f"stimulus timing: not recorded in this database (schema {version}; the app stores each run's "
+            f"cue onset errors since schema {Q.CUE_TIMING_SCHEMA})"
+        )
+        return []
+    out: list[CueTiming] = []
+    for code in codes:
+        sessions = {int(s["id"]): s for s in Q.sessions_of(conn, code)}
+        for r in Q.cue_timing_runs(conn, list(sessions), version):
+            errors = [float(x) for x in _json(r["cue_onset_errors_ms"], []) if isinstance(x, (int, float))]
+            out.append(
+                CueTiming(
+                    participant=code,
+                    day_index=int(sessions[int(r["session_id"])]["day_index"]),
+                    session_id=int(r["session_id"]),
+                    run_id=int(r["id"]),
+                    phase_kind=r["phase_kind"] or "",
+                    phase_index=int(r["phase_index"]),
+                    block=int(r["block"]),
+                    run=int(r["run"]),
+                    attempt=int(r["attempt"] or 0),
+                    status=r["status"] or "",
+                    errors_ms=errors,
+                )
+            )
+    return out
 
 
 def _robot_layout(session: dict, robot_runs: list[dict]) -> dict[int, tuple[int, int]]:
