@@ -1,6 +1,7 @@
 """The study's training phase in the background: a :class:`TrainingJob` on a worker thread.
 
-The worker thread never touches a widget: progress, status lines and the result reach the
+The worker thread runs at a lower OS priority than the GUI thread (:func:`lower_thread_priority`) and
+never touches a widget: progress, status lines and the result reach the
 GUI thread through queued Qt signals. Cancelling sets an event the training loop checks
 between batches; a cancelled pre-training keeps its checkpoint and resumes next time.
 """
@@ -9,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 import threading
 
 from PySide6 import QtCore
@@ -23,6 +25,30 @@ def training_threads() -> int:
     GUI, acquisition and cue timing. On this shared 2-core machine torch's 2 threads slowed a
     training step up to 10x when another process was busy (benchmarks/decoder_speed.py)."""
     return max(1, (os.cpu_count() or 2) - 1)
+
+
+#: how much lower than the GUI's the training thread runs (POSIX nice; on Windows BELOW_NORMAL)
+TRAINING_NICE = 10
+
+
+def lower_thread_priority(nice: int = TRAINING_NICE) -> bool:
+    """Lower the calling thread's OS priority (only this thread and the threads it starts later, such
+    as torch's worker pool, not the GUI thread): on Linux ``setpriority`` on the thread's id, on
+    Windows ``SetThreadPriority(BELOW_NORMAL)``; elsewhere (macOS: per process only) nothing. Returns
+    whether it was lowered; never raises (a training that cannot be lowered still runs)."""
+    try:
+        if sys.platform == "win32":
+            import ctypes
+
+            kernel32 = ctypes.windll.kernel32
+            return bool(kernel32.SetThreadPriority(kernel32.GetCurrentThread(), -1))  # THREAD_PRIORITY_BELOW_NORMAL
+        if sys.platform.startswith("linux"):
+            tid = threading.get_native_id()
+            os.setpriority(os.PRIO_PROCESS, tid, max(os.getpriority(os.PRIO_PROCESS, tid), nice))
+            return True
+    except (OSError, AttributeError):
+        log.debug("could not lower the training thread's priority", exc_info=True)
+    return False
 
 
 class BackgroundTrainer(QtCore.QObject):
@@ -77,6 +103,7 @@ class BackgroundTrainer(QtCore.QObject):
         )
 
         def work():
+            lower_thread_priority()  # the GUI thread's cues and the acquisition come first
             try:
                 res = job.run()
                 self._finished.emit(not res.cancelled, res.message, res)

@@ -172,7 +172,7 @@ class StudyResults:
     notes: list  #: texts the report shows (missing files, exclusions, in-progress days, ...)
     messages: dict  #: participant -> why it has no figures (no robot runs, unknown participant)
     found: bool  #: False when the asked-for participant is not in the database
-    timing: list = field(default_factory=list)  #: CueTiming, every run with stored cue onset errors
+    timing: list  #: CueTiming, every run with stored cue onset errors
 
     @property
     def runs(self) -> list:

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
-from app.results.report.collect import NONE_LABEL, StudyResults
+from app.results.report.collect import FRAME_MS, NONE_LABEL, StudyResults
 from protocols.markers import CLASSES
 
 TABLE_CAPTION = (
@@ -27,6 +27,16 @@ TABLE_CAPTION = (
     "without a decision counts as wrong). 'Days ≥ 1': mean ± sd over the participant's later days "
     "(Table III); 'All participants': mean ± sd over participants. sd: population (ddof = 0), as the paper."
 )
+
+
+TIMING_CAPTION = (
+    "Stimulus timing per run: each cue's onset error is its marker's LSL time (the moment the cue was drawn "
+    "into the participant window) minus its scheduled onset on the LSL clock, as the study app measured it and "
+    "stored it with the run (runs.cue_onset_errors_ms). The monitor shows it at its next refresh (a "
+    f"photodiode measures that last step). Late: cues later than one 60 Hz frame ({FRAME_MS:.1f} ms)."
+)
+TIMING_HEADER = ["participant", "day", "phase", "run", "attempt", "status", "cues", "median (ms)", "p95 (ms)"]
+TIMING_HEADER += ["max (ms)", f"late > {FRAME_MS:.1f} ms"]
 
 
 class ReportError(RuntimeError):
@@ -152,6 +162,15 @@ def _text_report(rep: Report) -> str:
                 f"  {c.participant} day {c.day_index}: {c.total_min:.2f} min ({c.calibration_min:.2f} calibration in "
                 f"{c.n_calibration_datasets} dataset(s), {c.validation_min:.2f} validation){red}"
             )
+        out.append("")
+    if rep.timing:
+        errors = [x for t in rep.timing for x in t.errors_ms]
+        late = sum(t.n_late for t in rep.timing)
+        worst = max(errors) if errors else None
+        out.append(
+            f"Stimulus timing: {len(errors)} cues in {len(rep.timing)} runs, worst onset error {_ms(worst)} ms, "
+            f"{late} later than {FRAME_MS:.1f} ms (per run: stimulus_timing.csv)"
+        )
         out.append("")
     for msg in rep.messages.values():
         out.append(f"NOTE {msg}")
@@ -279,6 +298,40 @@ def _html_tables(rep: Report) -> list[str]:
     return parts
 
 
+def _ms(v) -> str:
+    return "—" if v is None else f"{v:.2f}"
+
+
+def _timing_rows(rep: Report) -> list[list]:
+    return [
+        [
+            t.participant,
+            t.day_index,
+            t.phase_kind,
+            f"{t.block + 1}.{t.run + 1}",
+            t.attempt,
+            t.status,
+            t.n_cues,
+            _ms(t.median_ms),
+            _ms(t.p95_ms),
+            _ms(t.max_ms),
+            t.n_late,
+        ]
+        for t in rep.timing
+    ]
+
+
+def _html_timing(rep: Report) -> list[str]:
+    """The stimulus-timing table: one row per run with stored cue onset errors."""
+    if not rep.timing:
+        return []
+    t = _html_table(TIMING_HEADER, _timing_rows(rep), cls="timing")
+    return [
+        "<h2 id='timing'>Stimulus timing</h2>",
+        t.replace("<thead>", f"<caption>{html.escape(TIMING_CAPTION)}</caption><thead>", 1),
+    ]
+
+
 def _html_participant(rep: Report, code: str, images: dict[str, tuple[bytes, str]]) -> list[str]:
     """The participant's section: its figures and its robot runs."""
     e = html.escape
@@ -348,6 +401,7 @@ def _html(rep: Report, images: dict[str, tuple[bytes, str]]) -> str:
     parts.extend(_html_tables(rep))
     for code in rep.participants:
         parts.extend(_html_participant(rep, code, images))
+    parts.extend(_html_timing(rep))
     if rep.notes:
         parts.append("<h2 id='notes'>Notes</h2>")
         parts.extend(f"<p class='note'>{e(n)}</p>" for n in rep.notes)
@@ -495,6 +549,33 @@ def _write_tables(rep: Report) -> None:
                 c.calibration_reduction_pct,
             ]
             for c in rep.calibration
+        ],
+    )
+    files["stimulus_timing.csv"] = out / "stimulus_timing.csv"
+    _write_csv(
+        files["stimulus_timing.csv"],
+        ["participant", "day_index", "session_id", "run_id", "phase_kind", "phase_index", "block", "run"]
+        + ["attempt", "status", "n_cues", "median_ms", "p95_ms", "max_ms", "n_later_than_frame", "onset_errors_ms"],
+        [
+            [
+                t.participant,
+                t.day_index,
+                t.session_id,
+                t.run_id,
+                t.phase_kind,
+                t.phase_index,
+                t.block,
+                t.run,
+                t.attempt,
+                t.status,
+                t.n_cues,
+                t.median_ms,
+                t.p95_ms,
+                t.max_ms,
+                t.n_late,
+                " ".join(f"{x:.3f}" for x in t.errors_ms),
+            ]
+            for t in rep.timing
         ],
     )
     for d in rep.days:
