@@ -58,7 +58,7 @@ def run_days(days: list[int], spin: str, data: Path) -> dict:
     tag = uuid.uuid4().hex[:8]
     env = dict(os.environ, QT_QPA_PLATFORM="offscreen", MI_TELEOP_CUE_SPIN=spin)
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
-    logs, walls = [], {}
+    logs, walls, tails = [], {}, {}
     for day in days:
         protocol, seed = DAYS[day]
         argv = [sys.executable, "-m", "app.cli", "-v", "study", "--protocol", protocol, "--participant", "P01"]
@@ -72,6 +72,7 @@ def run_days(days: list[int], spin: str, data: Path) -> dict:
                 f"day {day} ({spin}) failed, rc {res.returncode}:\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}"
             )
         logs.append((day, res.stderr))
+        tails[day] = res.stdout.splitlines()[-15:]  # what the study said at its end (skipped phases, ...)
     fired = {}  # (day, run key, cue) -> ms the timer fired before the onset
     for day, text in logs:
         for m in LOG_RE.finditer(text):
@@ -104,6 +105,7 @@ def run_days(days: list[int], spin: str, data: Path) -> dict:
         "runs": runs,
         "latest_cues": sorted(cues, key=lambda c: -c["error_ms"])[:10],
         "day_wall_s": walls,
+        "study_output_tail": tails,
     }
 
 
