@@ -6,8 +6,9 @@ p95 <= 2 ms and none later than one 60 Hz frame (16.7 ms). The real CLI runs the
 ``--days 0,1`` day 1 of demo-dayN, which fine-tunes), offscreen, in a fresh data folder; then the
 report's own reading (:func:`app.results.report.collect_study`) gives each run's stored onset
 errors (marker LSL time - scheduled onset). Side by side in one run: the same day(s) with the
-controller's spin on ``pylsl.local_clock`` as before the fix (``MI_TELEOP_CUE_SPIN=lsl``, read by
-the controller for benchmarks only). Each variant's ten latest cues are listed with what the
+controller as before the fixes: its spin on ``pylsl.local_clock`` (``MI_TELEOP_CUE_SPIN=lsl``) and
+no quiet window before cues (``MI_TELEOP_CUE_QUIET=0``), both read by the controller for benchmarks
+only. Each variant's ten latest cues are listed with what the
 study's log says about them (how early the cue timer fired).
 
     python benchmarks/day_timing.py [--days 0|0,1] [--variants fix,baseline] [--json FILE]
@@ -34,7 +35,10 @@ from app.results.report import collect_study
 REPO = Path(__file__).resolve().parents[1]
 FRAME_MS = 1000.0 / 60.0
 DAYS = {0: ("demo", 42), 1: ("demo-dayN", 43)}
-VARIANTS = {"fix": "perf", "baseline": "lsl"}
+VARIANTS = {
+    "fix": {"MI_TELEOP_CUE_SPIN": "perf", "MI_TELEOP_CUE_QUIET": "1"},
+    "baseline": {"MI_TELEOP_CUE_SPIN": "lsl", "MI_TELEOP_CUE_QUIET": "0"},
+}
 LOG_RE = re.compile(
     r"cue (\d+) of run \((\d+), (\d+), (\d+)\): onset error (-?[\d.]+) ms \(the timer fired (-?[\d.]+) ms"
 )
@@ -54,9 +58,10 @@ def stats(errors) -> dict:
     }
 
 
-def run_days(days: list[int], spin: str, data: Path) -> dict:
+def run_days(days: list[int], variant: dict, data: Path) -> dict:
     tag = uuid.uuid4().hex[:8]
-    env = dict(os.environ, QT_QPA_PLATFORM="offscreen", MI_TELEOP_CUE_SPIN=spin)
+    env = dict(os.environ, QT_QPA_PLATFORM="offscreen", **variant)
+    spin = variant["MI_TELEOP_CUE_SPIN"]
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
     logs, walls, tails = [], {}, {}
     for day in days:
@@ -113,7 +118,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--days", default="0", help="0 or 0,1 (day 1 needs day 0's model: it runs after it)")
     ap.add_argument(
-        "--variants", default="fix,baseline", help="fix (the controller as it is), baseline (spin on pylsl)"
+        "--variants",
+        default="fix,baseline",
+        help="fix (the controller as it is), baseline (spin on pylsl, redraws up to the cue)",
     )
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()

@@ -57,6 +57,11 @@ from protocols.study import (
 log = logging.getLogger(__name__)
 
 LEAD_S = 0.040  # the timer fires this much before an onset; the rest is spun off
+#: the windows hold their periodic redraws (scope, headset status, video frames, study panels) from this
+#: long before a cue onset until the cue is drawn (:meth:`StudyController.quiet`), so that no paint is
+#: under way when the cue timer fires: a scope frame and the signal-quality check took up to 60 ms on
+#: the GUI thread, more than LEAD_S, and made cues late by up to 33 ms within a whole day
+QUIET_BEFORE_S = 0.15
 #: a run's start (and first cue) is this far after the get-ready ends: room for arming the decoder
 #: and resetting the views before the first cue, so that it is drawn on time on a busy machine
 FIRST_CUE_MARGIN_S = 0.25
@@ -71,6 +76,8 @@ CUE_HOLD_S = 0.5
 FRAME_MS = 1000.0 / 60.0
 #: benchmarks only (benchmarks/day_timing.py's baseline): ``lsl`` spins on pylsl.local_clock as before
 SPIN_CLOCK = os.environ.get("MI_TELEOP_CUE_SPIN", "perf")
+#: benchmarks only (day_timing.py's baseline): ``0`` lets the windows redraw right up to a cue
+QUIET_WINDOW = os.environ.get("MI_TELEOP_CUE_QUIET", "1") != "0"
 
 
 def spin_until(t_lsl: float) -> float:
@@ -542,6 +549,15 @@ class StudyController(QtCore.QObject):
             self._stall_reported = False
             self.robot_control.start_run(pr, run_row, self.recorder, t0)
         self._schedule_next()
+
+    def quiet(self) -> bool:
+        """True from :data:`QUIET_BEFORE_S` before a run's next cue onset (or its end) until it is
+        drawn: the windows skip their periodic redraws meanwhile (a frame or two of the scope and
+        the video), and the event loop is free when the cue timer fires."""
+        run = self.run
+        if not QUIET_WINDOW or run is None or run.next_event >= len(run.events) or self.study.state != RUNNING:
+            return False
+        return run.events[run.next_event][0] - pylsl.local_clock() < QUIET_BEFORE_S
 
     def _schedule_next(self) -> None:
         run = self.run

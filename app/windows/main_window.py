@@ -55,6 +55,9 @@ class ResearcherWindow(QtWidgets.QMainWindow):
         self.status_timer.timeout.connect(self.refresh_status)
         self.status_timer.start(250)
         self.last_quality = []
+        #: while this says so (a cue is about to be drawn: the study window sets it to the
+        #: controller's ``quiet``), the periodic redraws are skipped
+        self.hold_redraws = lambda: False
 
     # ---- building ----------------------------------------------------------------------
     def _build_recording_box(self) -> QtWidgets.QGroupBox:
@@ -135,10 +138,14 @@ class ResearcherWindow(QtWidgets.QMainWindow):
 
     # ---- polling ------------------------------------------------------------------------
     def refresh_scope(self) -> None:
+        if self.hold_redraws():
+            return
         data, _ = self.session.acq.latest(self.scope.n)
         self.scope.set_data(data)
 
     def refresh_status(self) -> None:
+        if self.hold_redraws():
+            return
         self.status_panel.set_status(self.session.acq.status())
         self.last_quality = self.session.quality()
         self.headmap.set_quality(self.last_quality)

@@ -55,6 +55,7 @@ class StudyWindow(ResearcherWindow):
 
     def attach(self, controller) -> None:
         self.controller = c = controller
+        self.hold_redraws = c.quiet  # no scope, status or video redraw while a cue is about to be drawn
         p = self.panel
         p.begin_clicked.connect(c.begin)
         p.pause_clicked.connect(c.pause)
@@ -150,6 +151,8 @@ class StudyWindow(ResearcherWindow):
         self.statusBar().showMessage(text, 10000)
 
     def refresh_video(self) -> None:
+        if self.hold_redraws():
+            return
         frame = self.video.latest()
         if frame is not None and frame.index != self._frame_index:
             self._frame_index = frame.index
@@ -157,7 +160,7 @@ class StudyWindow(ResearcherWindow):
 
     def refresh_study(self) -> None:
         c = self.controller
-        if c is None:
+        if c is None or self.hold_redraws():
             return
         st = c.study
         pr = st.progress()

@@ -84,6 +84,38 @@ def test_a_runs_cue_onset_errors_are_stored_with_its_row_when_it_ends_complete_o
     assert stored == pytest.approx([e * 1000 for e in c.cue_jitter[6:]], abs=1e-3)
 
 
+def test_no_scope_or_status_redraw_starts_just_before_a_cue_and_they_go_on_between_cues(qtbot, rig):
+    """The event loop is kept free for the cue: from QUIET_BEFORE_S before each onset until the cue
+    is drawn the scope and the headset status are not redrawn; between cues they are."""
+    c, view = rig.controller, rig.view
+    redraws = []  # (LSL time, what) of each redraw that went ahead
+    scope_set, status_set = view.scope.set_data, view.status_panel.set_status
+
+    def scope(*a, **k):
+        redraws.append((pylsl.local_clock(), "scope"))
+        return scope_set(*a, **k)
+
+    def status(*a, **k):
+        redraws.append((pylsl.local_clock(), "status"))
+        return status_set(*a, **k)
+
+    view.scope.set_data, view.status_panel.set_status = scope, status
+    c.start()
+    c.signal_ok()
+    c.begin()
+    qtbot.waitUntil(lambda: c.study.state == "running" and c.run is not None, timeout=10000)
+    onsets = [t for t, kind, _ in c.run.events if kind == "cue"]
+    qtbot.waitUntil(lambda: len(c.cue_jitter) >= len(onsets), timeout=60000)
+    drawn = [t + e for t, e in zip(onsets, c.cue_jitter[: len(onsets)])]
+    during = [(t, what) for t, what in redraws if onsets[0] - 1.0 < t < drawn[-1]]
+    for onset, shown in zip(onsets, drawn):
+        inside = [(round(onset - t, 4), what) for t, what in during if onset - sc.QUIET_BEFORE_S + 0.02 < t < shown]
+        assert inside == [], f"redraws started {inside} s before the cue at {onset}"
+    # the views are not frozen: between the cues (2 s apart) the scope kept drawing
+    between = [t for t, what in during if what == "scope" and onsets[0] < t < onsets[-1]]
+    assert len(between) >= 10 * (len(onsets) - 1)
+
+
 @pytest.mark.parametrize("clock", ["perf", "lsl"])
 def test_the_spin_never_ends_before_the_onset_and_returns_its_lsl_time(monkeypatch, clock):
     monkeypatch.setattr(sc, "SPIN_CLOCK", clock)
