@@ -383,13 +383,16 @@ def run_epoch(
     frozen_bn: Sequence[nn.Module] = (),
     cancel=None,
     loss_fn: nn.Module | None = None,
+    prepared=None,
 ) -> EpochStats | None:
     """One pass over ``batches`` (index tensors into the CPU tensors ``X``/``y``; each batch is
     moved to ``device``). ``forward`` runs the forward pass (an accelerated or DDP-wrapped
     module sharing ``model``'s parameters; default ``model``). After ``train()`` the modules in
     ``frozen_bn`` are put back into eval mode. ``model.apply_constraints()`` runs after every
     optimizer step. Returns None when ``cancel`` fires (checked before every batch); the weights
-    may then hold a partial epoch, which the caller restores."""
+    may then hold a partial epoch, which the caller restores. ``prepared`` (from
+    ``forward.prepare(X)``, the accelerated ATCNet's per-window input cache) replaces ``X[idx]``
+    by the cached pieces of those windows (same results, less work per batch)."""
     forward = model if forward is None else forward
     loss_fn = nn.CrossEntropyLoss() if loss_fn is None else loss_fn
     forward.train()
@@ -397,6 +400,7 @@ def run_epoch(
     for m in frozen_bn:
         m.eval()
     constrain = getattr(model, "apply_constraints", None)
+    params = [p for group in optimizer.param_groups for p in group["params"]]
     loss_sum = torch.zeros((), dtype=torch.float64, device=device)
     correct = torch.zeros(n_classes, dtype=torch.long, device=device)
     total = torch.zeros(n_classes, dtype=torch.long, device=device)
@@ -404,7 +408,7 @@ def run_epoch(
     for idx in batches:
         if is_cancelled(cancel):
             return None
-        xb = X[idx].to(device, non_blocking=True)
+        xb = prepared.batch(idx) if prepared is not None else X[idx].to(device, non_blocking=True)
         yb = y[idx].to(device, non_blocking=True)
         optimizer.zero_grad(set_to_none=True)
         logits = forward(xb)
@@ -412,7 +416,7 @@ def run_epoch(
         loss.backward()
         optimizer.step()
         if hasattr(forward, "invalidate"):  # the fused step bypasses the version counters that
-            forward.invalidate()  # the accelerated path's weight cache keys on
+            forward.invalidate(params)  # the accelerated path's weight cache keys on
         if callable(constrain):
             constrain()
         with torch.no_grad():
@@ -660,6 +664,9 @@ def train(
     elapsed_before = history[-1].elapsed_s if history else 0.0
 
     forward = forward_module(model)
+    # the windows are the same every epoch: the accelerated ATCNet transforms each one once
+    # (None when it would take more than its memory cap; then every batch is transformed)
+    prepared = forward.prepare(Xt.to(device)) if hasattr(forward, "prepare") else None
     loss_fn = nn.CrossEntropyLoss()
     cancelled = False
     epoch_times: list[float] = []
@@ -679,6 +686,7 @@ def train(
             frozen_bn=frozen_bn,
             cancel=cancel,
             loss_fn=loss_fn,
+            prepared=prepared,
         )
         if stats is None:
             model.load_state_dict(snapshot)

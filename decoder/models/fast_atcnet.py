@@ -55,7 +55,7 @@ from torch import nn
 
 from .atcnet import ATCNet
 
-__all__ = ["accelerate", "FastATCNet"]
+__all__ = ["accelerate", "FastATCNet", "PreparedInputs", "PreparedBatch", "INPUT_CACHE_MAX_BYTES"]
 
 
 def _bn_factor(bn: nn.modules.batchnorm._BatchNorm) -> float:
@@ -97,6 +97,101 @@ class _Conv1dFastGrad(torch.autograd.Function):
             col = x.unfold(2, k, 1).permute(1, 3, 0, 2).reshape(c * k, bsz * t)  # (C*k, B*T)
             gw = (g.transpose(0, 1).reshape(-1, bsz * t) @ col.T).view(w.shape)
         return gx, gw
+
+
+#: the most memory :meth:`FastATCNet.prepare` spends on cached per-window spectra (bytes); a larger
+#: training set trains without the cache (same results, each batch transformed again)
+INPUT_CACHE_MAX_BYTES = 256 * 2**20
+
+
+class PreparedInputs:
+    """What the CV block's first stage needs of each training window, computed once.
+
+    Fine-tuning and pre-training show the same windows every epoch, and everything up to the first
+    trainable op is a fixed function of a window: its channels' means, the rfft of the centred
+    channels, and the data sums of the BN1 statistics (see :meth:`FastATCNet._data_pieces`).
+    :meth:`batch` gathers a batch of them; passing the :class:`PreparedBatch` to the wrapper gives
+    the same outputs and gradients as passing the raw windows ``X[idx]``.
+    """
+
+    def __init__(self, owner: FastATCNet, X: torch.Tensor, n: int, chunk: int = 64):
+        self.owner_id = id(owner)
+        self.X = X
+        self.n = n
+        nw, c, t = X.shape
+        nf = n // 2 + 1
+        kc = owner.kc
+        cdt = torch.complex128 if X.dtype == torch.float64 else torch.complex64
+        self.xf = torch.empty(c, nw, nf, dtype=cdt, device=X.device)  # (C, N, nf)
+        self.mu = torch.empty(c, nw, dtype=X.dtype, device=X.device)  # (C, N)
+        self.r = torch.empty(nw, kc, dtype=torch.float64, device=X.device)
+        self.sx = torch.empty(nw, t, dtype=X.dtype, device=X.device)
+        self.ymu = torch.empty(nw, t, dtype=X.dtype, device=X.device)
+        self.musq = torch.empty(nw, dtype=torch.float64, device=X.device)
+        self.musum = torch.empty(nw, dtype=torch.float64, device=X.device)
+        with torch.inference_mode(False), torch.no_grad():
+            for i in range(0, nw, chunk):
+                xb = X[i : i + chunk]  # (b, C, T)
+                mu = xb.mean(2, keepdim=True)  # (b, C, 1)
+                xc = xb - mu
+                xf = torch.fft.rfft(xc, n=n)  # (b, C, nf)
+                self.xf[:, i : i + chunk] = xf.transpose(0, 1)
+                self.mu[:, i : i + chunk] = mu[..., 0].T
+                pw = xf.real.square() + xf.imag.square()  # (b, C, nf)
+                self.r[i : i + chunk] = torch.fft.irfft(pw.sum(1), n=n)[:, :kc].double()
+                self.sx[i : i + chunk] = xc.sum(1)
+                self.ymu[i : i + chunk] = torch.bmm(mu.transpose(1, 2), xc)[:, 0]
+                mu64 = mu[..., 0].double()
+                self.musq[i : i + chunk] = mu64.square().sum(1)
+                self.musum[i : i + chunk] = mu64.sum(1)
+
+    @staticmethod
+    def nbytes(owner: FastATCNet, shape, dtype=torch.float32) -> int:
+        """Memory the cache of ``shape`` (N, C, T) windows takes."""
+        nw, c, t = shape
+        n = owner._fft_len(t)
+        item = torch.empty((), dtype=dtype).element_size()
+        return nw * (c * (n // 2 + 1) * 2 * item + c * item + owner.kc * 8 + 2 * t * item + 16)
+
+    def batch(self, idx: torch.Tensor) -> PreparedBatch:
+        """The prepared pieces of windows ``X[idx]``."""
+        idx = torch.as_tensor(idx, dtype=torch.long, device=self.X.device)
+        return PreparedBatch(self, idx)
+
+
+class PreparedBatch:
+    """A batch of :class:`PreparedInputs`: what ``FastATCNet`` accepts in place of ``X[idx]``."""
+
+    def __init__(self, prep: PreparedInputs, idx: torch.Tensor):
+        self.prep = prep
+        self.x = prep.X.index_select(0, idx)  # (B, C, T) the raw windows, for every other path
+        self.idx = idx
+        self.shape = self.x.shape
+        self.device = self.x.device
+        self.dtype = self.x.dtype
+
+    def spectra(self):
+        """(C, B, 1) channel means and (C, B, nf) spectra of the centred channels."""
+        p = self.prep
+        return p.mu.index_select(1, self.idx).unsqueeze(2), p.xf.index_select(1, self.idx)
+
+    def pieces(self, owner: FastATCNet, mu: torch.Tensor) -> tuple:
+        """The batch's :meth:`FastATCNet._data_pieces`: sums of its windows' cached sums."""
+        p, idx = self.prep, self.idx
+        kc, pl = owner.kc, (owner.kc - 1) // 2
+        b, c, t = self.shape
+        xt = self.x.transpose(0, 1)  # (C, B, T)
+        head = (xt[:, :, : 2 * kc] - mu).reshape(c * b, -1)
+        tail = F.pad(xt[:, :, max(0, t - pl) :] - mu, (max(0, pl - t), 0)).reshape(c * b, -1)
+        return (
+            p.r.index_select(0, idx).sum(0),
+            head,
+            tail,
+            p.sx.index_select(0, idx).double().sum(0),
+            p.ymu.index_select(0, idx).double().sum(0),
+            p.musq.index_select(0, idx).sum(),
+            p.musum.index_select(0, idx).sum(),
+        )
 
 
 def _versions(tensors) -> tuple:
@@ -170,9 +265,17 @@ class FastATCNet(nn.Module):
                 self._cache.clear()
                 return
 
-    def invalidate(self) -> None:
-        """Drop cached stacked/folded weights (only needed after edits through ``.data``)."""
-        self._cache.clear()
+    def invalidate(self, tensors=None) -> None:
+        """Drop cached stacked/folded weights (needed after edits through ``.data`` or a fused
+        optimizer step, which bypass version counters). With ``tensors`` (e.g. the optimizer's
+        parameters) only the entries built from one of them go: a fine-tuning step keeps the
+        frozen attention and TCN weights' stacks."""
+        if tensors is None:
+            self._cache.clear()
+            return
+        ids = {id(t) for t in tensors}
+        for name in [k for k, v in self._cache.items() if not ids.isdisjoint(v[2])]:
+            del self._cache[name]
 
     def _cached(self, name: str, tensors, build):
         try:
@@ -184,7 +287,7 @@ class FastATCNet(nn.Module):
             return hit[1]
         with torch.inference_mode(False), torch.no_grad():
             val = build()
-        self._cache[name] = (key, val)
+        self._cache[name] = (key, val, frozenset(id(t) for t in tensors))
         return val
 
     @staticmethod
@@ -266,12 +369,40 @@ class FastATCNet(nn.Module):
         e = a[:, :rows].T @ a[:, :need]  # (rows, rows + kc - 1)
         return e.as_strided((rows, kc), (need + 1, 1))
 
-    def _bn1_batch_stats(self, xc: torch.Tensor, mu: torch.Tensor, xf: torch.Tensor, n: int, k: torch.Tensor, shape):
+    def _data_pieces(self, xc: torch.Tensor, mu: torch.Tensor, xf: torch.Tensor, n: int) -> tuple:
+        """Per-series data sums that the BN1 statistics need, from M centred series.
+
+        xc: (M, T) per-series centred data, mu: (M,) the series means (x = xc + mu), xf = rfft(xc, n)
+        with n >= T + Kc - 1. Returns (r, head, tail, sx, ymu, musq, musum): r (Kc,) float64, the
+        autocorrelation sum_m sum_t xc[t] xc[t+l] for lags 0..Kc-1 (Parseval); head = xc[:, :2 Kc]
+        and tail = xp[:, T:T+pl] (the edge samples the Gram's edge terms need); sx (T,) = sum_m xc,
+        ymu (T,) = sum_m mu_m xc_m, musq = sum_m mu_m^2 and musum = sum_m mu_m, all float64.
+        Every piece is a sum over series, so a batch's pieces are the sums of its windows' pieces.
+        """
+        kc = self.kc
+        pl = (kc - 1) // 2
+        t = xc.shape[1]
+        nf = xf.shape[-1]
+        pw = torch.view_as_real(xf).reshape(-1, 2 * nf).square().sum(0).view(nf, 2).sum(1)  # sum_m |X_m|^2
+        r = torch.fft.irfft(pw, n=n)[:kc].double()
+        head = xc[:, : 2 * kc]
+        tail = F.pad(xc[:, max(0, t - pl) :], (max(0, pl - t), 0))  # tail[:, i] = xp[T + i], i < pl
+        mu64 = mu.double()
+        return (
+            r,
+            head,
+            tail,
+            xc.sum(0).double(),
+            (mu @ xc).double(),
+            mu64.square().sum(),
+            mu64.sum(),
+        )
+
+    def _bn1_batch_stats(self, pieces: tuple, k: torch.Tensor, shape):
         """Mean and biased variance over (batch, time, channel) of conv1(x) per filter, without conv1.
 
-        xc: (B*C, T) per-series centred data, mu: (B*C,) the series means (x = xc + mu),
-        xf = rfft(xc, n) with n >= T + Kc - 1; k: (F1, Kc) kernels (grad flows).
-        Returns float64 (F1,) mean and variance, and the element count.
+        ``pieces`` are :meth:`_data_pieces`' sums over the batch's B*C series; k: (F1, Kc) kernels
+        (grad flows). Returns float64 (F1,) mean and variance, and the element count.
         With xp = x zero-padded "same"-style: sum z_f = k_f . S and sum z_f^2 = k_f^T G k_f with
         S[tau] = sum_{m,t<T} xp[m, t+tau] and G[tau,tau'] = sum_{m,t<T} xp[m, t+tau] xp[m, t+tau'].
         The float32 parts only see the centred fluctuations; the mu_m terms are added back exactly
@@ -280,21 +411,16 @@ class FastATCNet(nn.Module):
         kc = self.kc
         pl = (kc - 1) // 2
         b, c, t = shape
-        lo1, hi1, cnt1, ov, ia, ib, valid = self._bn1_geometry(t, xc.device)
+        r, head, tail, sx, ymu, musq, musum = pieces
+        lo1, hi1, cnt1, ov, ia, ib, valid = self._bn1_geometry(t, r.device)
         with torch.no_grad():
-            mu64 = mu.double()
-            # R[l] = sum_m sum_t xc[t] xc[t+l]: full autocorrelation (Parseval), lags 0..Kc-1
-            nf = xf.shape[-1]
-            pw = torch.view_as_real(xf).reshape(-1, 2 * nf).square().sum(0).view(nf, 2).sum(1)  # sum_m |X_m|^2
-            r = torch.fft.irfft(pw, n=n)[:kc].double()
             # G[tau+1, tau'+1] - G[tau, tau'] = xp[T+tau] xp[T+tau'] - xp[tau] xp[tau'] (summed over m)
-            hd = xc.new_zeros(kc - 1, kc, dtype=torch.float64)  # H[s,l] = sum_m xp[s] xp[s+l]
+            hd = r.new_zeros(kc - 1, kc)  # H[s,l] = sum_m xp[s] xp[s+l]
             if kc - 1 - pl > 0:
-                hd[pl:] = self._edge_gram(xc[:, : 2 * kc], kc - 1 - pl, kc).double()
-            tl = xc.new_zeros(kc - 1, kc, dtype=torch.float64)  # Tl[s,l] = sum_m xp[T+s] xp[T+s+l]
+                hd[pl:] = self._edge_gram(head, kc - 1 - pl, kc).double()
+            tl = r.new_zeros(kc - 1, kc)  # Tl[s,l] = sum_m xp[T+s] xp[T+s+l]
             if pl > 0:
-                a = F.pad(xc[:, max(0, t - pl) :], (max(0, pl - t), 0))  # a[:, i] = xp[T + i]
-                tl[:pl] = self._edge_gram(a, pl, kc).double()
+                tl[:pl] = self._edge_gram(tail, pl, kc).double()
             cum = F.pad(torch.cumsum(tl - hd, 0), (0, 0, 1, 0))  # C[tau] = sum_{s<tau} (Tl - H)[s]
             dmat = r[None, :] + cum - cum[pl]  # D[tau, l] = G[tau, tau+l]; tau=pl is R
             z = dmat.new_zeros(kc, 2 * kc)
@@ -302,14 +428,13 @@ class FastATCNet(nn.Module):
             up = z[:, :kc]
             g = up + up.T - torch.diag(dmat[:, 0])  # (Kc, Kc), centred data
             # window sums of the centred data
-            csx = F.pad(torch.cumsum(xc.sum(0).double(), 0), (1, 0))  # (T+1,)
+            csx = F.pad(torch.cumsum(sx, 0), (1, 0))  # (T+1,)
             s_win = csx[hi1] - csx[lo1]  # (Kc,)
             # ---- mean terms, float64: xp = xcp + mu * e with e the indicator of x's support
-            y = torch.cumsum((mu @ xc).double(), 0)  # y[t] = sum_m mu_m xc_m[t]
-            csy = F.pad(y, (1, 0))
+            csy = F.pad(torch.cumsum(ymu, 0), (1, 0))  # y[t] = sum_m mu_m xc_m[t]
             cross = torch.where(valid, csy[ia] - csy[ib], 0.0)  # A[tau,tau'] = sum_t ycp[t+tau] e[t+tau']
-            g = g + cross + cross.T + mu64.square().sum() * ov
-            s_win = s_win + mu64.sum() * cnt1
+            g = g + cross + cross.T + musq * ov
+            s_win = s_win + musum * cnt1
         kd = k.double()
         nel = b * c * t
         mean = kd @ s_win / nel  # (F1,)
@@ -328,6 +453,8 @@ class FastATCNet(nn.Module):
             if kspec is None:
                 with torch.inference_mode(False), torch.no_grad():
                     kspec = spec[n] = self._kernel_spectrum(k, n)
+            if isinstance(x, PreparedBatch):
+                x = x.x
             s = torch.matmul(wsp, x)  # (B, F2, T) spatial mix first
             y = self._temporal_filter(s, kspec, n) + bias[:, None]  # (B, F2, T) = BN2(dw(BN1(conv1)))
             y = F.avg_pool1d(F.elu(y), self.p1)  # (B, F2, T//P1)
@@ -373,15 +500,22 @@ class FastATCNet(nn.Module):
         k = cb.temporal_conv.weight.reshape(self.f1, self.kc)  # (F1, Kc)
         wsp = cb.spatial_conv.weight.reshape(self.f2, c)  # (F2, C)
         fj = torch.arange(self.f2, device=x.device) // self.d
-        with torch.no_grad():  # the data needs no grad
-            mu = x.detach().mean(2).T.contiguous().unsqueeze(2)  # (C, B, 1) series means
-            xc = torch.empty(c, b, t, dtype=x.dtype, device=x.device)
-            torch.sub(x.detach().transpose(0, 1), mu, out=xc)  # (C, B, T) centred series
-            xf = torch.fft.rfft(xc, n=n)  # (C, B, nf)
+        if isinstance(x, PreparedBatch):
+            with torch.no_grad():
+                mu, xf = x.spectra()  # (C, B, 1), (C, B, nf): computed once per window by prepare()
+                pieces = x.pieces(self, mu.view(c, b, 1)) if bn1.training else None
+            x = x.x
+        else:
+            with torch.no_grad():  # the data needs no grad
+                mu = x.detach().mean(2).T.contiguous().unsqueeze(2)  # (C, B, 1) series means
+                xc = torch.empty(c, b, t, dtype=x.dtype, device=x.device)
+                torch.sub(x.detach().transpose(0, 1), mu, out=xc)  # (C, B, T) centred series
+                xf = torch.fft.rfft(xc, n=n)  # (C, B, nf)
+                pieces = None
+                if bn1.training:
+                    pieces = self._data_pieces(xc.view(c * b, t), mu.view(c * b), xf.view(c * b, -1), n)
         if bn1.training:
-            mean, var, nel = self._bn1_batch_stats(
-                xc.view(c * b, t), mu.view(c * b), xf.view(c * b, -1), n, k, (b, c, t)
-            )
+            mean, var, nel = self._bn1_batch_stats(pieces, k, (b, c, t))
             with torch.no_grad():
                 mom = _bn_factor(bn1)
                 bn1.running_mean.mul_(1 - mom).add_(mean.to(bn1.running_mean.dtype), alpha=mom)
@@ -507,8 +641,10 @@ class FastATCNet(nn.Module):
             out.append(blk)
         return out
 
-    def _tcn_eval(self, x: torch.Tensor, blocks) -> torch.Tensor:
-        """Eval-mode TCNs. x: (W, B, Tw, F2) -> last time step (W, B, F_T)."""
+    def _tcn_eval(self, x: torch.Tensor, blocks, tcn_drop_flags) -> torch.Tensor:
+        """TCNs with BN in eval mode (folded); dropout as flagged (active while fine-tuning).
+
+        x: (W, B, Tw, F2) -> last time step (W, B, F_T)."""
         wn, bsz, tw, _ = x.shape
         h = x  # (W, B, Tw, F)
         k = self.tk
@@ -525,7 +661,8 @@ class FastATCNet(nn.Module):
                 else:
                     col = torch.cat([hp[:, :, q * dil : q * dil + tw] for q in range(k)], -1)  # (W, B, Tw, k*F)
                     out = torch.baddbmm(bias, col.view(wn, bsz * tw, -1), wm).view(wn, bsz, tw, -1)
-                out = F.elu(out)
+                dtr, dp = tcn_drop_flags[2 * i + j]
+                out = _dropout(F.elu(out), dp, dtr)
             res = h[:, :, -1] if last else h  # (W, B, [Tw,] F)
             if blk[2] is not None:
                 rw, rb = blk[2]
@@ -562,10 +699,12 @@ class FastATCNet(nn.Module):
         o = torch.matmul(att, v).transpose(2, 3).reshape(wn, bsz * tw, -1)  # (W, B*Tw, H*d)
         o = torch.baddbmm(bo, o, wo)  # (W, B*Tw, F2)
         x = (xw + _dropout(o, att_flag[1], att_flag[0])).view(wn, bsz, tw, self.f2)  # (W, B, Tw, F2)
-        fold = not any(tcn_bn_flags) and not self._needs_grad(self._tcn_params)
-        if fold and not any(f[0] and f[1] > 0 for f in tcn_drop_flags):
-            blocks = self._cached("tcn", self._tcn_tensors, self._stack_tcn_folded)
-            last = self._tcn_eval(x, blocks).transpose(0, 1).reshape(bsz, wn * ft)  # (B, W*F_T)
+        if not any(tcn_bn_flags):  # BN folded into the convs (inference, or frozen while fine-tuning)
+            if self._needs_grad(self._tcn_params):
+                blocks = self._stack_tcn_folded()
+            else:
+                blocks = self._cached("tcn", self._tcn_tensors, self._stack_tcn_folded)
+            last = self._tcn_eval(x, blocks, tcn_drop_flags).transpose(0, 1).reshape(bsz, wn * ft)  # (B, W*F_T)
         else:
             last = self._tcn_train(x, tcn_bn_flags, tcn_drop_flags)  # (B, W*F_T)
         # ---- heads: mean_w (W_w h_w + b_w) as one matmul
@@ -607,8 +746,34 @@ class FastATCNet(nn.Module):
         return h[:, :, -1]  # (B, W*F_T)
 
     # ------------------------------------------------------------------ forward
+    def prepare(self, X: torch.Tensor, max_bytes: int | None = None) -> PreparedInputs | None:
+        """Cache the data-only pieces of the windows ``X`` (N, C, T) for repeated epochs.
+
+        Returns None (train on ``X[idx]`` as before) when the cache would take more than
+        ``max_bytes`` (default :data:`INPUT_CACHE_MAX_BYTES`) or ``X`` does not suit the fast path.
+        ``fast(prep.batch(idx))`` equals ``fast(X[idx])``; ``X`` must not change while it is used.
+        """
+        m = self.model
+        cap = INPUT_CACHE_MAX_BYTES if max_bytes is None else max_bytes
+        if (
+            not isinstance(X, torch.Tensor)
+            or X.dim() != 3
+            or X.shape[1] != m.n_chans
+            or X.shape[2] // self.p1 // self.p2 != m.tc
+            or not X.is_floating_point()
+            or X.requires_grad
+            or PreparedInputs.nbytes(self, X.shape, X.dtype) > cap
+        ):
+            return None
+        return PreparedInputs(self, X.contiguous(), self._fft_len(X.shape[2]))
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         m = self.model
+        prep = None
+        if isinstance(x, PreparedBatch):
+            if x.prep.owner_id != id(self) or x.prep.n != self._fft_len(x.shape[2]):
+                raise ValueError("this PreparedBatch was prepared by another model")
+            prep, x = x, x.x
         if x.dim() != 3 or x.shape[1] != m.n_chans or x.shape[2] // self.p1 // self.p2 != m.tc:
             return m(x)  # let the plain module raise (or handle) unusual inputs
         if x.requires_grad and torch.is_grad_enabled():
@@ -627,7 +792,7 @@ class FastATCNet(nn.Module):
         ):
             return m(x)
         self._check_tensors()
-        feats = self._conv_block(x)  # (B, F2, Tc)
+        feats = self._conv_block(x if prep is None else prep)  # (B, F2, Tc)
         return self._windows(feats, att_flag, tuple(f[0] for f in tcn_bn), tcn_drop)
 
 
