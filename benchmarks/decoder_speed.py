@@ -4,14 +4,19 @@
 
 (a) "direct": the plain ``decoder.models.ATCNet`` module run eagerly, the way a straightforward
     implementation runs it; (b) "accelerated": ``decoder.models.fast_atcnet.accelerate(model)``, which
-    shares that model's weights; (c) braindecode's ATCNet with the nearest settings, if importable.
+    shares that model's weights, fed ``X[idx]`` every batch (the previous path, the baseline column);
+    (c) "accel.+cache": the same with the per-window input cache (``fast.prepare(X)``), what
+    ``decoder.training.train`` uses; (d) braindecode's ATCNet with the nearest settings, if importable.
+Training is timed through ``decoder.training``'s own functions (``set_trainable``,
+``frozen_batchnorms``, ``make_optimizer``, ``run_epoch``), so the figures are the app's.
 
 Measured on random data of the right shape (16 channels x 1750 samples, 4 classes):
   * single-window inference latency (median, p99) under torch.inference_mode, after warm-up;
   * fine-tuning time for the paper's day-N set: 1296 windows x 15 epochs, batch 32, Adam, only
     conv_block.* and max_norm_linears.* trainable, the frozen parts' BatchNorm in eval mode
     (the direct path is timed on part of the run and extrapolated, and says so);
-  * pre-training throughput: train mode, all parameters, batch 32, Adam, windows/s;
+  * pre-training throughput: train mode, all parameters, batch 32, Adam, windows/s (over
+    distinct windows, as an epoch sees them);
   * the largest |difference| between the two paths' eval-mode logits.
 """
 
@@ -30,6 +35,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from decoder import training as T  # noqa: E402
 from decoder.models import ATCNet  # noqa: E402
 from decoder.models.fast_atcnet import accelerate  # noqa: E402
 
@@ -37,7 +43,13 @@ warnings.filterwarnings("ignore", message="Using padding='same' with even kernel
 
 N_CHANS, N_TIMES, N_CLASSES = 16, 1750, 4
 FT_WINDOWS, FT_EPOCHS, BATCH = 1296, 15, 32
-TARGETS = {"latency_median_ms": 3.0, "latency_p99_ms": 10.0, "finetune_s": 60.0, "pretrain_ratio": 5.0}
+TARGETS = {
+    "latency_median_ms": 3.0,
+    "latency_p99_ms": 10.0,
+    "finetune_s": 10.0,
+    "pretrain_wps": 1200.0,
+    "pretrain_ratio": 5.0,
+}
 
 
 def pick_threads(arg: str) -> int:
@@ -62,67 +74,69 @@ def latency(net, n_calls: int, warmup: int = 20) -> tuple[float, float]:
     return float(np.median(ts) * 1e3), float(np.percentile(ts, 99) * 1e3)
 
 
-def _constrain(model):
-    if hasattr(model, "apply_constraints"):
-        model.apply_constraints()
+def _epoch(model, net, data, labels, batches, frozen_bn, opt, prepared=None):
+    """One decoder.training.run_epoch over ``batches``: the loop the app's trainer runs."""
+    T.run_epoch(
+        model,
+        opt,
+        data,
+        labels,
+        batches,
+        device=torch.device("cpu"),
+        n_classes=N_CLASSES,
+        forward=net,
+        frozen_bn=frozen_bn,
+        prepared=prepared,
+    )
 
 
-def pretrain_throughput(model, net, n_steps: int, warmup: int = 2) -> float:
-    """Windows/s for train-mode steps over all parameters (forward, backward, Adam, max-norm)."""
-    model.train()
-    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
-    x = torch.randn(BATCH, N_CHANS, N_TIMES)
-    y = torch.randint(0, N_CLASSES, (BATCH,))
-    loss_fn = torch.nn.CrossEntropyLoss()
+def _setup(model, trainable, config):
+    """decoder.training.train's set-up: trainable parameters, frozen BatchNorms, the paper's Adam."""
+    T.set_trainable(model, trainable)
+    frozen = T.frozen_batchnorms(model, trainable)
+    opt = T.make_optimizer([p for p in model.parameters() if p.requires_grad], config)
+    return frozen, opt
 
-    def step():
-        loss = loss_fn(net(x), y)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        _constrain(model)
 
-    for _ in range(warmup):
-        step()
+def pretrain_throughput(model, net, n_steps: int, cached: bool = False, warmup: int = 2) -> tuple[float, float]:
+    """Windows/s for train-mode steps over all parameters (forward, backward, Adam, max-norm),
+    through decoder.training.run_epoch; with ``cached`` the windows' input cache is built first
+    (its seconds are returned apart: pre-training builds it once for its 500 epochs)."""
+    torch.manual_seed(1)
+    data = torch.randn((n_steps + warmup) * BATCH, N_CHANS, N_TIMES)
+    labels = torch.randint(0, N_CLASSES, (len(data),))
+    frozen, opt = _setup(model, None, T.PRETRAIN)
     t0 = time.perf_counter()
-    for _ in range(n_steps):
-        step()
-    return n_steps * BATCH / (time.perf_counter() - t0)
+    prepared = net.prepare(data) if cached else None
+    prep_s = time.perf_counter() - t0
+    batches = T.index_batches(torch.randperm(len(data)), BATCH)
+    _epoch(model, net, data, labels, batches[:warmup], frozen, opt, prepared)
+    t0 = time.perf_counter()
+    _epoch(model, net, data, labels, batches[warmup:], frozen, opt, prepared)
+    return n_steps * BATCH / (time.perf_counter() - t0), prep_s
 
 
-def setup_finetune(model):
-    for name, p in model.named_parameters():
-        p.requires_grad_(name.startswith(("conv_block.", "max_norm_linears.")))
-    model.train()
-    model.attention_blocks.eval()  # frozen parts: BN uses running stats, no dropout
-    model.temporal_conv_nets.eval()
-    return torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-3)
-
-
-def finetune_time(model, net, data, labels, n_epochs: int, max_batches: int | None = None) -> tuple[float, int]:
-    """Seconds for n_epochs over the set (or for max_batches batches), and the number of batches run."""
-    opt = setup_finetune(model)
-    loss_fn = torch.nn.CrossEntropyLoss()
+def finetune_time(
+    model, net, data, labels, n_epochs: int, max_batches: int | None = None, cached: bool = False
+) -> tuple[float, int]:
+    """Seconds for n_epochs over the set (or for max_batches batches), and the number of batches run,
+    through decoder.training's fine-tuning set-up and run_epoch (only conv_block.* and max_norm_linears.*
+    trainable, the BatchNorms outside conv_block in eval mode, fused Adam with weight decay). With
+    ``cached`` the time includes building the windows' input cache."""
+    frozen, opt = _setup(model, T.FINETUNE_TRAINABLE, T.FINETUNE)
     gen = torch.Generator().manual_seed(0)
-    # warm-up step (not timed)
-    loss = loss_fn(net(data[:BATCH]), labels[:BATCH])
-    opt.zero_grad(set_to_none=True)
-    loss.backward()
-    opt.step()
+    _epoch(model, net, data, labels, [torch.arange(BATCH)], frozen, opt)  # warm-up step (not timed)
     done = 0
     t0 = time.perf_counter()
+    prepared = net.prepare(data) if cached else None
     for _ in range(n_epochs):
-        order = torch.randperm(len(data), generator=gen)
-        for i in range(0, len(data), BATCH):
-            idx = order[i : i + BATCH]
-            loss = loss_fn(net(data[idx]), labels[idx])
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            model.apply_constraints()
-            done += 1
-            if max_batches is not None and done >= max_batches:
-                return time.perf_counter() - t0, done
+        batches = T.index_batches(torch.randperm(len(data), generator=gen), BATCH)
+        if max_batches is not None:
+            batches = batches[: max_batches - done]
+        _epoch(model, net, data, labels, batches, frozen, opt, prepared)
+        done += len(batches)
+        if max_batches is not None and done >= max_batches:
+            break
     return time.perf_counter() - t0, done
 
 
@@ -209,31 +223,35 @@ def main(argv=None) -> int:
 
     # ---- pre-training throughput (fresh models so fine-tuning freezes don't leak in)
     m = ATCNet()
-    res["pretrain_direct_wps"] = pretrain_throughput(m, m, n_pre_direct)
+    res["pretrain_direct_wps"] = pretrain_throughput(m, m, n_pre_direct)[0]
     m = ATCNet()
-    res["pretrain_fast_wps"] = pretrain_throughput(m, accelerate(m), n_pre_fast)
+    res["pretrain_fast_nocache_wps"] = pretrain_throughput(m, accelerate(m), n_pre_fast)[0]
+    m = ATCNet()
+    res["pretrain_fast_wps"], res["pretrain_prepare_s"] = pretrain_throughput(m, accelerate(m), n_pre_fast, True)
     if bd is not None:
-        res["pretrain_braindecode_wps"] = pretrain_throughput(bd, bd, n_pre_direct)
+        res["pretrain_braindecode_wps"] = pretrain_throughput(bd, bd, n_pre_direct)[0]
     print("pre-training done", flush=True)
 
     # ---- fine-tuning: 1296 windows x 15 epochs
     data = torch.randn(FT_WINDOWS, N_CHANS, N_TIMES)
     labels = torch.randint(0, N_CLASSES, (FT_WINDOWS,))
-    total_batches = FT_EPOCHS * -(-FT_WINDOWS // BATCH)
+    total_batches = FT_EPOCHS * len(T.index_batches(torch.arange(FT_WINDOWS), BATCH))
     m = ATCNet()
-    n_direct = 10 if args.quick else -(-FT_WINDOWS // BATCH)  # a few batches, or one epoch
+    n_direct = 10 if args.quick else total_batches // FT_EPOCHS  # a few batches, or one epoch
     t, done = finetune_time(m, m, data, labels, 1, max_batches=n_direct)
     res["finetune_direct_s"] = t * total_batches / done
     res["finetune_direct_note"] = f"extrapolated from {done} of {total_batches} batches"
-    m = ATCNet()
-    if args.quick:
-        t, done = finetune_time(m, accelerate(m), data, labels, 2)
-        res["finetune_fast_s"] = t * total_batches / done
-        res["finetune_fast_note"] = f"extrapolated from {done} of {total_batches} batches"
-    else:
-        t, done = finetune_time(m, accelerate(m), data, labels, FT_EPOCHS)
-        res["finetune_fast_s"] = t
-        res["finetune_fast_note"] = f"measured, all {done} batches"
+    for key, cached in (("finetune_fast_nocache", False), ("finetune_fast", True)):
+        m = ATCNet()
+        if args.quick:
+            t, done = finetune_time(m, accelerate(m), data, labels, 2, cached=cached)
+            res[f"{key}_s"] = t * total_batches / done
+            res[f"{key}_note"] = f"extrapolated from {done} of {total_batches} batches"
+        else:
+            t, done = finetune_time(m, accelerate(m), data, labels, FT_EPOCHS, cached=cached)
+            res[f"{key}_s"] = t
+            res[f"{key}_note"] = f"measured, all {done} batches"
+    print("fine-tuning done", flush=True)
 
     # ---- report
     ld, lf = res["latency_direct_ms"], res["latency_fast_ms"]
@@ -243,6 +261,7 @@ def main(argv=None) -> int:
         "latency_median_ms": lf[0] <= TARGETS["latency_median_ms"],
         "latency_p99_ms": lf[1] <= TARGETS["latency_p99_ms"],
         "finetune_s": res["finetune_fast_s"] <= TARGETS["finetune_s"],
+        "pretrain_wps": res["pretrain_fast_wps"] >= TARGETS["pretrain_wps"],
         "pretrain_ratio": ratio_pre >= TARGETS["pretrain_ratio"],
         "max_abs_diff_eval": res["max_abs_diff_eval"] <= 1e-5,
     }
@@ -251,11 +270,15 @@ def main(argv=None) -> int:
     bdl = res.get("latency_braindecode_ms")
     bdp = res.get("pretrain_braindecode_wps")
     yes = {True: "yes", False: "NO"}
+    fd, fn, ff = res["finetune_direct_s"], res["finetune_fast_nocache_s"], res["finetune_fast_s"]
+    pd, pn, pf = res["pretrain_direct_wps"], res["pretrain_fast_nocache_wps"], res["pretrain_fast_wps"]
+    q = "*" if args.quick else ""
     rows = [
         (
             "inference latency median (ms)",
             f"{ld[0]:.2f}",
             f"{lf[0]:.2f}",
+            "",
             f"{bdl[0]:.2f}" if bdl else bd_status,
             f"{ld[0] / lf[0]:.1f}x",
             f"<= {TARGETS['latency_median_ms']:g}: {yes[met['latency_median_ms']]}",
@@ -264,28 +287,31 @@ def main(argv=None) -> int:
             "inference latency p99 (ms)",
             f"{ld[1]:.2f}",
             f"{lf[1]:.2f}",
+            "",
             f"{bdl[1]:.2f}" if bdl else "",
             f"{ld[1] / lf[1]:.1f}x",
             f"<= {TARGETS['latency_p99_ms']:g}: {yes[met['latency_p99_ms']]}",
         ),
         (
             "fine-tune 1296 x 15 ep (s)",
-            f"{res['finetune_direct_s']:.1f}*",
-            f"{res['finetune_fast_s']:.1f}" + ("*" if args.quick else ""),
+            f"{fd:.1f}*",
+            f"{fn:.1f}{q}",
+            f"{ff:.1f}{q}",
             "",
-            f"{res['finetune_direct_s'] / res['finetune_fast_s']:.1f}x",
+            f"{fd / ff:.1f}x / {fn / ff:.1f}x",
             f"<= {TARGETS['finetune_s']:g}: {yes[met['finetune_s']]}",
         ),
         (
             "pre-training (windows/s)",
-            f"{res['pretrain_direct_wps']:.1f}",
-            f"{res['pretrain_fast_wps']:.1f}",
+            f"{pd:.1f}",
+            f"{pn:.1f}",
+            f"{pf:.1f}",
             f"{bdp:.1f}" if bdp else "",
-            f"{ratio_pre:.1f}x",
-            f">= {TARGETS['pretrain_ratio']:g}x: {yes[met['pretrain_ratio']]}",
+            f"{pf / pd:.1f}x / {pf / pn:.1f}x",
+            f">= {TARGETS['pretrain_wps']:g}: {yes[met['pretrain_wps']]}",
         ),
     ]
-    head = ("", "direct", "accelerated", "braindecode", "ratio", "target met")
+    head = ("", "direct", "accelerated", "accel.+cache", "braindecode", "ratio vs direct / vs accel.", "target met")
     widths = [max(len(str(r[i])) for r in rows + [head]) for i in range(len(head))]
     line = "  ".join("-" * w for w in widths)
     print()
@@ -294,10 +320,17 @@ def main(argv=None) -> int:
     for r in rows:
         print("  ".join(str(c).ljust(w) for c, w in zip(r, widths)))
     print(line)
-    print(f"* direct fine-tuning: {res['finetune_direct_note']}; accelerated: {res['finetune_fast_note']}.")
+    print(
+        f"* direct fine-tuning: {res['finetune_direct_note']}; accelerated: {res['finetune_fast_nocache_note']}; "
+        f"with the input cache: {res['finetune_fast_note']} (building the cache included)."
+    )
+    print(
+        f"pre-training with the input cache: its build took {res['pretrain_prepare_s']:.2f} s for "
+        f"{(n_pre_fast + 2) * BATCH} windows (once per run, not counted in windows/s)."
+    )
     print(
         f"eval logits agree to {res['max_abs_diff_eval']:.1e} (target 1e-5: {yes[met['max_abs_diff_eval']]}); "
-        f"{threads} thread(s); Adam as torch.optim.Adam defaults (same for both paths)."
+        f"{threads} thread(s); every path trains through decoder.training.run_epoch with its fused Adam."
     )
     if args.json:
         args.json.write_text(json.dumps(res, indent=2, default=float))

@@ -94,8 +94,8 @@ class _Conv1dFastGrad(torch.autograd.Function):
         if ctx.needs_input_grad[1]:
             bsz, c, _ = x.shape
             t = g.shape[-1]
-            col = x.unfold(2, k, 1).permute(1, 3, 0, 2).reshape(c * k, bsz * t)  # (C*k, B*T)
-            gw = (g.transpose(0, 1).reshape(-1, bsz * t) @ col.T).view(w.shape)
+            col = x.unfold(2, k, 1).permute(0, 2, 1, 3).reshape(bsz * t, c * k)  # (B*T, C*k), taps innermost
+            gw = (g.transpose(0, 1).reshape(-1, bsz * t) @ col).view(w.shape)
         return gx, gw
 
 

@@ -263,3 +263,119 @@ def test_load_state_dict_assign_replaces_tensors():
         other = randomise_bn(ATCNet(n_chans=8, n_times=1000)).eval()
         m.load_state_dict(other.state_dict(), assign=True)
         assert (f(x) - other(x)).abs().max() < 1e-5
+
+
+# ---------------------------------------------------------------------------- the per-window input cache
+def _app_finetune_state(mod):
+    """decoder.training's fine-tuning: conv block + heads trainable, the BatchNorms outside the conv
+    block in eval mode, every other module (dropout included) in train mode."""
+    from decoder.training import FINETUNE_TRAINABLE, frozen_batchnorms, set_trainable
+
+    set_trainable(mod, FINETUNE_TRAINABLE)
+    mod.train()
+    for bn in frozen_batchnorms(mod, FINETUNE_TRAINABLE):
+        bn.eval()
+
+
+@pytest.mark.parametrize(
+    "make, shape",
+    [
+        (lambda: ATCNet(**no_dropout()), (16, 1750)),
+        (lambda: ATCNet.original(**no_dropout()), (22, 1125)),
+        (lambda: ATCNet(n_chans=3, n_times=1130, conv_block_kernel_length_1=65, **no_dropout()), (3, 1130)),
+    ],
+)
+@pytest.mark.parametrize("finetuning", [False, True])
+def test_prepared_batches_equal_the_plain_module(make, shape, finetuning):
+    """fast(prep.batch(idx)) against the plain module on X[idx]: logits, gradients, BN running stats."""
+    m, m2, f = _train_pair(make)
+    if finetuning:
+        _app_finetune_state(m), _app_finetune_state(m2)
+    X = torch.randn(20, *shape) * 4 + 2  # per-channel offsets exercise the cached mean terms
+    X[:, 0] += 5.0
+    prep = f.prepare(X)
+    assert prep is not None
+    idx = torch.tensor([17, 3, 8, 0, 11, 19])
+    y = torch.arange(6) % 4
+    out1, g1 = _step(m, m, X[idx], y)
+    out2, g2 = _step(f, m2, prep.batch(idx), y)
+    assert (out1 - out2).abs().max() < 1e-5
+    gmax = max(g.norm() for g in g1.values() if g is not None)
+    for name, ga in g1.items():
+        gb = g2[name]
+        if ga is None:
+            assert gb is None, name
+            continue
+        if ga.norm() < 1e-3 * gmax:  # mathematically ~0 (see test_accelerated_equals_plain_in_train_mode)
+            assert gb is None or (gb - ga).norm() < 1e-4 * gmax, name
+            continue
+        assert (gb - ga).norm() <= 1e-4 * ga.norm(), name
+    for (name, b1), b2 in zip(m.named_buffers(), m2.buffers()):
+        assert torch.allclose(b1.double(), b2.double(), rtol=1e-5, atol=1e-6), name
+    # a second step on other windows, from the same cache, after the weights moved
+    idx = torch.tensor([1, 2, 5, 7, 12, 13])
+    out1, _ = _step(m, m, X[idx], y)
+    out2, _ = _step(f, m2, prep.batch(idx), y)
+    assert (out1 - out2).abs().max() < 1e-5
+
+
+def test_prepared_float64_gradients_match_tightly():
+    m, m2, f = _train_pair(lambda: ATCNet(**no_dropout()), torch.float64)
+    X = torch.randn(6, 16, 1750, dtype=torch.float64) + 3.0
+    idx = torch.tensor([4, 0, 2, 5])
+    m(X[idx]).square().sum().backward()
+    f(f.prepare(X).batch(idx)).square().sum().backward()
+    for (name, p), q in zip(m.named_parameters(), m2.parameters()):
+        if p.grad.norm() > 1e-8:
+            assert (p.grad - q.grad).norm() <= 1e-8 * p.grad.norm(), name
+
+
+def test_prepare_declines_over_its_cap_and_refuses_another_models_batches():
+    m = ATCNet(n_chans=8, n_times=1000).train()
+    f = accelerate(m)
+    X = torch.randn(10, 8, 1000)
+    assert f.prepare(X, max_bytes=1000) is None  # too big: the trainer feeds X[idx] instead
+    assert f.prepare(torch.randn(10, 7, 1000)) is None  # not this model's shape
+    other = accelerate(ATCNet(n_chans=8, n_times=1000))
+    with pytest.raises(ValueError, match="another model"):
+        other(f.prepare(X).batch(torch.arange(4)))
+
+
+def test_frozen_tcn_dropout_stays_active_while_fine_tuning():
+    """The app's fine-tuning leaves dropout in the frozen TCNs on: the folded TCN path applies it."""
+    m = ATCNet(n_chans=8, n_times=1000, conv_block_dropout=0.0, att_dropout=0.0, tcn_dropout=0.3)
+    f = accelerate(m)
+    _app_finetune_state(m)
+    x = torch.randn(4, 8, 1000)
+    with torch.no_grad():
+        a, b = f(x), f(x)
+        assert not torch.allclose(a, b)  # masks drawn
+        m.temporal_conv_nets.eval()  # dropout off: equal to the plain module again
+        assert (f(x) - m(x)).abs().max() < 1e-5
+
+
+def test_invalidating_the_optimizers_parameters_keeps_the_frozen_stacks():
+    """After a fused Adam step the trainer invalidates only what the optimizer updates; the output
+    follows the new weights and the frozen attention/TCN stacks are not rebuilt."""
+    from decoder.training import TrainConfig, make_optimizer
+
+    m = randomise_bn(ATCNet(n_chans=8, n_times=1000, **no_dropout()))
+    f = accelerate(m)
+    _app_finetune_state(m)
+    params = [p for p in m.parameters() if p.requires_grad]
+    opt = make_optimizer(params, TrainConfig(lr=1e-2))
+    x, y = torch.randn(6, 8, 1000), torch.arange(6) % 4
+    for _ in range(2):
+        opt.zero_grad(set_to_none=True)
+        torch.nn.functional.cross_entropy(f(x), y).backward()
+        opt.step()
+        f.invalidate(params)
+        m.apply_constraints()
+        assert {"att", "tcn"} <= set(f._cache)
+    tcn_stack = f._cache["tcn"][1]
+    with torch.no_grad():
+        assert (f(x) - m(x)).abs().max() < 1e-5
+    assert f._cache["tcn"][1] is tcn_stack
+    m.eval()
+    with torch.no_grad():
+        assert (f(x) - m(x)).abs().max() < 1e-5

@@ -402,3 +402,38 @@ def test_reported_validation_accuracy_is_that_of_the_returned_model(data):
     assert not res.model.training
     predict_proba(res.model, X[:4])
     assert not res.model.training  # predicting leaves the model's mode as it was
+
+
+@pytest.mark.parametrize("phase", ["pretrain", "finetune"])
+def test_the_input_cache_trains_the_same_weights(data, monkeypatch, phase):
+    """train() transforms each window once (the accelerated ATCNet's input cache); with the cache
+    capped to nothing it transforms every batch: both runs end with the same model."""
+    import decoder.models.fast_atcnet as fast
+
+    X, y = data
+    base = tiny(3)
+    calls = []
+    prepare = fast.FastATCNet.prepare
+
+    def spy(self, X_, max_bytes=None):
+        out = prepare(self, X_, max_bytes)
+        calls.append(out is not None)
+        return out
+
+    monkeypatch.setattr(fast.FastATCNet, "prepare", spy)
+
+    def run():
+        if phase == "pretrain":
+            return train(tiny(3), X, y, config=cfg(epochs=3)).model
+        return finetune(base, X, y, config=cfg(epochs=3)).model
+
+    cached = run()
+    monkeypatch.setattr(fast, "INPUT_CACHE_MAX_BYTES", 0)
+    plain = run()
+    assert calls == [True, False]  # the first run used the cache, the second fed X[idx]
+    Xt = torch.from_numpy(X[:16])
+    with torch.no_grad():
+        assert (cached(Xt) - plain(Xt)).abs().max() < 1e-4
+    for (name, a), b in zip(cached.state_dict().items(), plain.state_dict().values()):
+        if a.is_floating_point():
+            assert torch.allclose(a, b, rtol=1e-3, atol=1e-4), name
