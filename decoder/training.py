@@ -14,6 +14,10 @@ day for 15 epochs, updating only the convolutional block and the classification 
   interrupted run resumes where it stopped and ends with the weights of an uninterrupted run.
 * :func:`run_epoch` is the one-epoch step shared with the data-parallel entry point
   (:mod:`decoder.train_dist`).
+* Speed (``benchmarks/decoder_speed.py``): forward passes go through the accelerated ATCNet
+  (:func:`forward_module`), which :func:`train` hands the training windows once
+  (``prepare``: each window's spectrum and BN1 data sums, reused every epoch, capped in memory);
+  Adam is the fused kernel, after which only the optimizer's parameters' cached stacks are dropped.
 
 Accuracies reported in :class:`Progress` are balanced accuracies (mean per-class recall):
 ``train_accuracy`` over the epoch's training batches (train mode, as they were seen),

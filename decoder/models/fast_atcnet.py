@@ -33,10 +33,22 @@ Where the time goes and what is done about it (2-core CPU; ``benchmarks/decoder_
   are written back into each window's own BN buffers; TCNs in eval mode (inference, or frozen
   while fine-tuning) as baddbmm with BN folded, computing the last block only at the last step;
   the heads and their mean as one matmul.
+* Fixed windows, repeated epochs: ``fast.prepare(X)`` computes once per training window what comes
+  before the first trainable op (channel means, the rfft of the centred channels, the BN1
+  statistics' data sums: autocorrelation, channel sums, mean cross terms; all sums over series, so
+  a batch's are its windows' summed) and ``fast(prep.batch(idx))`` equals ``fast(X[idx])``. Only
+  the edge Gram matrices (first/last Kc samples) are formed per batch. The cache is capped at
+  :data:`INPUT_CACHE_MAX_BYTES` (the day-N set of 1296 windows takes ~190 MB); over it,
+  ``prepare`` returns None and batches are transformed as before. :func:`decoder.training.train`
+  uses it for pre-training and fine-tuning.
+* TCNs with BatchNorm in eval mode run folded even with dropout active and with weights frozen:
+  fine-tuning keeps the frozen parts' dropout on (only their BatchNorms are in eval mode).
 * In no-grad use the stacked/folded weights are cached, keyed on the version counters of the
   tensors they come from (optimizer steps, ``load_state_dict``, ``apply_constraints`` and
   train-mode BN forwards all bump them; tensors swapped in with ``load_state_dict(assign=True)``
-  are noticed too). Edits through ``param.data`` bypass version counters: call ``invalidate()``.
+  are noticed too). Edits through ``param.data`` and fused optimizer steps bypass version counters:
+  call ``invalidate()``, or ``invalidate(params)`` to drop only what was built from ``params`` (the
+  trainer passes the optimizer's, so the frozen attention/TCN stacks survive fine-tuning steps).
 
 Train/eval is read from the plain model's own submodules on every call (``model.train()``,
 ``model.eval()``, ``fast.eval()``, or freezing parts with ``model.temporal_conv_nets.eval()``).
