@@ -118,8 +118,9 @@ def pretrain_throughput(model, net, n_steps: int, cached: bool = False, warmup: 
 
 def finetune_time(
     model, net, data, labels, n_epochs: int, max_batches: int | None = None, cached: bool = False
-) -> tuple[float, int]:
-    """Seconds for n_epochs over the set (or for max_batches batches), and the number of batches run,
+) -> tuple[float, int, float]:
+    """Seconds for n_epochs over the set (or for max_batches batches), the number of batches run and
+    the seconds of building the input cache (part of the first figure; 0 without the cache),
     through decoder.training's fine-tuning set-up and run_epoch (only conv_block.* and max_norm_linears.*
     trainable, the BatchNorms outside conv_block in eval mode, fused Adam with weight decay). With
     ``cached`` the time includes building the windows' input cache."""
@@ -129,6 +130,7 @@ def finetune_time(
     done = 0
     t0 = time.perf_counter()
     prepared = net.prepare(data) if cached else None
+    prep_s = time.perf_counter() - t0
     for _ in range(n_epochs):
         batches = T.index_batches(torch.randperm(len(data), generator=gen), BATCH)
         if max_batches is not None:
@@ -137,7 +139,7 @@ def finetune_time(
         done += len(batches)
         if max_batches is not None and done >= max_batches:
             break
-    return time.perf_counter() - t0, done
+    return time.perf_counter() - t0, done, prep_s
 
 
 def braindecode_model():
@@ -238,19 +240,21 @@ def main(argv=None) -> int:
     total_batches = FT_EPOCHS * len(T.index_batches(torch.arange(FT_WINDOWS), BATCH))
     m = ATCNet()
     n_direct = 10 if args.quick else total_batches // FT_EPOCHS  # a few batches, or one epoch
-    t, done = finetune_time(m, m, data, labels, 1, max_batches=n_direct)
+    t, done, _ = finetune_time(m, m, data, labels, 1, max_batches=n_direct)
     res["finetune_direct_s"] = t * total_batches / done
     res["finetune_direct_note"] = f"extrapolated from {done} of {total_batches} batches"
     for key, cached in (("finetune_fast_nocache", False), ("finetune_fast", True)):
         m = ATCNet()
         if args.quick:
-            t, done = finetune_time(m, accelerate(m), data, labels, 2, cached=cached)
-            res[f"{key}_s"] = t * total_batches / done
+            t, done, prep_s = finetune_time(m, accelerate(m), data, labels, 2, cached=cached)
+            res[f"{key}_s"] = prep_s + (t - prep_s) * total_batches / done  # the cache is built once
             res[f"{key}_note"] = f"extrapolated from {done} of {total_batches} batches"
         else:
-            t, done = finetune_time(m, accelerate(m), data, labels, FT_EPOCHS, cached=cached)
+            t, done, prep_s = finetune_time(m, accelerate(m), data, labels, FT_EPOCHS, cached=cached)
             res[f"{key}_s"] = t
             res[f"{key}_note"] = f"measured, all {done} batches"
+        if cached:
+            res["finetune_prepare_s"] = prep_s
     print("fine-tuning done", flush=True)
 
     # ---- report
@@ -322,7 +326,8 @@ def main(argv=None) -> int:
     print(line)
     print(
         f"* direct fine-tuning: {res['finetune_direct_note']}; accelerated: {res['finetune_fast_nocache_note']}; "
-        f"with the input cache: {res['finetune_fast_note']} (building the cache included)."
+        f"with the input cache: {res['finetune_fast_note']} (building the cache included: "
+        f"{res['finetune_prepare_s']:.2f} s)."
     )
     print(
         f"pre-training with the input cache: its build took {res['pretrain_prepare_s']:.2f} s for "
