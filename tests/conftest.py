@@ -19,11 +19,95 @@ quiet_liblsl()  # before the first LSL stream of the test process (liblsl logs e
 from tests import REPO, SHARED_DATA  # noqa: E402,F401
 
 
-def pytest_collection_modifyitems(items):
-    """Every test that reads the simulated study day of :func:`autopilot_study` is ``slow``."""
-    for item in items:
-        if "autopilot_study" in getattr(item, "fixturenames", ()):
-            item.add_marker(pytest.mark.slow)
+def pytest_collection_modifyitems(config, items):
+    """Every test that reads the simulated study day of :func:`autopilot_study` is ``slow`` and runs
+    last; collecting one starts that study in the background (:func:`_start_autopilot_study`), so its
+    9-11 wall-clock minutes pass while the other tests run."""
+    uses = [item for item in items if "autopilot_study" in getattr(item, "fixturenames", ())]
+    for item in uses:
+        item.add_marker(pytest.mark.slow)
+    if uses:
+        later = set(map(id, uses))
+        items[:] = [i for i in items if id(i) not in later] + uses  # stable: same order in every xdist worker
+        if not os.environ.get("MI_TELEOP_REUSE_STUDY"):
+            _start_autopilot_study(config)
+
+
+def _autopilot_root(config) -> Path:
+    """``autopilot`` under the run's base temporary folder, the same folder for the pytest-xdist
+    controller and its workers (a worker's basetemp is ``<controller's basetemp>/<worker id>``)."""
+    base = config._tmp_path_factory.getbasetemp()
+    if hasattr(config, "workerinput"):
+        base = base.parent
+    return base / "autopilot"
+
+
+def _start_autopilot_study(config) -> None:
+    """Start ``python -m tests.autopilot_run`` once per test run: the first process to collect a
+    user of :func:`autopilot_study` (one of the xdist workers, or the only pytest process) starts it
+    under a file lock; the others find its pid file. The process that started it stops it when it
+    ends (:func:`pytest_unconfigure`) unless it finished; under xdist the controller stops it too."""
+    import subprocess
+    import sys
+
+    from filelock import FileLock
+
+    root = _autopilot_root(config)
+    root.mkdir(parents=True, exist_ok=True)
+    with FileLock(root.parent / "autopilot.lock"):
+        if (root / "pid").exists():
+            return
+        log = open(root / "runner.log", "w")  # the runner's own output, open while it runs
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "tests.autopilot_run", str(root)], cwd=REPO, stdout=log, stderr=subprocess.STDOUT
+        )
+        (root / "pid").write_text(str(proc.pid))
+    config._autopilot_proc = proc
+
+
+def pytest_unconfigure(config):
+    """Stop a background autopilot study that has not finished (the run was cut short: ``-x``,
+    Ctrl-C, or no test that reads it ran), so that no process outlives the test run: the only pytest
+    process stops the one it started; under xdist the controller does it once every worker has
+    ended (a worker leaves it running: another worker may still wait for it)."""
+    proc = getattr(config, "_autopilot_proc", None)
+    if proc is not None and not hasattr(config, "workerinput"):
+        _stop(proc)
+        return
+    factory = getattr(config, "_tmp_path_factory", None)
+    if hasattr(config, "workerinput") or factory is None or factory._basetemp is None:
+        return
+    root = _autopilot_root(config)
+    if (root / "pid").exists() and not (root / "result.json").exists():
+        import signal
+
+        try:
+            os.kill(int((root / "pid").read_text()), signal.SIGTERM)  # the runner stops its study first
+        except (OSError, ValueError):
+            pass
+
+
+def _stop(proc) -> None:
+    import subprocess
+
+    if proc.poll() is None:
+        proc.terminate()  # the runner stops its `mi-teleop study` first
+        try:
+            proc.wait(60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def _wait_for(condition, seconds: float) -> bool:
+    import time
+
+    deadline = time.monotonic() + seconds
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.5)
+    return True
 
 
 @pytest.fixture
@@ -42,62 +126,41 @@ class _Study:
 
 
 @pytest.fixture(scope="session")
-def autopilot_study(tmp_path_factory):
+def autopilot_study(request, tmp_path_factory):
     """A study made by the real application: the simulated participant P01 through day 0 of
     demo.yaml (pre-training, 2 robot runs) and day 1 of demo-dayN.yaml (fine-tuning, 2 robot runs),
-    `mi-teleop study --sim --autopilot`, offscreen (about 9 minutes; made once per test session).
+    `mi-teleop study --sim --autopilot`, offscreen (about 9-11 minutes, made once per test run, in
+    the background from the start of the run: tests/autopilot_run.py; this waits for it).
     Tests must not change it: copy ``data`` first to write."""
+    import json
     import subprocess
-    import sys
 
-    repo = REPO
-    data = tmp_path_factory.mktemp("autopilot") / "data"
-    # development only: MI_TELEOP_REUSE_STUDY=.../autopilot0/data copies an earlier autopilot study
+    # development only: MI_TELEOP_REUSE_STUDY=.../autopilot/data copies an earlier autopilot study
     # (and the day0/day1.stdout files beside it) instead of running the two days again
     reuse = os.environ.get("MI_TELEOP_REUSE_STUDY")
     if reuse:
         import shutil
 
+        data = tmp_path_factory.mktemp("autopilot") / "data"
         shutil.copytree(reuse, data)
         days = [
             subprocess.CompletedProcess([], 0, stdout=(Path(reuse).parent / f"day{d}.stdout").read_text(), stderr="")
             for d in (0, 1)
         ]
         return _Study(data, *days)
-    tag = uuid.uuid4().hex[:8]
-    headsets = f"UN-A{tag}.01,UN-A{tag}.02"
-    env = dict(os.environ, QT_QPA_PLATFORM="offscreen")
-    runs = []
-    for protocol, day, seed in (("demo", 0, 42), ("demo-dayN", 1, 43)):
-        res = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "app.cli",
-                "study",
-                "--protocol",
-                protocol,
-                "--participant",
-                "P01",
-                "--day",
-                str(day),
-                "--sim",
-                "--autopilot",
-                "--seed",
-                str(seed),
-                "--data-dir",
-                str(data),
-                "--headsets",
-                headsets,
-            ],
-            cwd=repo,
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=900,
+    root = _autopilot_root(request.config)
+    result = root / "result.json"
+    pid_file = root / "pid"
+    assert pid_file.exists(), f"the autopilot study was not started ({root})"
+    # generous: two days take 9-11 minutes idle; the tests that use this have a 1500 s timeout
+    if not _wait_for(result.exists, 1400):
+        pytest.fail(f"the autopilot study did not finish in 1400 s; see {root}/day*.stdout, day*.stderr, runner.log")
+    outcome = json.loads(result.read_text())
+    assert outcome["ok"], f"the autopilot study failed: {outcome['message']}"
+    days = [
+        subprocess.CompletedProcess(
+            [], 0, stdout=(root / f"day{d}.stdout").read_text(), stderr=(root / f"day{d}.stderr").read_text()
         )
-        assert res.returncode == 0, f"day {day}: " + res.stdout + res.stderr
-        assert "study: done" in res.stdout, res.stdout
-        (data.parent / f"day{day}.stdout").write_text(res.stdout)  # beside the data (MI_TELEOP_REUSE_STUDY)
-        runs.append(res)
-    return _Study(data, *runs)
+        for d in (0, 1)
+    ]
+    return _Study(root / "data", *days)

@@ -115,7 +115,7 @@ def test_marker_maps_to_the_sample_it_was_sent_with(serials, headsets):
 
     info = pylsl.StreamInfo(MARKER_STREAM_NAME, MARKER_STREAM_TYPE, 1, 0, pylsl.cf_string, f"m-{serials[0]}")
     mo = pylsl.StreamOutlet(info)
-    acq = Acquisition(serials, markers=True)
+    acq = Acquisition(serials, markers=True, marker_source_id=f"m-{serials[0]}")  # not another test's markers
     acq.add_listener(L())
     with Pump(headsets), acq:
         assert wait_until(lambda: acq.end > 500 and acq.marker_reader.connected)
