@@ -19,18 +19,42 @@ quiet_liblsl()  # before the first LSL stream of the test process (liblsl logs e
 from tests import REPO, SHARED_DATA  # noqa: E402,F401
 
 
+@pytest.hookimpl(tryfirst=True)  # before -m deselects: the slow marker counts
 def pytest_collection_modifyitems(config, items):
     """Every test that reads the simulated study day of :func:`autopilot_study` is ``slow`` and runs
-    last; collecting one starts that study in the background (:func:`_start_autopilot_study`), so its
-    9-11 wall-clock minutes pass while the other tests run."""
+    last (selecting one starts that study in the background, :func:`pytest_collection_finish`, so
+    that its 9-11 wall-clock minutes pass while the other tests run)."""
     uses = [item for item in items if "autopilot_study" in getattr(item, "fixturenames", ())]
     for item in uses:
         item.add_marker(pytest.mark.slow)
-    if uses:
-        later = set(map(id, uses))
-        items[:] = [i for i in items if id(i) not in later] + uses  # stable: same order in every xdist worker
-        if not os.environ.get("MI_TELEOP_REUSE_STUDY"):
-            _start_autopilot_study(config)
+    later = set(map(id, uses))
+    others = [i for i in items if id(i) not in later]
+    # the modules with the longest tests first (a test's timeout says how long it may take), so that
+    # under pytest-xdist no 4-minute test starts last and ends the run alone; whole modules move (their
+    # module-scoped fixtures are made once), and the sort is stable: the same order in every worker
+    longest: dict[str, float] = {}
+    for i in others:
+        longest[i.nodeid.split("::")[0]] = max(longest.get(i.nodeid.split("::")[0], 0.0), _timeout_of(i))
+    others.sort(key=lambda i: -longest[i.nodeid.split("::")[0]])
+    items[:] = others + uses
+
+
+def pytest_collection_finish(session):
+    """Start the study if a selected test (``-m``, ``-k`` and the like have deselected theirs) reads it."""
+    config = session.config
+    if config.option.collectonly or os.environ.get("MI_TELEOP_REUSE_STUDY"):
+        return
+    if any("autopilot_study" in getattr(item, "fixturenames", ()) for item in session.items):
+        _start_autopilot_study(config)
+        if hasattr(os, "nice"):
+            # the study is real time (a 7 s cue timeline whose EEG streams count as lost after 0.3 s
+            # without samples, and its test asserts no run was repeated): the tests give it way
+            os.nice(5)
+
+
+def _timeout_of(item) -> float:
+    mark = item.get_closest_marker("timeout")
+    return float(mark.args[0]) if mark and mark.args else 0.0
 
 
 def _autopilot_root(config) -> Path:
