@@ -84,7 +84,8 @@ def run(root: Path) -> bool:
                 rc = f"killed after {DAY_TIMEOUT} s"
         stdout, stderr = out.read_text(), err.read_text()
         if rc != 0 or "study: done" not in stdout:
-            _write_result(root, False, f"day {day} ({' '.join(cmd[2:])}): exit {rc}\n{stdout}{stderr}")
+            tail = (stdout + stderr)[-4000:]  # the whole output is in ROOT/day*.stdout, day*.stderr
+            _write_result(root, False, f"day {day} ({' '.join(cmd[2:])}): exit {rc}; {out}, {err} end:\n{tail}")
             return False
     _write_result(root, True, "")
     return True
