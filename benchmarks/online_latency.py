@@ -21,7 +21,12 @@ command and the driver sends it at once instead of with its next 50 Hz packet).
 GUI: the duration of each scope refresh and each participant-screen paint, and the lateness of
 a 16 ms precise timer on the GUI thread (how long the event loop was busy).
 
-    QT_QPA_PLATFORM=offscreen python benchmarks/online_latency.py [--robot-runs 2] [--json out.json]
+    QT_QPA_PLATFORM=offscreen python benchmarks/online_latency.py [--robot-runs 2] [--switch-intervals app,5]
+        [--json out.json]
+
+Side by side in one run: the robot runs take turns with the GIL switch interval the study session
+sets (``app``: 1 ms, :data:`app.session.builder.GIL_SWITCH_S`) and Python's default 5 ms; the JSON's
+top level (``ready_to_sent.p99_ms``) is the first one's, ``by_switch_interval`` has each.
 
 Measured on this 2-core VM (2 robot runs = 84 decisions; three runs at 15:00-15:40 on
 2026-12-13, the machine otherwise idle in the last two):
@@ -185,8 +190,9 @@ def open_bench_session(robot_runs: int, tmp: Path, fake: FakeGo1, camera):
     return session
 
 
-def drive(app, session, timing: GuiTiming, robot_runs: int) -> None:
-    """One practice run (the baseline), then the robot runs."""
+def drive(app, session, timing: GuiTiming, robot_runs: int, intervals: list[float] | None = None) -> None:
+    """One practice run (the baseline), then the robot runs (in turns with each GIL switch interval
+    of ``intervals``, ms)."""
     c, live, markers = session.controller, session.live, session.markers
 
     def wait(cond, timeout):
@@ -215,7 +221,9 @@ def drive(app, session, timing: GuiTiming, robot_runs: int) -> None:
     timing.phase = "setup"
     while c.study.current is not None and c.study.current.phase_kind != "robot":
         c.skip_phase("benchmark: straight to the robot runs")
-    for _ in range(robot_runs):
+    for k in range(robot_runs):
+        if intervals:  # side by side: the robot runs take turns with each GIL switch interval
+            sys.setswitchinterval(intervals[k % len(intervals)] / 1000.0)
         wait(lambda: c.study.state in ("ready", "paused", "rest"), 30)
         if c.study.state == "rest":
             c._act(c.study.rest_elapsed)
@@ -291,20 +299,28 @@ def print_report(out: dict, changed: int) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--robot-runs", type=int, default=2)
+    ap.add_argument("--robot-runs", type=int, default=2, help="robot runs per switch interval")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument(
-        "--switch-interval",
-        type=float,
-        default=None,
-        metavar="S",
-        help="Python's GIL switch interval (default: what the app sets)",
+        "--switch-intervals",
+        default="app,5",
+        metavar="MS,MS",
+        help="Python's GIL switch intervals to compare, in turns over the robot runs: 'app' is the one the "
+        "study session sets (app.session.builder.GIL_SWITCH_S), 5 is Python's default (default: app,5)",
     )
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    if args.switch_interval:
-        sys.setswitchinterval(args.switch_interval)
-    print(f"GIL switch interval {sys.getswitchinterval() * 1e3:.1f} ms")
+    from app.session.builder import GIL_SWITCH_S
+
+    try:
+        intervals = [GIL_SWITCH_S * 1e3 if v.strip() == "app" else float(v) for v in args.switch_intervals.split(",")]
+    except ValueError:
+        raise SystemExit(
+            f"--switch-intervals {args.switch_intervals!r}: use numbers of ms or 'app', e.g. app,5"
+        ) from None
+    if not intervals or any(not 0.05 <= v <= 100 for v in intervals):
+        raise SystemExit(f"--switch-intervals {args.switch_intervals!r}: each between 0.05 and 100 ms")
+    print("GIL switch intervals, in turns: " + ", ".join(f"{v:g} ms" for v in intervals))
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
     tmp = Path(tempfile.mkdtemp(prefix="mi-bench-online-"))
     fake = FakeGo1()
@@ -313,16 +329,36 @@ def main(argv=None) -> int:
         lambda: (3.0 + 0.5 * np.sin(time.monotonic() - t_start), 2.0, 0.3 * (time.monotonic() - t_start))
     )
     camera.start()
-    session = open_bench_session(args.robot_runs, tmp, fake, camera)
+    n_runs = args.robot_runs * len(intervals)
+    session = open_bench_session(n_runs, tmp, fake, camera)
     try:
         timing = GuiTiming(session.view)
-        results = []
+        results = []  # (switch interval in ms when it was decided, OnlineResult)
         rc = session.controller.robot_control
-        rc.decided.connect(results.append)
+        rc.decided.connect(lambda r: results.append((round(sys.getswitchinterval() * 1e3, 3), r)))
         rc.worker.policy = Alternate(rc.worker.policy)
-        drive(app, session, timing, args.robot_runs)
-        out, changed = analyse(results, fake, timing)
+        drive(app, session, timing, n_runs, intervals)
+        out, changed = analyse([r for ms, r in results if ms == round(intervals[0], 3)], fake, timing)
+        print(f"== switch interval {intervals[0]:g} ms (the first: its figures are the JSON's top level)")
         print_report(out, changed)
+        out["switch_interval_ms"] = intervals[0]
+        out["by_switch_interval"] = {}
+        for v in intervals:
+            sub, sub_changed = analyse([r for ms, r in results if ms == round(v, 3)], fake, timing)
+            out["by_switch_interval"][f"{v:g}"] = {
+                k: sub[k]
+                for k in ("decisions", "ready_to_sent", "ready_to_received", "model_round_trip", "ready_to_model")
+            }
+            s = sub["ready_to_sent"]
+            print(
+                f"  switch {v:g} ms: last sample -> socket median {s['median_ms']:.2f} ms "
+                f"p99 {s['p99_ms']:.2f} ms (n={s['n']})"
+            )
+        if len(intervals) > 1:
+            a, b = (out["by_switch_interval"][f"{v:g}"]["ready_to_sent"]["p99_ms"] for v in intervals[:2])
+            out["p99_ratio_first_to_second"] = a / b
+            print(f"  p99 ratio {intervals[0]:g} ms / {intervals[1]:g} ms: {a / b:.2f}")
+        out["loadavg"] = _common.load_average() if hasattr(_common, "load_average") else None
         if args.json:
             args.json.write_text(json.dumps(out, indent=2))
         timing.probe.stop()

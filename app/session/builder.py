@@ -16,6 +16,8 @@ protocol, participant, robot address or camera before anything here runs)."""
 from __future__ import annotations
 
 import logging
+import os
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -28,6 +30,21 @@ from drivers.markers import MarkerOutlet
 from protocols.commands import RecordingSink
 from protocols.schedule import build_day
 from protocols.study import Study
+
+
+#: while a study session runs, a Python thread that waits for the GIL gets it within this (Python's
+#: default is 5 ms): the decoder worker waits for it twice per decision (the window's last sample
+#: written, the decoder process's answer) and the cue spin and the emergency stop once, while the GUI
+#: thread draws the scope in Python. ``MI_TELEOP_GIL_SWITCH_MS`` overrides it (benchmarks' baselines).
+def _gil_switch_s(default_ms: float = 1.0) -> float:
+    try:
+        ms = float(os.environ.get("MI_TELEOP_GIL_SWITCH_MS", default_ms))
+    except ValueError:
+        ms = default_ms
+    return (ms if 0.05 <= ms <= 100 else default_ms) / 1000.0
+
+
+GIL_SWITCH_S = _gil_switch_s()
 
 __all__ = ["RobotSpec", "SessionSpec", "SimSpec", "StudySession", "build_session", "open_robot_and_camera"]
 
@@ -159,6 +176,7 @@ def build_session(spec: SessionSpec, view: Callable[[SessionParts], object]) -> 
     participant screen, and ``attach(controller)``). Raises what a part raised (OSError/ValueError
     from the robot or camera, DatabaseError/DataDirError from the data folder, ProtocolChangedError
     from a resumed session) after closing what was opened."""
+    sys.setswitchinterval(GIL_SWITCH_S)
     markers = MarkerOutlet()
     # filled in as they are built: a failure half-way closes what is there
     parts = SessionParts(
