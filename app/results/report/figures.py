@@ -3,7 +3,8 @@
 Drawn with the Agg canvas directly (no pyplot, no GUI backend), at fixed pixel sizes
 (:data:`PNG_SIZES`): Fig. 2/3 (robot-control accuracy per run and day), Fig. 4 (decoded vs cued class
 of the best, median and worst robot run) and the confusion matrices per day. :func:`report_figures`
-makes every PNG the report shows, with its caption.
+makes every PNG the report shows, with its caption. Beyond the paper: accuracy against calibration
+minutes per participant and day (:func:`calibration_figure`), what a shorter calibration costs.
 """
 
 from __future__ import annotations
@@ -11,13 +12,13 @@ from __future__ import annotations
 import io
 import math
 
-from app.results.report.collect import NONE_LABEL, DayResult, RunResult, StudyResults
+from app.results.report.collect import NONE_LABEL, CalibrationDay, DayResult, RunResult, StudyResults
 from protocols.markers import CLASSES
 
 #: PNG sizes in pixels (width, height); every figure is drawn at DPI with figsize = size / DPI
 #: (``decoded`` with all three of best, median and worst; with n < 3 distinct runs it is
 #: :func:`decoded_png_size` (n): 1200 x (100 + 300 n))
-PNG_SIZES = {"accuracy": (1000, 560), "decoded": (1200, 1000), "confusion": (1200, 520)}
+PNG_SIZES = {"accuracy": (1000, 560), "decoded": (1200, 1000), "confusion": (1200, 520), "calibration": (1000, 560)}
 DPI = 100
 CHANCE = 0.25
 DEFAULT_IMAGERY = {"R": "right hand", "L": "left hand", "K": "kicking", "N": "no movement"}
@@ -278,6 +279,85 @@ def confusion_figure(d: DayResult) -> bytes:
     return _png(fig)
 
 
+def calibration_points(code: str, days: list[DayResult], calibration: list[CalibrationDay]) -> list[dict]:
+    """Per day of ``code`` with recorded calibration: its calibration minutes, the reduction against
+    day 0 and the day's validation accuracy and robot-control mean (None where the day has none)."""
+    by_day = {d.day_index: d for d in days if d.participant == code}
+    out = []
+    for c in sorted((c for c in calibration if c.participant == code), key=lambda c: c.day_index):
+        if c.calibration_min <= 0:
+            continue
+        d = by_day.get(c.day_index)
+        out.append(
+            {
+                "day": c.day_index,
+                "minutes": c.calibration_min,
+                "reduction_pct": c.calibration_reduction_pct,
+                "validation": None if d is None else d.validation_accuracy,
+                "robot": None if d is None or not d.n_robot_runs else d.robot_mean,
+            }
+        )
+    return out
+
+
+def _point_text(p: dict) -> str:
+    text = f"day {p['day']}: {p['minutes']:.2f} min of calibration"
+    if p["reduction_pct"] is not None:
+        text += f" ({p['reduction_pct']:.0f} % less than day 0)"
+    for key, what in (("validation", "validation"), ("robot", "robot control")):
+        if p[key] is not None:
+            text += f", {what} {p[key] * 100:.1f} %"
+    return text
+
+
+def calibration_figure(code: str, points: list[dict]) -> bytes:
+    """Accuracy against calibration minutes, one point per day (validation accuracy of the day's
+    model and the day's robot-control mean), each labelled with its reduction against day 0."""
+    fig = _figure("calibration")
+    ax = fig.add_subplot()
+    x_max = max(p["minutes"] for p in points)
+    for key, label, marker, color in (
+        ("validation", "validation accuracy of the day's model", "o", "#1f77b4"),
+        ("robot", "robot-control accuracy (mean of the day's runs)", "s", "#ff7f0e"),
+    ):
+        pts = [p for p in points if p[key] is not None]
+        if pts:
+            ax.plot(
+                [p["minutes"] for p in pts],
+                [p[key] * 100 for p in pts],
+                marker=marker,
+                markersize=9,
+                linestyle="none",
+                color=color,
+                label=label,
+            )
+    for p in points:
+        ys = [p[k] * 100 for k in ("validation", "robot") if p[k] is not None]
+        text = f"day {p['day']}: {p['minutes']:.1f} min"
+        if p["reduction_pct"] is not None:
+            text += f" ({-p['reduction_pct']:+.0f} % vs day 0)"
+        ax.annotate(
+            text,
+            (p["minutes"], max(ys) if ys else CHANCE * 100),
+            textcoords="offset points",
+            xytext=(0, 12),
+            ha="center",
+            fontsize=10,
+            color="0.2",
+        )
+    ax.axhline(CHANCE * 100, color="0.35", linestyle=":", linewidth=1.5, label="chance (25 %)")
+    ax.set_xlim(0, x_max * 1.15 + 0.1)
+    ax.set_ylim(0, 100)
+    ax.set_yticks(range(0, 101, 10))
+    ax.grid(True, color="0.9")
+    ax.set_xlabel("calibration recorded that day (minutes of complete calibration runs)", fontsize=12)
+    ax.set_ylabel("accuracy (%)", fontsize=12)
+    ax.set_title(f"{code}: accuracy against calibration time per day", fontsize=12)
+    ax.tick_params(labelsize=11)
+    fig.legend(loc="outside lower center", ncol=3, fontsize=10, frameon=False)
+    return _png(fig)
+
+
 def report_figures(results: StudyResults) -> dict[str, tuple[bytes, str]]:
     """file name -> (PNG bytes, caption) of every figure the report shows: per participant with
     robot runs Fig. 2/3 and Fig. 4, and per day with robot runs or a validation confusion its
@@ -285,6 +365,12 @@ def report_figures(results: StudyResults) -> dict[str, tuple[bytes, str]]:
     images: dict[str, tuple[bytes, str]] = {}
     for code in results.participants:
         mine = [d for d in results.days if d.participant == code]
+        points = calibration_points(code, mine, results.calibration)
+        if any(p["validation"] is not None or p["robot"] is not None for p in points):
+            images[f"calibration_{code}.png"] = (
+                calibration_figure(code, points),
+                f"{code}: accuracy against calibration time per day: " + "; ".join(_point_text(p) for p in points),
+            )
         if any(d.n_robot_runs for d in mine):
             images[f"accuracy_runs_{code}.png"] = (
                 accuracy_figure(code, mine),

@@ -341,7 +341,7 @@ def _html_participant(rep: Report, code: str, images: dict[str, tuple[bytes, str
     parts = [f"<h2 id='p-{e(code)}'>Participant {e(code)}</h2>"]
     if code in rep.messages:
         parts.append(f"<p class='message'>{e(rep.messages[code])}</p>")
-    for name in (f"accuracy_runs_{code}.png", f"decoded_{code}.png"):
+    for name in (f"accuracy_runs_{code}.png", f"decoded_{code}.png", f"calibration_{code}.png"):
         if name in images:
             parts.append(_img(images[name][0], images[name][1], name))
     for d in mine:

@@ -8,6 +8,7 @@ import argparse
 import base64
 import csv
 import hashlib
+import html
 import json
 import re
 import shutil
@@ -218,6 +219,7 @@ def test_pngs_are_images_of_the_documented_sizes_and_the_html_embeds_them_with_t
         "decoded_P01.png": "decoded",
         "confusion_P01_day0.png": "confusion",
         "confusion_P01_day1.png": "confusion",
+        "calibration_P01.png": "calibration",
     }
     assert sorted(p.name for p in out.glob("*.png")) == sorted(expected)
     for name, kind in expected.items():
@@ -615,3 +617,34 @@ def test_paper_sized_study_summaries_and_calibration_reduction(paper_study):
     page = (out / "report.html").read_text(encoding="utf-8")
     assert page.count("data:image/png;base64,") == len(list(out.glob("*.png")))
     assert "no complete robot runs" in page and " *" in page  # C said so; B day 1 marked in progress
+
+
+def test_the_calibration_figure_puts_each_days_accuracy_against_its_calibration_minutes(paper_study):
+    data, out, rep, truth = paper_study
+    cal = {(r["participant"], int(r["day_index"])): r for r in read_csv(out / "calibration.csv")}
+    days = {(r["participant"], int(r["day_index"])): r for r in read_csv(out / "days.csv")}
+    page = (out / "report.html").read_text(encoding="utf-8")
+    shown = 0
+    for code in sorted({p for p, _ in cal}):
+        alt = re.search(rf'alt="([^"]*)" data-file="calibration_{code}.png"', page)
+        assert alt, f"the report shows no calibration figure for {code}"
+        assert png_size(out / f"calibration_{code}.png") == R.PNG_SIZES["calibration"]
+        caption = html.unescape(alt.group(1))
+        for (p, day), c in sorted(cal.items()):
+            if p != code or float(c["calibration_min"]) <= 0:
+                continue
+            part = caption.split(f"day {day}: ", 1)[1].split(";")[0]
+            assert part.startswith(f"{float(c['calibration_min']):.2f} min of calibration"), part
+            d = days[(p, day)]
+            if d["validation_accuracy"]:
+                assert f"validation {float(d['validation_accuracy']) * 100:.1f} %" in part, part
+            if d["robot_mean"]:
+                assert f"robot control {float(d['robot_mean']) * 100:.1f} %" in part, part
+            else:
+                assert "robot control" not in part, part
+            if day == 0:
+                assert "less than day 0" not in part, part
+            else:
+                assert f"({float(c['calibration_reduction_vs_day0_pct']):.0f} % less than day 0)" in part, part
+            shown += 1
+    assert shown >= 5  # A days 0-2, B days 0-1, C day 0
