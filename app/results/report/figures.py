@@ -311,42 +311,38 @@ def _point_text(p: dict) -> str:
 
 
 def calibration_figure(code: str, points: list[dict]) -> bytes:
-    """Accuracy against calibration minutes, one point per day (validation accuracy of the day's
-    model and the day's robot-control mean), each labelled with its reduction against day 0."""
+    """Accuracy against calibration minutes: one colour per day, a circle for the validation accuracy
+    of the day's model and a square for the day's robot-control mean; the legend gives each day's
+    minutes and its reduction against day 0. Days with the same minutes are set slightly apart."""
+    from matplotlib.lines import Line2D
+
     fig = _figure("calibration")
     ax = fig.add_subplot()
     x_max = max(p["minutes"] for p in points)
-    for key, label, marker, color in (
-        ("validation", "validation accuracy of the day's model", "o", "#1f77b4"),
-        ("robot", "robot-control accuracy (mean of the day's runs)", "s", "#ff7f0e"),
-    ):
-        pts = [p for p in points if p[key] is not None]
-        if pts:
-            ax.plot(
-                [p["minutes"] for p in pts],
-                [p[key] * 100 for p in pts],
-                marker=marker,
-                markersize=9,
-                linestyle="none",
-                color=color,
-                label=label,
-            )
-    for p in points:
-        ys = [p[k] * 100 for k in ("validation", "robot") if p[k] is not None]
-        text = f"day {p['day']}: {p['minutes']:.1f} min"
+    colors = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f"]
+    seen: dict[float, int] = {}
+    handles = []
+    for i, p in enumerate(points):
+        color = colors[i % len(colors)]
+        key = round(p["minutes"] / (x_max * 0.02 + 1e-9))
+        x = p["minutes"] + seen.get(key, 0) * x_max * 0.012  # side by side, not on top of each other
+        seen[key] = seen.get(key, 0) + 1
+        ys = [(p[k] * 100, m) for k, m in (("validation", "o"), ("robot", "s")) if p[k] is not None]
+        if len(ys) == 2:
+            ax.plot([x, x], [ys[0][0], ys[1][0]], color=color, linewidth=1.2, alpha=0.6)
+        for y, marker in ys:
+            ax.plot([x], [y], marker=marker, markersize=10, linestyle="none", color=color)
+        label = f"day {p['day']}: {p['minutes']:.1f} min"
         if p["reduction_pct"] is not None:
-            text += f" ({-p['reduction_pct']:+.0f} % vs day 0)"
-        ax.annotate(
-            text,
-            (p["minutes"], max(ys) if ys else CHANCE * 100),
-            textcoords="offset points",
-            xytext=(0, 12),
-            ha="center",
-            fontsize=10,
-            color="0.2",
-        )
-    ax.axhline(CHANCE * 100, color="0.35", linestyle=":", linewidth=1.5, label="chance (25 %)")
-    ax.set_xlim(0, x_max * 1.15 + 0.1)
+            label += f", {p['reduction_pct']:.0f} % less than day 0"
+        handles.append(Line2D([], [], color=color, linewidth=6, label=label))
+    handles += [
+        Line2D([], [], marker="o", color="0.4", linestyle="none", markersize=9, label="validation (day's model)"),
+        Line2D([], [], marker="s", color="0.4", linestyle="none", markersize=9, label="robot control (day's mean)"),
+        Line2D([], [], color="0.35", linestyle=":", linewidth=1.5, label="chance (25 %)"),
+    ]
+    ax.axhline(CHANCE * 100, color="0.35", linestyle=":", linewidth=1.5)
+    ax.set_xlim(0, x_max * 1.1 + 0.1)
     ax.set_ylim(0, 100)
     ax.set_yticks(range(0, 101, 10))
     ax.grid(True, color="0.9")
@@ -354,7 +350,7 @@ def calibration_figure(code: str, points: list[dict]) -> bytes:
     ax.set_ylabel("accuracy (%)", fontsize=12)
     ax.set_title(f"{code}: accuracy against calibration time per day", fontsize=12)
     ax.tick_params(labelsize=11)
-    fig.legend(loc="outside lower center", ncol=3, fontsize=10, frameon=False)
+    fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=10, frameon=False)
     return _png(fig)
 
 
