@@ -39,6 +39,11 @@ FILTERED = slice(0, unicorn.N_CHANNELS)
 RAW = slice(unicorn.N_CHANNELS, 2 * unicorn.N_CHANNELS)
 # no proc_dejitter: it dates samples after a dropout wrongly; the merge smooths against the counter
 PROCESSING = pylsl.proc_clocksync | pylsl.proc_monotonize
+#: a headset's reader wakes once this many samples are in (40 ms at 250 Hz), or after its poll
+#: timeout with what there is: the Unicorn LSL app and our simulator push a few samples at a
+#: time, and each wake-up costs as much Python as the merge, filter and ring write together.
+#: 40 ms is far below the 1 s decision grid and the 7 s window, and markers keep their LSL times.
+PULL_MIN_SAMPLES = 10
 
 
 def describe(info: pylsl.StreamInfo) -> unicorn.StreamDescription:
@@ -85,7 +90,14 @@ class HeadsetReader(threading.Thread):
     comes back after being lost."""
 
     def __init__(
-        self, device: int, serial: str, on_chunk, finder: StreamFinder, lost_after: float = 0.3, poll: float = 0.05
+        self,
+        device: int,
+        serial: str,
+        on_chunk,
+        finder: StreamFinder,
+        lost_after: float = 0.3,
+        poll: float = 0.05,
+        min_samples: int = PULL_MIN_SAMPLES,
     ):
         super().__init__(name=f"lsl-headset-{device + 1}", daemon=True)
         self.finder = finder
@@ -94,6 +106,7 @@ class HeadsetReader(threading.Thread):
         self.on_chunk = on_chunk
         self.lost_after = lost_after
         self.poll = poll
+        self.min_samples = min_samples
         self._stop_event = threading.Event()
         self.state = "searching"
         self.message = f"searching for LSL stream with source_id {serial!r}"
@@ -166,7 +179,7 @@ class HeadsetReader(threading.Thread):
         while not self._stop_event.is_set():
             try:
                 data, ts = inlet.pull_chunk(
-                    timeout=self.poll, max_samples=1024, dest_obj=buf, min_samples=1, as_numpy=True
+                    timeout=self.poll, max_samples=1024, dest_obj=buf, min_samples=self.min_samples, as_numpy=True
                 )
             except LostError:
                 self.state, self.message = "lost", f"stream {self.serial!r} disappeared; waiting for it to come back"
@@ -256,9 +269,11 @@ class Acquisition:
         lost_after: float = 0.3,
         max_lag: float = 0.3,
         marker_source_id: str | None = None,
+        pull_min_samples: int = PULL_MIN_SAMPLES,
     ):
         """``marker_source_id``: read only the app's own marker stream (LSL finds every marker
-        stream on the network, other studies' included)."""
+        stream on the network, other studies' included). ``pull_min_samples``: see
+        :data:`PULL_MIN_SAMPLES` (1 wakes the readers for every chunk)."""
         self.serials = tuple(serials)
         self.sfreq = unicorn.SFREQ
         self.channel_names = unicorn.CHANNEL_NAMES
@@ -268,7 +283,8 @@ class Acquisition:
         self.buffer = RingBuffer(int(buffer_seconds * self.sfreq), 2 * unicorn.N_CHANNELS)
         self.finder = StreamFinder()
         self.readers = [
-            HeadsetReader(i, s, self._on_chunk, self.finder, lost_after=lost_after) for i, s in enumerate(self.serials)
+            HeadsetReader(i, s, self._on_chunk, self.finder, lost_after=lost_after, min_samples=pull_min_samples)
+            for i, s in enumerate(self.serials)
         ]
         self.marker_reader = MarkerReader(self._on_marker, self.finder, source_id=marker_source_id) if markers else None
         self._lock = threading.RLock()
