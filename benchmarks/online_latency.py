@@ -195,11 +195,14 @@ def drive(app, session, timing: GuiTiming, robot_runs: int, intervals: list[floa
     of ``intervals``, ms)."""
     c, live, markers = session.controller, session.live, session.markers
 
+    said: list[str] = []
+    c.message.connect(said.append)
+
     def wait(cond, timeout):
         t_end = time.monotonic() + timeout
         while not cond():
             if time.monotonic() > t_end:
-                raise RuntimeError(f"timed out waiting ({c.study.state})")
+                raise RuntimeError(f"timed out waiting ({c.study.state}); the app said: {said[-5:]}")
             app.processEvents(QtCore.QEventLoop.ProcessEventsFlag.AllEvents, 20)
 
     wait(
