@@ -32,10 +32,9 @@ class ModelFileError(ValueError):
 
 
 def _architectures():
-    from .models.atcnet import ATCNet
-    from .models.eegnet import EEGNet
+    from .models.ensemble import ProbEnsemble, member_architectures
 
-    return {"ATCNet": ATCNet, "EEGNet": EEGNet}
+    return {**member_architectures(), "ProbEnsemble": ProbEnsemble}
 
 
 @dataclass
@@ -75,7 +74,8 @@ def save_model(
     path : path
         The ``.pt`` file (its folder is created).
     model : nn.Module
-        An ATCNet or EEGNet (its ``hparams`` rebuild it).
+        An ATCNet, EEGNet, RiemannTS or ProbEnsemble of them (its ``hparams`` rebuild it; an
+        ensemble's members are saved inside it).
     channel_names : sequence of str
         The electrodes in input order.
     sfreq : float

@@ -269,7 +269,12 @@ def resolve_device(device: str | None) -> torch.device:
 def forward_module(model: nn.Module) -> nn.Module:
     """The module to run forward passes with: ``accelerate(model)`` for an ATCNet when
     :mod:`decoder.models.fast_atcnet` is available (it shares the model's parameters and gives
-    the same outputs), otherwise the model itself."""
+    the same outputs), a :class:`~decoder.models.ensemble.ProbEnsemble`'s members each through
+    theirs, otherwise the model itself."""
+    from decoder.models.ensemble import EnsembleForward, ProbEnsemble
+
+    if isinstance(model, ProbEnsemble):
+        return EnsembleForward(model, [forward_module(m) for m in model.members])
     try:
         from decoder.models.atcnet import ATCNet
         from decoder.models.fast_atcnet import accelerate
