@@ -43,6 +43,10 @@ DAY_KINDS = ("first", "later")
 SYMBOLS = ("right", "left", "up", "down", "none")
 PHASE_KINDS = ("signal_check", "practice", "calibration", "validation", "training", "robot")
 TRAINING_MODES = ("pretrain", "finetune")
+#: the decoder a training phase trains (app/training/decoders.py): the network, the Riemannian
+#: pipeline, their probability ensemble, or the one of them the participant's own calibration
+#: folds choose
+DECODERS = ("atcnet", "riemann", "ensemble", "auto")
 #: Phase kinds that record runs (the others are researcher steps without cues).
 RUN_KINDS = ("practice", "calibration", "validation", "robot")
 #: What a run of each kind sends to the robot (protocols.commands): the cued class during
@@ -145,6 +149,7 @@ class Phase:
     mode: str | None
     instructions: str
     epochs: int = 0  #: training phases: epochs to train; 0 = the paper's (pre-train 500, fine-tune 15)
+    decoder: str = "atcnet"  #: training phases: which decoder (:data:`DECODERS`)
 
     @property
     def n_runs(self) -> int:
@@ -319,7 +324,7 @@ _PHASE_KEYS = {
         "rest_between_runs_s": ("seconds", DEFAULT_REST_BETWEEN_RUNS_S),
         "rest_between_datasets_s": ("seconds", DEFAULT_REST_BETWEEN_DATASETS_S),
     },
-    "training": {"mode": ("mode", _REQUIRED), "epochs": ("int", 0)},
+    "training": {"mode": ("mode", _REQUIRED), "epochs": ("int", 0), "decoder": ("decoder", "atcnet")},
     "robot": {
         "sessions": ("int", _REQUIRED),
         "runs_per_session": ("int", _REQUIRED),
@@ -333,6 +338,7 @@ _ENUMS = {
     "symbol": ("symbol", SYMBOLS),
     "kind": ("phase kind", PHASE_KINDS),
     "mode": ("training mode", TRAINING_MODES),
+    "decoder": ("decoder", DECODERS),
 }
 
 
@@ -695,7 +701,18 @@ class _Parser:
             else:
                 blocks, rpb, rb, rbb = 0, 0, 0.0, 0.0
             phases.append(
-                Phase(i, kind, blocks, rpb, rb, rbb, f.get("mode"), f["instructions"], int(f.get("epochs", 0)))
+                Phase(
+                    i,
+                    kind,
+                    blocks,
+                    rpb,
+                    rb,
+                    rbb,
+                    f.get("mode"),
+                    f["instructions"],
+                    int(f.get("epochs", 0)),
+                    f.get("decoder") or "atcnet",
+                )
             )
             nodes.append(pnode)
         return phases, nodes

@@ -185,10 +185,20 @@ def check_torch_device(name: str | None) -> None:
 
 
 def _common(p) -> None:
+    from protocols.schema import DECODERS
+
     add_data_dir_argument(p)
     p.add_argument("--participant", required=True, metavar="CODE")
     p.add_argument("--seed", type=int_range(0, MAX_SEED), default=0)
     p.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
+    p.add_argument(
+        "--decoder",
+        choices=DECODERS,
+        default="atcnet",
+        help="atcnet (default): the network; riemann: 8-30 Hz covariances, tangent space and logistic "
+        "regression on the participant's own calibration data; ensemble: both, probabilities averaged; "
+        "auto: the best of the three on leave-one-dataset-out folds of the participant's calibration data",
+    )
 
 
 def _open(args):
@@ -317,6 +327,7 @@ def cmd_train(args) -> int:
             epochs=args.epochs,
             seed=args.seed,
             device=args.device,
+            decoder=args.decoder,
         )
         cancel = threading.Event()
         job = TrainingJob(
@@ -401,7 +412,8 @@ def cmd_models(args) -> int:
         )
         parent = f" from {r['parent_id']}" if r["parent_id"] else ""
         print(
-            f"{r['id']:>4} {r['kind']:<10} {'+'.join(r['participants']):<12} days {r['days']} "
+            f"{r['id']:>4} {r['kind']:<10} {r.get('arch') or '?':<12} {'+'.join(r['participants']):<12} "
+            f"days {r['days']} "
             f"{r['n_windows']} windows {acc}{parent}  {r['created_at']}  {r['path']}"
         )
     return 0

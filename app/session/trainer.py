@@ -85,6 +85,7 @@ class BackgroundTrainer(QtCore.QObject):
             session_id=controller.live.session_id,
             device=self.device,
             num_threads=training_threads(),
+            decoder=phase.decoder,
         )
         self._done = done
         self._cancel.clear()

@@ -43,6 +43,7 @@ log = logging.getLogger(__name__)
 
 PRETRAIN_EPOCHS = 500
 FINETUNE_EPOCHS = 15
+_DECODER_NAMES = {"atcnet": "ATCNet", "riemann": "Riemann TS+LR", "ensemble": "ATCNet + Riemann ensemble"}
 
 
 class TrainingJobError(ValueError):
@@ -184,6 +185,7 @@ class TrainRequest:
     session_id: int | None = None
     device: str | None = None
     num_threads: int | None = None  #: torch intra-op threads (None: torch's default)
+    decoder: str = "atcnet"  #: atcnet | riemann | ensemble | auto (app/training/decoders.py)
 
 
 @dataclass
@@ -222,7 +224,7 @@ class TrainingJob:
     def _data(self):
         req = self.req
         train_runs = select_runs(self.db, req.participant, day_index=req.day_index, session_id=req.session_id)
-        if req.mode == "pretrain":
+        if req.mode == "pretrain" and req.decoder != "riemann":  # riemann: the participant's own data only
             for partner in req.partners:
                 p_runs = select_runs(self.db, partner, day_index=0)
                 if not p_runs:
@@ -261,23 +263,42 @@ class TrainingJob:
         if req.base_model_id is not None:
             row = self.db.model(req.base_model_id)
         else:
-            rows = [r for r in self.db.models(req.participant, kind="pretrained") if r["status"] == "ok"]
+            rows = [
+                r
+                for r in self.db.models(req.participant, kind="pretrained")
+                if r["status"] == "ok" and r.get("arch") != "RiemannTS"  # nothing to fine-tune in it
+            ]
             if not rows:
                 raise TrainingJobError(
                     f"there is no pre-trained model that includes {req.participant}: pre-train on day 0 "
                     f"first (mi-teleop train), or name a model with --base-model"
                 )
             row = rows[-1]
-        return row, load_registered(self.db, self.data_dir, row)
+        model = load_registered(self.db, self.data_dir, row)
+        from decoder.models.ensemble import ProbEnsemble
+        from decoder.models.riemann import RiemannTS
+
+        if isinstance(model, ProbEnsemble):  # fine-tune its network
+            model = next((m for m in model.members if not isinstance(m, RiemannTS)), model)
+        if isinstance(model, (RiemannTS, ProbEnsemble)):
+            raise TrainingJobError(
+                f"model {row['id']} is a Riemannian decoder: it has no network to fine-tune; name a "
+                f"pre-trained network with --base-model, or fine-tune with --decoder riemann"
+            )
+        return row, model
 
     def run(self) -> JobResult:
+        from app.training import decoders as D
         from decoder import training as T
+        from protocols.schema import DECODERS
 
         req = self.req
         if req.mode not in ("pretrain", "finetune"):
             raise TrainingJobError(f"training mode {req.mode!r}; use pretrain or finetune")
+        if req.decoder not in DECODERS:
+            raise TrainingJobError(f"decoder {req.decoder!r}; use one of {', '.join(DECODERS)}")
         base_row = None
-        if req.mode == "finetune":
+        if req.mode == "finetune" and req.decoder != "riemann":  # the Riemannian decoder needs no base
             try:
                 base_row, base = self._base_model()
             except ModelFileError as e:
@@ -286,7 +307,7 @@ class TrainingJob:
         self.status(
             f"training data: {trep.text()}" + (f"; validation: {vrep.text()}" if vrep else "; no validation dataset")
         )
-        if req.mode == "pretrain" and not req.partners:
+        if req.mode == "pretrain" and not req.partners and req.decoder != "riemann":
             self.status(f"pre-training on {req.participant} alone (no partner named)")
         epochs = req.epochs or (PRETRAIN_EPOCHS if req.mode == "pretrain" else FINETUNE_EPOCHS)
         config = T.PRETRAIN if req.mode == "pretrain" else T.FINETUNE
@@ -306,8 +327,39 @@ class TrainingJob:
             progress=self.progress,
             cancel=self.cancel,
         )
+        own = D.own_windows(train, req.participant)
+        decoder, choice = req.decoder, None
+        if decoder == "auto":
+            others = train.select(train.groups["participant"] != req.participant)
+
+            def fold_network(X, y):
+                fold_kw = dict(config=config, cancel=self.cancel)
+                if req.mode == "finetune":
+                    return T.finetune(base, X, y, **fold_kw)
+                return T.pretrain(np.concatenate([others.X, X]), np.concatenate([others.y, y]), **fold_kw)
+
+            try:
+                choice = D.choose(
+                    own, fold_network, mode=req.mode, seed=req.seed, cancel=self.cancel, status=self.status
+                )
+            except D.Cancelled:
+                return JobResult(None, None, None, "training cancelled while choosing the decoder", cancelled=True)
+            except (T.TrainingError, ValueError) as e:
+                raise TrainingJobError(f"cannot choose the decoder of {req.participant}: {e}") from e
+            decoder = choice.name
+            self.status(f"decoder: {choice.summary()}")
+        riemann = None
+        if decoder in ("riemann", "ensemble"):
+            try:
+                riemann, riemann_s = D.fit_riemann_windows(own, seed=req.seed)
+            except ValueError as e:
+                raise TrainingJobError(
+                    f"the Riemannian decoder cannot be fitted to {req.participant}'s data: {e}"
+                ) from e
         try:
-            if req.mode == "pretrain":
+            if decoder == "riemann":
+                result = T.TrainResult(riemann, [], False, 0, riemann_s)
+            elif req.mode == "pretrain":
                 folder = self.data_dir / "models" / req.participant
                 folder.mkdir(parents=True, exist_ok=True)
                 ckpt = folder / f"pretrain-d{req.day_index}-s{req.seed}.ckpt"
@@ -332,6 +384,10 @@ class TrainingJob:
                 cancelled=True,
                 seconds=result.seconds,
             )
+        if decoder == "ensemble":
+            from decoder.models.ensemble import ProbEnsemble
+
+            result.model = ProbEnsemble([result.model.cpu(), riemann]).eval()
         evaluation = evaluate(val.y, predict(result.model, val.X)) if val is not None else None
         kind = "pretrained" if req.mode == "pretrain" else "finetuned"
         stamp = datetime.now().strftime("%Y%m%dT%H%M%S")
@@ -342,6 +398,8 @@ class TrainingJob:
             "mode": req.mode,
             "train_windows": trep.n_windows,
             "parent_sha256": base_row["sha256"] if base_row else None,
+            "decoder": decoder,
+            "decoder_choice": choice.to_dict() if choice else None,
         }
         sha = save_model(self.data_dir / rel, result.model, channel_names=unicorn.CHANNEL_NAMES, meta=meta)
         days = sorted({int(d) for d in train.groups["day"]})
@@ -353,6 +411,8 @@ class TrainingJob:
             "seconds": result.seconds,
             "train_counts": trep.counts,
             "validation_counts": vrep.counts if vrep else None,
+            "decoder": decoder,
+            "decoder_choice": choice.to_dict() if choice else None,
         }
         model_id = self.db.add_model(
             kind=kind,
@@ -364,9 +424,17 @@ class TrainingJob:
             runs=[r["run_id"] for r in train_runs + val_runs],
             sessions=sorted({r["session_id"] for r in train_runs}),
             hyperparameters={
-                **config.to_dict(),
+                **(config.to_dict() if decoder != "riemann" else {}),
+                "decoder": decoder,
+                "requested_decoder": req.decoder,
                 "model": result.model.hparams,
-                "trainable": "conv_block + max_norm_linears" if req.mode == "finetune" else "all",
+                "trainable": (
+                    "none (fitted)"
+                    if decoder == "riemann"
+                    else "conv_block + max_norm_linears"
+                    if req.mode == "finetune"
+                    else "all"
+                ),
             },
             metrics=metrics,
             channel_names=unicorn.CHANNEL_NAMES,
@@ -374,9 +442,10 @@ class TrainingJob:
             parent_id=base_row["id"] if base_row else None,
             session_id=req.session_id,
         )
-        if req.mode == "pretrain" and ckpt.exists():
+        if req.mode == "pretrain" and decoder != "riemann" and ckpt.exists():
             ckpt.unlink()
-        msg = f"model {model_id} ({kind}, {trep.n_windows} windows, {result.seconds:.0f} s)"
+        n_win = len(own) if decoder == "riemann" else trep.n_windows
+        msg = f"model {model_id} ({kind}, {n_win} windows, {result.seconds:.0f} s; {_DECODER_NAMES[decoder]})"
         if evaluation:
             msg += f": validation {evaluation.summary()}"
         return JobResult(model_id, self.data_dir / rel, evaluation, msg, seconds=result.seconds)

@@ -77,6 +77,8 @@ class DayResult:
     robot_confusion: list  #: 4 x 5 counts: cued R L K N x decoded R L K N none
     rests: list  #: x positions (run numbers + 0.5) of the rests between robot sessions
     n_slots: int  #: planned robot runs of the day (the x axis of Fig. 2/3)
+    #: that model's decoder (ATCNet, Riemann TS+LR, ensemble) and, when chosen, its fold scores
+    validation_model_decoder: str | None = None
 
     @property
     def included_runs(self) -> list:
@@ -282,6 +284,23 @@ def _mean_sd(values) -> tuple[float | None, float | None]:
     return statistics.fmean(vals), statistics.pstdev(vals)
 
 
+_DECODER_LABELS = {"ATCNet": "ATCNet", "EEGNet": "EEGNet", "RiemannTS": "Riemann TS+LR", "ProbEnsemble": "ensemble"}
+
+
+def decoder_label(model: dict | None) -> str | None:
+    """The decoder of a registry row, e.g. ``Riemann TS+LR (auto: atcnet 41%, riemann 55%, ...)``."""
+    if not model:
+        return None
+    label = _DECODER_LABELS.get(model.get("arch") or "", model.get("arch") or "?")
+    choice = (_json(model.get("metrics"), {}) or {}).get("decoder_choice")
+    if isinstance(choice, dict) and isinstance(choice.get("mean_scores"), dict):
+        scores = ", ".join(
+            f"{k} {v:.0%}" for k, v in choice["mean_scores"].items() if isinstance(v, (int, float)) and math.isfinite(v)
+        )
+        label += f" (chosen on calibration folds: {scores})"
+    return label
+
+
 def _validation(model: dict | None) -> dict | None:
     if not model:
         return None
@@ -473,6 +492,7 @@ def _day(conn, data_dir, code, day, day_sessions, models, recordings, notes) -> 
         robot_confusion=_robot_confusion(included),
         rests=rests,
         n_slots=n_slots,
+        validation_model_decoder=decoder_label(model),
     )
 
 

@@ -246,6 +246,7 @@ def _html_tables(rep: Report) -> list[str]:
                 d.day_index,
                 d.validation_model_id if d.validation_model_id is not None else "—",
                 d.validation_model_kind or "—",
+                d.validation_model_decoder or "—",
                 d.validation_source,
                 d.validation_windows or "—",
                 _pct(d.validation_accuracy),
@@ -255,7 +256,9 @@ def _html_tables(rep: Report) -> list[str]:
         ]
         parts.append("<h3>Validation: which model</h3>")
         parts.append(
-            _html_table(["participant", "day", "model", "kind", "source", "windows", "accuracy (%)", "kappa"], vrows)
+            _html_table(
+                ["participant", "day", "model", "kind", "decoder", "source", "windows", "accuracy (%)", "kappa"], vrows
+            )
         )
     if rep.calibration:
         parts.append("<h2 id='calibration'>Calibration time per day</h2>")
@@ -490,6 +493,7 @@ def _write_tables(rep: Report) -> None:
             "validation_source",
             "rests_after_runs",
             "n_planned_runs",
+            "validation_model_decoder",
         ],
         [
             [
@@ -510,6 +514,7 @@ def _write_tables(rep: Report) -> None:
                 d.validation_source,
                 " ".join(str(int(x - 0.5)) for x in d.rests),
                 d.n_slots,
+                d.validation_model_decoder,
             ]
             for d in rep.days
         ],

@@ -1,0 +1,143 @@
+"""The decoder choice in the app (``--decoder atcnet|riemann|ensemble|auto``, a training phase's
+``decoder:``) on a real SQLite study made with ``mi-teleop simulate``: each decoder is trained,
+registered with its kind and (for ``auto``) its fold scores, listed, evaluated, replayed on a robot
+run and shown in the report through their real entry points."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from app.paths import stored_path
+from app.storage.db import Database
+from app.training.job import TrainingJob, TrainRequest, load_registered, select_runs
+from app.training.offline_runs import write_run
+from decoder.training import predict_proba
+from drivers.eeg.filters import highpass
+from drivers.eeg.recording import read_recording
+from protocols.schema import ProtocolError, load_named, parse_protocol, resolve_protocol
+
+pytestmark = pytest.mark.timeout(600)
+
+
+def _simulate(dd, code, day, datasets, validation_runs, seed):
+    argv = ["simulate", *dd, "--participant", code, "--day", str(day), "--datasets", str(datasets)]
+    argv += ["--runs-per-dataset", "1", "--validation-runs", str(validation_runs), "--seed", str(seed)]
+    assert main(argv) == 0
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    """P01: day 0 (2 calibration datasets of 1 run, 1 validation run) and day 1 (the same)."""
+    d = tmp_path_factory.mktemp("study")
+    dd = ["--data-dir", str(d)]
+    _simulate(dd, "P01", 0, 2, 1, 0)
+    _simulate(dd, "P01", 1, 2, 1, 3)
+    return d, dd
+
+
+def _models(dd, capsys):
+    capsys.readouterr()
+    assert main(["models", *dd, "--json"]) == 0
+    return {r["id"]: r for r in json.loads(capsys.readouterr().out)}
+
+
+def test_each_decoder_is_trained_registered_listed_and_evaluated(study, capsys):
+    d, dd = study
+    capsys.readouterr()
+    assert main(["train", *dd, "--participant", "P01", "--decoder", "riemann"]) == 0
+    out = capsys.readouterr().out
+    assert "model 1 (pretrained, 144 windows" in out and "Riemann TS+LR" in out and "validation accuracy" in out
+    assert main(["train", *dd, "--participant", "P01", "--epochs", "1"]) == 0  # the network, as before
+    capsys.readouterr()
+    # day 1: the Riemannian decoder needs no base model; the ensemble fine-tunes the newest network
+    assert main(["finetune", *dd, "--participant", "P01", "--day", "1", "--decoder", "riemann"]) == 0
+    assert main(["finetune", *dd, "--participant", "P01", "--day", "1", "--decoder", "ensemble", "--epochs", "1"]) == 0
+    rows = _models(dd, capsys)
+    assert [(r["kind"], r["arch"], r["hyperparameters"]["decoder"], r["parent_id"]) for r in rows.values()] == [
+        ("pretrained", "RiemannTS", "riemann", None),
+        ("pretrained", "ATCNet", "atcnet", None),
+        ("finetuned", "RiemannTS", "riemann", None),
+        ("finetuned", "ProbEnsemble", "ensemble", 2),
+    ]
+    assert rows[3]["metrics"]["validation"]["n_windows"] == 72 and rows[3]["n_windows"] == 144
+    assert rows[1]["participants"] == ["P01"] and rows[1]["metrics"]["epochs_done"] == 0
+    assert main(["models", *dd]) == 0
+    listing = capsys.readouterr().out
+    assert "RiemannTS" in listing and "ProbEnsemble" in listing
+    for mid in (3, 4):
+        assert main(["evaluate", *dd, "--model", str(mid), "--participant", "P01", "--day", "1", "--json"]) == 0
+        ev = json.loads(capsys.readouterr().out)
+        assert ev["balanced_accuracy"] == rows[mid]["metrics"]["validation"]["balanced_accuracy"]
+
+
+def test_auto_chooses_on_the_calibration_folds_and_records_the_scores(study, capsys):
+    d, dd = study
+    assert main(["train", *dd, "--participant", "P01", "--epochs", "1", "--seed", "1"]) == 0  # a network to fine-tune
+    capsys.readouterr()
+    assert main(["finetune", *dd, "--participant", "P01", "--day", "1", "--decoder", "auto", "--epochs", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "chosen on 2 leave-one-out folds of the calibration data" in out
+    row = list(_models(dd, capsys).values())[-1]
+    choice = row["metrics"]["decoder_choice"]
+    assert set(choice["fold_scores"]) == {"atcnet", "riemann", "ensemble"}
+    assert all(len(s) == 2 for s in choice["fold_scores"].values()) and choice["fold_windows"] == [72, 72]
+    best = max(choice["mean_scores"].values())
+    assert choice["mean_scores"][choice["chosen"]] == best
+    arch = {"atcnet": "ATCNet", "riemann": "RiemannTS", "ensemble": "ProbEnsemble"}[choice["chosen"]]
+    assert row["arch"] == arch and row["hyperparameters"]["decoder"] == choice["chosen"]
+    assert row["hyperparameters"]["requested_decoder"] == "auto"
+
+
+def test_replay_and_report_show_a_riemann_model(study, tmp_path, capsys):
+    d, dd = study
+    db = Database(d / "mi-teleop.sqlite")
+    val = select_runs(db, "P01", day_index=1, phase_kind="validation")[0]
+    # the day's training phase in the session (what the study window runs), with a protocol's decoder: riemann
+    req = TrainRequest("finetune", "P01", 1, session_id=val["session_id"], decoder="riemann")
+    model_id = TrainingJob(db, d, req).run().model_id
+    assert db.model(model_id)["arch"] == "RiemannTS"
+    # a robot run of day 1: the day's simulated validation recording filed as a robot run of its session
+    rec = read_recording(stored_path(d, val["path"]))
+    write_run(
+        db, d, val["session_id"], "P01", rec.data, rec.annotations, phase_kind="robot", block=0, run=0, phase_index=4
+    )
+    run_id = db.db.execute("select max(id) from runs where phase_kind = 'robot'").fetchone()[0]
+    db.close()
+    capsys.readouterr()
+    assert main(["replay-decisions", *dd, "--run", str(run_id), "--model", str(model_id), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)[0]
+    assert res["n_scored"] > 0 and res["accuracy"] is not None and {r["model_id"] for r in res["rows"]} == {model_id}
+    # each decision is the Riemannian model's own answer for the window ending there
+    db = Database(d / "mi-teleop.sqlite")
+    model = load_registered(db, d, db.model(model_id))
+    db.close()
+    filtered = highpass(rec.data).astype(np.float32)
+    rows = [r for r in res["rows"] if r["probs"]][:: len(res["rows"]) // 5 or 1]
+    windows = np.stack([filtered[r["rec_end_sample"] - 1750 : r["rec_end_sample"]].T for r in rows])
+    np.testing.assert_allclose([r["probs"] for r in rows], predict_proba(model, windows), atol=1e-5)
+    assert main(["replay-decisions", *dd, "--run", str(run_id), "--model", str(model_id)]) == 0
+    assert f"run {run_id}: model {model_id} robot-control accuracy {res['accuracy']:.1%}" in capsys.readouterr().out
+    out = tmp_path / "report"
+    assert main(["report", *dd, "--out", str(out)]) == 0
+    with open(out / "days.csv", newline="") as f:
+        days = {int(r["day_index"]): r for r in csv.DictReader(f) if r["participant"] == "P01"}
+    # day 1's validation column is of the day's newest model: this Riemannian one
+    assert days[1]["validation_model_id"] == str(model_id)
+    assert days[1]["validation_model_decoder"] == "Riemann TS+LR"
+    html = (out / "report.html").read_text(encoding="utf-8")
+    assert "<th>decoder</th>" in html and "Riemann TS+LR" in html
+
+
+def test_a_training_phase_names_its_decoder_in_the_protocol():
+    path = resolve_protocol("paper-dayN")
+    text = path.read_text(encoding="utf-8")
+    assert all(p.decoder == "atcnet" for p in load_named(path).phases if p.kind == "training")  # today's default
+    riemann = parse_protocol(text.replace("mode: finetune", "mode: finetune\n    decoder: riemann"), "x.yaml")
+    assert [p.decoder for p in riemann.phases if p.kind == "training"] == ["riemann"]
+    with pytest.raises(ProtocolError, match="unknown decoder 'riemman'.*did you mean 'riemann'"):
+        parse_protocol(text.replace("mode: finetune", "mode: finetune\n    decoder: riemman"), "x.yaml")
