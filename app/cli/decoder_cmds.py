@@ -43,7 +43,9 @@ def add_parsers(sub) -> None:
         help="pre-train the group model on day-0 calibration data (the paper's pairs)",
         description="Pre-trains ATCNet on the day's complete calibration runs of the participant "
         "and of each --partner (their day-0 data), validates on the participant's validation "
-        "dataset, and registers the model. An interrupted pre-training resumes from its checkpoint.",
+        "dataset, and registers the model. An interrupted pre-training resumes from its checkpoint. "
+        "--decoder riemann fits the Riemannian decoder on the participant's own runs instead; "
+        "ensemble trains both; auto picks one of the three on the participant's calibration folds.",
     )
     _common(p)
     p.add_argument("--partner", action="append", default=[], metavar="CODE", help="the paired participant (repeatable)")
@@ -55,7 +57,9 @@ def add_parsers(sub) -> None:
         help="fine-tune the pre-trained model on one day's 3 calibration datasets",
         description="Fine-tunes (CV block and final layer, 15 epochs, Adam 1e-3, weight decay "
         "5e-4, batch 32) the newest pre-trained model that includes the participant, on the day's "
-        "calibration runs; validates on the day's validation dataset; registers the model.",
+        "calibration runs; validates on the day's validation dataset; registers the model. "
+        "--decoder riemann fits the Riemannian decoder on the day's runs instead (no base model); "
+        "ensemble averages both; auto picks one of the three on leave-one-dataset-out folds.",
     )
     _common(p)
     p.add_argument("--day", type=DAY, required=True, help="study day index")
