@@ -78,8 +78,10 @@ class TrainingView(QtWidgets.QGroupBox):
 
     def show_result(self, res) -> None:
         self.cancel_button.setEnabled(False)
-        if self.bar.maximum() == 0:
+        if self.bar.maximum() == 0:  # no epoch reported: a fitted decoder (riemann), or stopped early
             self.bar.setRange(0, 1)
+            self.bar.setFormat("%p%")
+            self.bar.setValue(1 if res is not None and not res.cancelled and res.model_id is not None else 0)
         if res is None or res.evaluation is None:
             return
         ev = res.evaluation

@@ -141,3 +141,50 @@ def test_a_training_phase_names_its_decoder_in_the_protocol():
     assert [p.decoder for p in riemann.phases if p.kind == "training"] == ["riemann"]
     with pytest.raises(ProtocolError, match="unknown decoder 'riemman'.*did you mean 'riemann'"):
         parse_protocol(text.replace("mode: finetune", "mode: finetune\n    decoder: riemman"), "x.yaml")
+
+
+def test_the_studys_training_phase_fits_the_protocols_decoder(qtbot, tmp_path):
+    """A protocol whose training phase says ``decoder: riemann``: the study's background training
+    fits the Riemannian decoder and the training view shows its validation."""
+    from types import SimpleNamespace
+
+    from app.session.trainer import BackgroundTrainer
+    from app.training.offline_runs import simulate_day
+    from widgets.training_view import TrainingView
+
+    (tmp_path / "recordings").mkdir()
+    db = Database(tmp_path / "mi-teleop.sqlite")
+    sid = simulate_day(db, tmp_path, "G02", 0, datasets=2, runs_per_dataset=1, validation_runs=1)
+    text = resolve_protocol("demo").read_text(encoding="utf-8")
+    assert "{kind: training, mode: pretrain, epochs: 30}" in text
+    protocol = parse_protocol(text.replace("mode: pretrain, epochs: 30", "mode: pretrain, decoder: riemann"), "d.yaml")
+    phase = next(p.index for p in protocol.phases if p.kind == "training")
+    controller = SimpleNamespace(
+        protocol=protocol,
+        code="G02",
+        day_index=0,
+        study=SimpleNamespace(plan=SimpleNamespace(seed=0), progress=lambda: SimpleNamespace(phase_index=phase)),
+        live=SimpleNamespace(db=db, data_dir=tmp_path, session_id=sid),
+    )
+    trainer, view = BackgroundTrainer(), TrainingView()
+    qtbot.addWidget(view)
+    view.follow(trainer)
+    done = []
+    trainer.start(controller, lambda ok, msg: done.append((ok, msg)))
+    qtbot.waitUntil(lambda: bool(done), timeout=120_000)
+    assert done[0][0] and "Riemann TS+LR" in done[0][1], done[0][1]
+    assert view.accuracy.text().startswith("validation accuracy") and view.bar.value() == view.bar.maximum()
+    (row,) = db.models("G02")
+    assert row["arch"] == "RiemannTS" and row["session_id"] == sid and row["hyperparameters"]["decoder"] == "riemann"
+    db.close()
+
+
+def test_auto_without_two_calibration_runs_says_why_and_registers_nothing(tmp_path, capsys):
+    dd = ["--data-dir", str(tmp_path)]
+    _simulate(dd, "P03", 0, 1, 1, 0)
+    capsys.readouterr()
+    assert main(["train", *dd, "--participant", "P03", "--decoder", "auto", "--epochs", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot choose the decoder of P03" in err and "at least two datasets or runs" in err
+    assert "Traceback" not in err
+    assert main(["models", *dd]) == 0 and "none registered" in capsys.readouterr().out
