@@ -50,6 +50,11 @@ Methods, same epochs and split:
 4. ``Riemann TS+LR``: same 8-30 Hz band, pyriemann ``Covariances("oas")`` ->
    ``TangentSpace`` (Riemannian mean) -> ``LogisticRegression``. Skipped (said so) when pyriemann
    is not importable.
+   ``RiemannTS (app's decoder)`` (``--methods ts-app``, not in the default set): the same
+   pipeline as the app runs it (``decoder.models.riemann``), its 8-30 Hz FIR (251 taps) applied
+   inside each epoch rather than over the whole run. S001-S004, same split (mean balanced
+   accuracy): 0.645, 0.613, 0.244, 0.666 (mean 0.542) against TS+LR's 0.607, 0.642, 0.244,
+   0.697 (0.548): the same within noise.
 5. ``EEGNet (subject only)``: EEGNet-v4 (F1 = 8, D = 2, F2 = 16, 64 taps, dropout 0.25),
    trained exactly like (1).
 
@@ -109,8 +114,9 @@ M_ATC_FT = "ATCNet pre-trained + fine-tuned"
 M_CSP = "CSP+LDA"
 M_TS = "Riemann TS+LR"
 M_EEGNET = "EEGNet (subject only)"
+M_TS_APP = "RiemannTS (app's decoder)"
 METHODS = (M_ATC_FT, M_ATC, M_EEGNET, M_CSP, M_TS)
-SHORT = {"atcnet-ft": M_ATC_FT, "atcnet": M_ATC, "eegnet": M_EEGNET, "csp": M_CSP, "ts": M_TS}
+SHORT = {"atcnet-ft": M_ATC_FT, "atcnet": M_ATC, "eegnet": M_EEGNET, "csp": M_CSP, "ts": M_TS, "ts-app": M_TS_APP}
 
 
 @dataclass
@@ -311,6 +317,16 @@ def riemann_ts_lr(Xtr, ytr, Xte):
     return clf.predict(Xte.astype(np.float64))
 
 
+def riemann_app(Xtr, ytr, Xte):
+    """The app's Riemannian decoder (decoder/models/riemann.py): the same pipeline as
+    :func:`riemann_ts_lr`, but its 8-30 Hz FIR runs inside each epoch (as online, in the window)
+    instead of over the whole run; fed the high-passed epochs."""
+    from decoder.models.riemann import fit_riemann
+    from decoder.training import predict_proba
+
+    return predict_proba(fit_riemann(Xtr, ytr), Xte).argmax(1)
+
+
 def have_pyriemann() -> bool:
     import importlib.util
 
@@ -396,9 +412,10 @@ def run(args) -> dict:
     subjects = [f"S{int(x.upper().lstrip('S')):03d}" for x in args.subjects]
     folds = DEV_FOLDS if args.dev else [(TRAIN_RUNS, TEST_RUNS)]
     methods = [SHORT[m] for m in args.methods] if args.methods else list(METHODS)
-    if M_TS in methods and not have_pyriemann():
-        print(f"pyriemann is not importable: {M_TS} skipped (pip install pyriemann)")
-        methods.remove(M_TS)
+    for m in (M_TS, M_TS_APP):
+        if m in methods and not have_pyriemann():
+            print(f"pyriemann is not importable: {m} skipped (pip install pyriemann)")
+            methods.remove(m)
     if M_ATC_FT in methods and len(subjects) < 2:
         print(f"{M_ATC_FT} needs at least two subjects (pre-training on the others): skipped")
         methods.remove(M_ATC_FT)
@@ -461,6 +478,10 @@ def run(args) -> dict:
                     Xb_tr, yb_tr, _ = epochs(runs, train_runs, L, band=True)
                     Xb_te, _, _ = epochs(runs, test_runs, L, band=True)
                     pred = (csp_lda if m == M_CSP else riemann_ts_lr)(Xb_tr[keep], yb_tr[keep], Xb_te)
+                elif m == M_TS_APP:
+                    Xh_tr, yh_tr, _ = epochs(runs, train_runs, L)
+                    Xh_te, _, _ = epochs(runs, test_runs, L)
+                    pred = riemann_app(Xh_tr[keep], yh_tr[keep], Xh_te)
                 elif m in (M_ATC, M_EEGNET):
                     kind = "atcnet" if m == M_ATC else "eegnet"
                     models = [

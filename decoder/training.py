@@ -481,6 +481,8 @@ def predict_proba(model: nn.Module, X, batch_size: int = 256, device: str | None
         raise TrainingError(f"windows must be (windows, channels, samples); got shape {X.shape}")
     if device is None:
         p = next(model.parameters(), None)
+        if p is None:  # a fitted decoder (RiemannTS) holds only buffers
+            p = next(model.buffers(), None)
         dev = p.device if p is not None else torch.device("cpu")
     else:
         dev = torch.device(device)

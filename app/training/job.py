@@ -390,6 +390,9 @@ class TrainingJob:
             result.model = ProbEnsemble([result.model.cpu(), riemann]).eval()
         evaluation = evaluate(val.y, predict(result.model, val.X)) if val is not None else None
         kind = "pretrained" if req.mode == "pretrain" else "finetuned"
+        if decoder == "riemann":  # fitted on the participant's own windows only (auto may have loaded partners')
+            train_runs = [r for r in train_runs if r["participant"] == req.participant]
+            trep.participants, trep.n_windows, trep.counts = [req.participant], len(own), own.counts()
         stamp = datetime.now().strftime("%Y%m%dT%H%M%S")
         rel = Path("models") / req.participant / f"{kind}-d{req.day_index}-{stamp}.pt"
         meta = {
@@ -444,8 +447,7 @@ class TrainingJob:
         )
         if req.mode == "pretrain" and decoder != "riemann" and ckpt.exists():
             ckpt.unlink()
-        n_win = len(own) if decoder == "riemann" else trep.n_windows
-        msg = f"model {model_id} ({kind}, {n_win} windows, {result.seconds:.0f} s; {_DECODER_NAMES[decoder]})"
+        msg = f"model {model_id} ({kind}, {trep.n_windows} windows, {result.seconds:.0f} s; {_DECODER_NAMES[decoder]})"
         if evaluation:
             msg += f": validation {evaluation.summary()}"
         return JobResult(model_id, self.data_dir / rel, evaluation, msg, seconds=result.seconds)

@@ -188,3 +188,22 @@ def test_auto_without_two_calibration_runs_says_why_and_registers_nothing(tmp_pa
     assert "cannot choose the decoder of P03" in err and "at least two datasets or runs" in err
     assert "Traceback" not in err
     assert main(["models", *dd]) == 0 and "none registered" in capsys.readouterr().out
+
+
+def test_auto_in_a_pretraining_holds_out_only_the_participants_own_data(tmp_path, capsys):
+    """Day 0 with a partner: the folds hold out one of the participant's own calibration datasets
+    (the partner's data always trains the network, never the Riemannian decoder), one fold only."""
+    dd = ["--data-dir", str(tmp_path)]
+    _simulate(dd, "P05", 0, 2, 1, 0)
+    _simulate(dd, "P06", 0, 1, 0, 1)
+    capsys.readouterr()
+    argv = ["train", *dd, "--participant", "P05", "--partner", "P06", "--decoder", "auto", "--epochs", "1"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "chosen on 1 leave-one-out folds" in out
+    (row,) = _models(dd, capsys).values()
+    choice = row["metrics"]["decoder_choice"]
+    assert choice["fold_windows"] == [72] and all(len(v) == 1 for v in choice["fold_scores"].values())
+    # P05's two datasets: 144 windows; with P06's run the network's pool is 216
+    expected = {"riemann": (["P05"], 144), "atcnet": (["P05", "P06"], 216), "ensemble": (["P05", "P06"], 216)}
+    assert (row["participants"], row["n_windows"]) == expected[choice["chosen"]]
