@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -338,6 +339,7 @@ class TrainingJob:
                     return T.finetune(base, X, y, **fold_kw)
                 return T.pretrain(np.concatenate([others.X, X]), np.concatenate([others.y, y]), **fold_kw)
 
+            t_choice = time.perf_counter()
             try:
                 choice = D.choose(
                     own, fold_network, mode=req.mode, seed=req.seed, cancel=self.cancel, status=self.status
@@ -347,7 +349,8 @@ class TrainingJob:
             except (T.TrainingError, ValueError) as e:
                 raise TrainingJobError(f"cannot choose the decoder of {req.participant}: {e}") from e
             decoder = choice.name
-            self.status(f"decoder: {choice.summary()}")
+            choice_s = time.perf_counter() - t_choice
+            self.status(f"decoder: {choice.summary()} in {choice_s:.0f} s")
         riemann = None
         if decoder in ("riemann", "ensemble"):
             try:
@@ -415,7 +418,7 @@ class TrainingJob:
             "train_counts": trep.counts,
             "validation_counts": vrep.counts if vrep else None,
             "decoder": decoder,
-            "decoder_choice": choice.to_dict() if choice else None,
+            "decoder_choice": {**choice.to_dict(), "seconds": choice_s} if choice else None,
         }
         model_id = self.db.add_model(
             kind=kind,
