@@ -310,6 +310,11 @@ class TrainingJob:
         )
         if req.mode == "pretrain" and not req.partners and req.decoder != "riemann":
             self.status(f"pre-training on {req.participant} alone (no partner named)")
+        if req.decoder == "riemann" and req.partners:
+            self.status(
+                f"the Riemannian decoder is fitted on {req.participant}'s own data only: "
+                f"{', '.join(req.partners)} not used"
+            )
         epochs = req.epochs or (PRETRAIN_EPOCHS if req.mode == "pretrain" else FINETUNE_EPOCHS)
         config = T.PRETRAIN if req.mode == "pretrain" else T.FINETUNE
         config = type(config)(
