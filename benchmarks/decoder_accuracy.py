@@ -51,8 +51,8 @@ Methods, same epochs and split:
    ``TangentSpace`` (Riemannian mean) -> ``LogisticRegression``. Skipped (said so) when pyriemann
    is not importable.
    ``RiemannTS (app's decoder)`` (``--methods ts-app``, not in the default set): the same
-   pipeline as the app runs it (``decoder.models.riemann``), its 8-30 Hz FIR (251 taps) applied
-   inside each epoch rather than over the whole run. S001-S004, same split (mean balanced
+   pipeline as the app runs it (``decoder.models.riemann``, on the whole epoch), its 8-30 Hz FIR
+   (251 taps) applied inside each epoch rather than over the whole run. S001-S004, same split (mean balanced
    accuracy): 0.645, 0.613, 0.244, 0.666 (mean 0.542) against TS+LR's 0.607, 0.642, 0.244,
    0.697 (0.548): the same within noise.
 5. ``EEGNet (subject only)``: EEGNet-v4 (F1 = 8, D = 2, F2 = 16, 64 taps, dropout 0.25),
@@ -318,13 +318,15 @@ def riemann_ts_lr(Xtr, ytr, Xte):
 
 
 def riemann_app(Xtr, ytr, Xte):
-    """The app's Riemannian decoder (decoder/models/riemann.py): the same pipeline as
-    :func:`riemann_ts_lr`, but its 8-30 Hz FIR runs inside each epoch (as online, in the window)
-    instead of over the whole run; fed the high-passed epochs."""
+    """The app's Riemannian decoder (decoder/models/riemann.py) on the whole epoch: the same
+    pipeline as :func:`riemann_ts_lr`, but its 8-30 Hz FIR runs inside each epoch (as online, in
+    the window) instead of over the whole run; fed the high-passed epochs. (In the app it uses the
+    last 2 s of its 7 s window, ``cov_samples``; here the whole 4 s epoch from the cue onset is
+    the cue, so the whole epoch is used, as the other methods do.)"""
     from decoder.models.riemann import fit_riemann
     from decoder.training import predict_proba
 
-    return predict_proba(fit_riemann(Xtr, ytr), Xte).argmax(1)
+    return predict_proba(fit_riemann(Xtr, ytr, cov_samples=None), Xte).argmax(1)
 
 
 def have_pyriemann() -> bool:

@@ -17,7 +17,7 @@ Cost. A fold trains each candidate once, so choosing among ``k`` candidates on `
 * ``max_folds`` leaves out folds (the first ``max_folds`` groups in sorted order are held out in
   turn): fewer, larger-variance scores for a cheaper choice. The Riemannian decoder fits in
   seconds; a network fold costs a whole fine-tuning, so the app limits the folds when a network
-  is among the candidates (see ``app/training/job.py``).
+  is among the candidates (see ``app/training/decoders.py``).
 
 Every fold score is kept in the returned :class:`Choice` (what the registry stores and the
 report shows).

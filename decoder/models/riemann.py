@@ -10,6 +10,15 @@ a torch module, so model files, ``decoder.training.predict_proba``, the decoder 
 What the module computes for a window ``x`` (channels x samples, the high-passed µV the app's
 windows hold), in float64:
 
+0. only the window's most recent ``cov_samples`` samples (default :data:`COV_SAMPLES`, 2 s) form
+   the covariance (plus the ``numtaps - 1`` before them that the filter needs); None: the whole
+   window. Why: an app window is 7 s and is labelled with the cue shown at its last sample, and a
+   training window ends at least 2 s into its cue (the first window of a cue is left out), so
+   its last 2 s always lie in the cue while its start may lie in the previous cue or rest. On
+   eegmmidb, 7 s windows as the app cuts them, two folds within runs 4-10 (runs 12 and 14 not
+   read), ``benchmarks/riemann_window.py``: mean balanced accuracy 0.38 with the last 2 s against
+   0.33 with the whole window over S001-S012 (where 2 s was chosen), and 0.42 against 0.39 over
+   S013-S024 (the check);
 1. band-pass: a linear-phase FIR (``numtaps`` taps, Hamming window, ``band`` Hz; scipy's
    ``firwin``), applied inside the window only ("valid" convolution: the first and last
    ``numtaps - 1`` outputs, which would need samples outside the window, are not computed), so
@@ -44,6 +53,7 @@ __all__ = ["ABSENT_LOGIT", "RiemannTS", "fit_riemann", "fir_taps"]
 ABSENT_LOGIT = -1.0e4
 BAND = (8.0, 30.0)
 NUMTAPS = 251  #: 1 s at 250 Hz: about 3.3 Hz transition bands (Hamming)
+COV_SAMPLES = 500  #: the window's last 2 s at 250 Hz form the covariance (see the module docstring)
 
 
 def fir_taps(numtaps: int, band, sfreq: float) -> np.ndarray:
@@ -72,6 +82,8 @@ class RiemannTS(nn.Module):
         FIR length (odd).
     classes_present : list of int, optional
         The outputs the training data held (the others get :data:`ABSENT_LOGIT`); default all.
+    cov_samples : int or None
+        The window's last samples that form the covariance (None: the whole window).
     """
 
     def __init__(
@@ -83,6 +95,7 @@ class RiemannTS(nn.Module):
         band=BAND,
         numtaps: int = NUMTAPS,
         classes_present=None,
+        cov_samples: int | None = COV_SAMPLES,
     ):
         super().__init__()
         band = [float(band[0]), float(band[1])]
@@ -99,6 +112,7 @@ class RiemannTS(nn.Module):
             band=band,
             numtaps=int(numtaps),
             classes_present=present,
+            cov_samples=None if cov_samples is None else int(cov_samples),
         )
         n_feat = n_chans * (n_chans + 1) // 2
         self.register_buffer("taps", torch.from_numpy(fir_taps(numtaps, band, sfreq)))
@@ -116,10 +130,14 @@ class RiemannTS(nn.Module):
 
     # ---- the pipeline's steps (float64) -----------------------------------------------------
     def bandpass(self, x: torch.Tensor) -> torch.Tensor:
-        """``(B, C, T)`` -> ``(B, C, T - numtaps + 1)`` float64: the FIR within each window
-        (an FFT convolution, "valid" part)."""
+        """``(B, C, T)`` -> ``(B, C, min(T - numtaps + 1, cov_samples))`` float64: the FIR within
+        each window's last ``cov_samples + numtaps - 1`` samples (an FFT convolution, "valid" part)."""
         x = x.to(torch.float64)
-        T, k = x.shape[-1], self.taps.shape[0]
+        k = self.taps.shape[0]
+        cov = self.hparams.get("cov_samples")
+        if cov is not None and x.shape[-1] > cov + k - 1:  # only the window's last cov_samples are needed
+            x = x[..., -(cov + k - 1) :]
+        T = x.shape[-1]
         if T < k:
             raise ValueError(f"a window of {T} samples is shorter than the band-pass filter ({k} taps)")
         n = T + k - 1
@@ -168,6 +186,7 @@ def fit_riemann(
     C: float = 1.0,
     seed: int = 0,
     numtaps: int = NUMTAPS,
+    cov_samples: int | None = COV_SAMPLES,
 ) -> RiemannTS:
     """Fit the pipeline on windows and pack it into a :class:`RiemannTS`.
 
@@ -180,8 +199,8 @@ def fit_riemann(
         from ``y`` are never decoded.
     n_outputs : int
         Classes of the model's output.
-    sfreq, band, numtaps
-        The band-pass (see :class:`RiemannTS`).
+    sfreq, band, numtaps, cov_samples
+        The band-pass and the part of the window used (see :class:`RiemannTS`).
     C : float
         The logistic regression's inverse regularisation strength.
     seed : int
@@ -223,6 +242,7 @@ def fit_riemann(
         band=band,
         numtaps=numtaps,
         classes_present=present,
+        cov_samples=cov_samples,
     )
     with torch.no_grad():
         Xf = torch.cat([model.bandpass(torch.from_numpy(X[i : i + 256])) for i in range(0, len(X), 256)]).numpy()

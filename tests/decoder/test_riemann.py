@@ -66,6 +66,20 @@ def test_module_gives_the_fitted_pipelines_probabilities(data, fitted):
     np.testing.assert_allclose(one[0], ref[3], atol=1e-5)
 
 
+def test_the_decision_uses_only_the_windows_last_two_seconds(data, fitted):
+    _, _, Xte, _ = data
+    assert fitted.hparams["cov_samples"] == 500 and fitted.hparams["numtaps"] == 251
+    x = Xte[:4].copy()
+    lead = 1750 - 500 - 250  # samples before the covariance's 500 and the filter's 250
+    x[:, :, :lead] = np.random.default_rng(0).normal(0, 50, (4, 16, lead))
+    np.testing.assert_allclose(predict_proba(fitted, x), predict_proba(fitted, Xte[:4]), atol=1e-6)
+    x[:, :, -300:-290] += 40.0  # samples of the covariance's span: the answer changes
+    assert np.abs(predict_proba(fitted, x) - predict_proba(fitted, Xte[:4])).max() > 1e-4
+    whole = fit_riemann(data[0], data[1], cov_samples=None)  # the whole window
+    ref, _ = _sklearn_proba(whole, Xte)
+    np.testing.assert_allclose(predict_proba(whole, Xte), ref, atol=1e-5)
+
+
 def test_classes_absent_from_training_are_never_decoded(data):
     X, y, Xte, _ = data
     three = y != 2  # no K (like eegmmidb subjects without feet runs)
