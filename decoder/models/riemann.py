@@ -83,7 +83,8 @@ class RiemannTS(nn.Module):
     classes_present : list of int, optional
         The outputs the training data held (the others get :data:`ABSENT_LOGIT`); default all.
     cov_samples : int or None
-        The window's last samples that form the covariance (None: the whole window).
+        The window's last samples that form the covariance (None, the constructor's default:
+        the whole window; :func:`fit_riemann` fits with :data:`COV_SAMPLES`).
     """
 
     def __init__(
@@ -95,7 +96,7 @@ class RiemannTS(nn.Module):
         band=BAND,
         numtaps: int = NUMTAPS,
         classes_present=None,
-        cov_samples: int | None = COV_SAMPLES,
+        cov_samples: int | None = None,
     ):
         super().__init__()
         band = [float(band[0]), float(band[1])]
