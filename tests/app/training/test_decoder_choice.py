@@ -207,3 +207,16 @@ def test_auto_in_a_pretraining_holds_out_only_the_participants_own_data(tmp_path
     # P05's two datasets: 144 windows; with P06's run the network's pool is 216
     expected = {"riemann": (["P05"], 144), "atcnet": (["P05", "P06"], 216), "ensemble": (["P05", "P06"], 216)}
     assert (row["participants"], row["n_windows"]) == expected[choice["chosen"]]
+
+
+def test_a_zero_skill_participant_gets_chance_from_the_riemannian_decoder(tmp_path):
+    """No label leak: EEG without class information (skill 0) validates at chance (432 windows)."""
+    from app.training.offline_runs import simulate_day
+
+    (tmp_path / "recordings").mkdir()
+    db = Database(tmp_path / "mi-teleop.sqlite")
+    simulate_day(db, tmp_path, "Z01", 0, skill=0.0, datasets=2, runs_per_dataset=2, validation_runs=6, seed=7)
+    res = TrainingJob(db, tmp_path, TrainRequest("pretrain", "Z01", 0, decoder="riemann")).run()
+    db.close()
+    assert res.evaluation.n_windows == 432
+    assert abs(res.evaluation.balanced_accuracy - 0.25) < 0.07, res.evaluation.summary()
