@@ -269,7 +269,12 @@ def resolve_device(device: str | None) -> torch.device:
 def forward_module(model: nn.Module) -> nn.Module:
     """The module to run forward passes with: ``accelerate(model)`` for an ATCNet when
     :mod:`decoder.models.fast_atcnet` is available (it shares the model's parameters and gives
-    the same outputs), otherwise the model itself."""
+    the same outputs), a :class:`~decoder.models.ensemble.ProbEnsemble`'s members each through
+    theirs, otherwise the model itself."""
+    from decoder.models.ensemble import EnsembleForward, ProbEnsemble
+
+    if isinstance(model, ProbEnsemble):
+        return EnsembleForward(model, [forward_module(m) for m in model.members])
     try:
         from decoder.models.atcnet import ATCNet
         from decoder.models.fast_atcnet import accelerate
@@ -476,6 +481,8 @@ def predict_proba(model: nn.Module, X, batch_size: int = 256, device: str | None
         raise TrainingError(f"windows must be (windows, channels, samples); got shape {X.shape}")
     if device is None:
         p = next(model.parameters(), None)
+        if p is None:  # a fitted decoder (RiemannTS) holds only buffers
+            p = next(model.buffers(), None)
         dev = p.device if p is not None else torch.device("cpu")
     else:
         dev = torch.device(device)

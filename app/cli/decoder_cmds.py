@@ -43,7 +43,9 @@ def add_parsers(sub) -> None:
         help="pre-train the group model on day-0 calibration data (the paper's pairs)",
         description="Pre-trains ATCNet on the day's complete calibration runs of the participant "
         "and of each --partner (their day-0 data), validates on the participant's validation "
-        "dataset, and registers the model. An interrupted pre-training resumes from its checkpoint.",
+        "dataset, and registers the model. An interrupted pre-training resumes from its checkpoint. "
+        "--decoder riemann fits the Riemannian decoder on the participant's own runs instead; "
+        "ensemble trains both; auto picks one of the three on the participant's calibration folds.",
     )
     _common(p)
     p.add_argument("--partner", action="append", default=[], metavar="CODE", help="the paired participant (repeatable)")
@@ -55,7 +57,9 @@ def add_parsers(sub) -> None:
         help="fine-tune the pre-trained model on one day's 3 calibration datasets",
         description="Fine-tunes (CV block and final layer, 15 epochs, Adam 1e-3, weight decay "
         "5e-4, batch 32) the newest pre-trained model that includes the participant, on the day's "
-        "calibration runs; validates on the day's validation dataset; registers the model.",
+        "calibration runs; validates on the day's validation dataset; registers the model. "
+        "--decoder riemann fits the Riemannian decoder on the day's runs instead (no base model); "
+        "ensemble averages both; auto picks one of the three on leave-one-dataset-out folds.",
     )
     _common(p)
     p.add_argument("--day", type=DAY, required=True, help="study day index")
@@ -185,10 +189,20 @@ def check_torch_device(name: str | None) -> None:
 
 
 def _common(p) -> None:
+    from protocols.schema import DECODERS
+
     add_data_dir_argument(p)
     p.add_argument("--participant", required=True, metavar="CODE")
     p.add_argument("--seed", type=int_range(0, MAX_SEED), default=0)
     p.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
+    p.add_argument(
+        "--decoder",
+        choices=DECODERS,
+        default="atcnet",
+        help="atcnet (default): the network; riemann: 8-30 Hz covariances, tangent space and logistic "
+        "regression on the participant's own calibration data; ensemble: both, probabilities averaged; "
+        "auto: the best of the three on leave-one-dataset-out folds of the participant's calibration data",
+    )
 
 
 def _open(args):
@@ -317,6 +331,7 @@ def cmd_train(args) -> int:
             epochs=args.epochs,
             seed=args.seed,
             device=args.device,
+            decoder=args.decoder,
         )
         cancel = threading.Event()
         job = TrainingJob(
@@ -401,7 +416,8 @@ def cmd_models(args) -> int:
         )
         parent = f" from {r['parent_id']}" if r["parent_id"] else ""
         print(
-            f"{r['id']:>4} {r['kind']:<10} {'+'.join(r['participants']):<12} days {r['days']} "
+            f"{r['id']:>4} {r['kind']:<10} {r.get('arch') or '?':<12} {'+'.join(r['participants']):<12} "
+            f"days {r['days']} "
             f"{r['n_windows']} windows {acc}{parent}  {r['created_at']}  {r['path']}"
         )
     return 0
