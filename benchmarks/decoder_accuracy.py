@@ -91,6 +91,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from decoder.alignment import align, reference_matrix  # noqa: E402
 from decoder.edf_import import eegmmidb_describe, eegmmidb_event_map, eegmmidb_runs, read_labelled_edf  # noqa: E402
 from drivers.eeg.filters import highpass  # noqa: E402
 from protocols.markers import CLASSES  # noqa: E402
@@ -192,18 +193,6 @@ def epochs(runs: dict[int, RunData], which, length: int, band: bool = False):
     return np.asarray(X, np.float32), np.asarray(y, np.int64), np.asarray(r)
 
 
-def alignment(X: np.ndarray) -> np.ndarray:
-    """Euclidean alignment (He & Wu 2019): ``R^-1/2`` of the mean epoch covariance, (16, 16)."""
-    Xd = X.astype(np.float64)
-    R = np.mean([x @ x.T / x.shape[1] for x in Xd], axis=0)
-    w, V = np.linalg.eigh(R)
-    return (V / np.sqrt(np.maximum(w, w.max() * 1e-10))) @ V.T
-
-
-def align(X: np.ndarray, A: np.ndarray | None) -> np.ndarray:
-    return X if A is None else np.einsum("ij,njt->nit", A, X.astype(np.float64)).astype(np.float32)
-
-
 def balanced_indices(y: np.ndarray, seed: int) -> np.ndarray:
     """All epochs of R, L, K; N subsampled (seeded) to the largest of their counts."""
     n_idx = np.flatnonzero(y == CLASS_INDEX["N"])
@@ -300,13 +289,18 @@ def csp_lda(Xtr, ytr, Xte):
     return clf.predict(Xte.astype(np.float64))
 
 
-def riemann_ts_lr(Xtr, ytr, Xte):
+def ts_lr_pipeline():
+    """pyriemann ``Covariances("oas")`` -> ``TangentSpace`` (Riemannian mean) -> ``LogisticRegression``."""
     from pyriemann.estimation import Covariances
     from pyriemann.tangentspace import TangentSpace
     from sklearn.linear_model import LogisticRegression
     from sklearn.pipeline import make_pipeline
 
-    clf = make_pipeline(Covariances("oas"), TangentSpace(metric="riemann"), LogisticRegression(C=1.0, max_iter=2000))
+    return make_pipeline(Covariances("oas"), TangentSpace(metric="riemann"), LogisticRegression(C=1.0, max_iter=2000))
+
+
+def riemann_ts_lr(Xtr, ytr, Xte):
+    clf = ts_lr_pipeline()
     clf.fit(Xtr.astype(np.float64), ytr)
     return clf.predict(Xte.astype(np.float64))
 
@@ -368,7 +362,7 @@ def pretrained_base(sub: str, subjects, data, used_runs, s: Settings, cache: Pat
     for i, other in enumerate(others):
         Xa, ya, _ = epochs(data[other], used_runs, s.epoch_len, band=s.net_band)
         if s.align:
-            Xa = align(Xa, alignment(Xa))
+            Xa = align(Xa, reference_matrix(Xa))
         k = balanced_indices(ya, s.seed + 1 + i)
         Xo.append(crops(Xa[k], s.crop_starts, s.crop_len))
         yo.append(np.repeat(ya[k], len(s.crop_starts)))
@@ -444,7 +438,7 @@ def run(args) -> dict:
             keep = balanced_indices(ytr, s.seed)
             Xtr, ytr = Xtr[keep], ytr[keep]
             Xte, yte, _ = epochs(runs, test_runs, L, band=s.net_band)
-            A = alignment(Xtr) if s.align else None  # from this subject's training epochs only
+            A = reference_matrix(Xtr) if s.align else None  # from this subject's training epochs only
             truth.append(yte)
             counts_tr = dict(zip(CLASSES, np.bincount(ytr, minlength=4).tolist()))
             counts_te = dict(zip(CLASSES, np.bincount(yte, minlength=4).tolist()))
