@@ -35,15 +35,21 @@ Methods (names containing ``atcnet`` are ours):
   calibration and test epochs by the ``R^{-1/2}`` of its calibration epochs only (what the app
   can apply online);
 * ``ens_atcnet_ts``: class probabilities of ``group_atcnet`` and ``ts_lr`` averaged;
-* ``chosen``: the app's choice per participant between the fine-tuned group model, the
-  Riemannian decoder and their ensemble, on the participant's calibration folds only
-  (:func:`decoder.selection.choose_decoder`; skipped, said so, where that module is absent);
+* ``riemann``: the app's Riemannian decoder (:func:`decoder.models.riemann.fit_riemann`: the
+  TS+LR pipeline with its 8-30 Hz FIR inside each window, as it runs online);
+* ``chosen``: the app's choice per participant between the fine-tuned group model, ``riemann``
+  and their mean-probability ensemble, by :func:`decoder.selection.choose_decoder` on the
+  participant's calibration runs only: leave-one-dataset-out, a dataset holding every class
+  (2 runs per kind: 4 + 6 vs 8 + 10; 1 run per kind: the first vs the second half of the cues
+  of runs 4 and 6); the winner, trained on all the calibration runs, is scored on the test runs
+  (skipped, said so, where decoder.selection is absent);
 * ``csp_lda`` and ``ts_lr``: decoder_accuracy's classical peers (8-30 Hz, CSP 8 + LDA;
   OAS covariances -> tangent space -> logistic regression).
 
 Pre-training pool: every subject of ``--pretrain-data`` with imagery runs (or ``--pool``), minus
-the test subject, so with ``--pretrain-data`` = ``--data`` it is leave-one-subject-out (one group
-model per test subject) and with another folder one group model serves every test subject.
+the test subject (by code, whichever folder), so with ``--pretrain-data`` = ``--data`` it is
+leave-one-subject-out (one group model per test subject) and with a folder of other people one
+group model serves every test subject.
 Each pool subject contributes its imagery runs (``--dev``: runs 4-10 only), balanced over the
 classes it has (N subsampled to its largest task class, then at most ``--pool-per-class`` epochs
 per class, seeded), so subjects without feet runs add L, R and N. The group model has one output
@@ -344,7 +350,8 @@ def run(args) -> dict:
     pool_runs = {p: imagery_runs_of(pre_dir, p, args.dev) for p in pool_all}
 
     def pool_for(sub: str) -> list[str]:
-        out = [p for p in pool_all if p != sub or not same_folder]
+        # a code names one participant: never in their own pool, even from a copy of the folder
+        out = [p for p in pool_all if p != sub]
         if args.pool_groups and same_folder:
             grp = group_of[sub]
             out = [p for p in out if group_of.get(p) != grp]
