@@ -3,7 +3,123 @@
     python benchmarks/calibration_curve.py --data DIR --pretrain-data DIR --subjects S.. --json FILE
         [--pool S..] [--methods ...] [--seeds 0 1] [--dev] [--cache DIR] [--threads 1] [--quick]
 
-RESULTS_PLACEHOLDER
+Results (2-core CPU shared with three other jobs, load 6-9, one torch thread): balanced accuracy
+(leading "0" dropped) and kappa on the test runs 12 + 14, one network per method. "+-" is the
+seed-to-seed noise, the standard deviation over seeds 0 and 1 of the mean over subjects; it was
+measured on --dev (table 3: 0.003-0.04 for the networks, 0.01-0.02 for the Riemannian peers, whose
+seed changes only the rest epochs kept); tables 1 and 2 ran one seed. One subject's score carries a
+standard error of about 0.07 (about 53 test epochs), a mean over eight about 0.025.
+
+1. Leave-one-subject-out on S001-S008, pool = the other 23 subjects of ../shared/data/eegmmidb
+   (S009-S024 without feet), --pretrain-epochs 10 (what fitted the shared CPU; the default is now 40,
+   see 3), fine-tuning 60 epochs, seed 0 (unfinished at the deadline: the subjects done are shown):
+
+    python benchmarks/calibration_curve.py --data ../shared/data/eegmmidb --pretrain-data ../shared/data/eegmmidb
+        --subjects S001 S002 S003 S004 S005 S006 S007 S008 --pretrain-epochs 10 --threads 1 --json curve.json
+
+    balanced accuracy      runs  S001  S002  S003  S004  S005   mean (+-seed)
+    atcnet                    1  .526  .312  .463  .486  .182   0.394
+    group_atcnet              1  .299  .449  .450  .685  .282   0.433
+    group_atcnet_ea           1  .516  .426  .562  .631  .530   0.533
+    ens_atcnet_ts             1  .507  .678  .344  .665  .338   0.506
+    chosen                    1  .564  .642  .352  .473  .256   0.457
+    riemann                   1  .564  .642  .294  .473  .256   0.446
+    csp_lda                   1  .319  .468  .463  .741  .245   0.447
+    ts_lr                     1  .440  .630  .321  .567  .361   0.464
+    atcnet                    2  .729  .563  .513  .680  .356   0.568
+    group_atcnet              2  .320  .536  .338  .680  .441   0.463
+    group_atcnet_ea           2  .583  .435  .499  .662  .460   0.528
+    ens_atcnet_ts             2  .599  .636  .235  .689  .372   0.506
+    chosen                    2  .645  .613  .338  .737  .468   0.560
+    riemann                   2  .645  .613  .244  .666  .416   0.517
+    csp_lda                   2  .607  .573  .204  .724  .232   0.468
+    ts_lr                     2  .607  .642  .244  .697  .328   0.504
+
+    kappa                  runs  S001  S002  S003  S004  S005   mean (+-seed)
+    atcnet                    1 +0.26 +0.05 +0.21 +0.43 -0.01   +0.19
+    group_atcnet              1 +0.05 +0.22 +0.15 +0.65 +0.07   +0.23
+    group_atcnet_ea           1 +0.27 +0.19 +0.34 +0.61 +0.44   +0.37
+    ens_atcnet_ts             1 +0.29 +0.46 +0.07 +0.68 +0.17   +0.33
+    chosen                    1 +0.38 +0.42 +0.08 +0.41 +0.09   +0.28
+    riemann                   1 +0.38 +0.42 +0.04 +0.41 +0.09   +0.27
+    csp_lda                   1 +0.10 +0.23 +0.21 +0.74 -0.04   +0.25
+    ts_lr                     1 +0.24 +0.39 +0.04 +0.54 +0.17   +0.28
+    atcnet                    2 +0.46 +0.24 +0.30 +0.65 +0.14   +0.36
+    group_atcnet              2 +0.07 +0.24 +0.02 +0.65 +0.24   +0.24
+    group_atcnet_ea           2 +0.38 +0.20 +0.28 +0.64 +0.34   +0.37
+    ens_atcnet_ts             2 +0.45 +0.35 +0.01 +0.67 +0.17   +0.33
+    chosen                    2 +0.58 +0.37 +0.02 +0.76 +0.32   +0.41
+    riemann                   2 +0.58 +0.37 +0.02 +0.66 +0.25   +0.38
+    csp_lda                   2 +0.46 +0.31 -0.04 +0.70 +0.01   +0.29
+    ts_lr                     2 +0.46 +0.43 +0.02 +0.69 +0.10   +0.34
+
+    subjects: S001 S002 S003 S004 S005; seeds: 0
+
+2. The same test split, group model pre-trained for 40 epochs (the new default), Euclidean
+   alignment, pools leaving out half of S001-S008 (--pool-groups 2: S001-S004 pre-trained on
+   S005-S024 and the other way round; 2 group models instead of 8), seed 0 (partial):
+
+    python benchmarks/calibration_curve.py --data ../shared/data/eegmmidb --pretrain-data ../shared/data/eegmmidb
+        --subjects S001 S002 S003 S004 S005 S006 S007 S008 --pool-groups 2 --pretrain-epochs 40
+        --methods group_atcnet_ea --threads 1
+
+    balanced accuracy      runs  S001  S002  S003  S004   mean (+-seed)
+    group_atcnet_ea           1  .647  .569  .510  .556   0.571
+    group_atcnet_ea           2  .672  .579  .491  .627   0.592
+
+    kappa                  runs  S001  S002  S003  S004   mean (+-seed)
+    group_atcnet_ea           1 +0.43 +0.33 +0.27 +0.50   +0.38
+    group_atcnet_ea           2 +0.48 +0.30 +0.20 +0.59   +0.40
+
+    subjects: S001 S002 S003 S004; seeds: 0
+
+3. Development (--dev: 1 run per kind, folds 4 + 6 -> 8 + 10 and back, runs 12 and 14 of nobody
+   read; --pool-groups 2; pre-training 10 epochs; seeds 0 and 1, partial):
+
+    python benchmarks/calibration_curve.py --data ../shared/data/eegmmidb --subjects S001 S002 S003 S004 S005
+        S006 S007 S008 --dev --pool-groups 2 --seeds 0 1 --finetune-epochs 60 15
+        --methods group_atcnet group_atcnet_ea ens_atcnet_ts chosen riemann ts_lr --threads 1
+
+    balanced accuracy      runs  S001  S002  S003  S004  S005   mean (+-seed)
+    group_atcnet@ft60         1  .337  .365  .340  .545  .356   0.389 +-0.011
+    group_atcnet@ft15         1  .299  .315  .332  .477  .286   0.342 +-0.011
+    group_atcnet_ea@ft60      1  .402  .386  .360  .517  .388   0.411 +-0.039
+    group_atcnet_ea@ft15      1  .388  .370  .346  .465  .413   0.396 +-0.038
+    ens_atcnet_ts@ft60        1  .650  .635  .240  .667  .365   0.512 +-0.003
+    ens_atcnet_ts@ft15        1  .603  .602  .209  .647  .331   0.478 +-0.019
+    chosen                    1  .738  .679  .230  .592  .353   0.518 +-0.017
+    riemann                   1  .732  .679  .224  .583  .303   0.504 +-0.018
+    ts_lr                     1  .645  .605  .250  .550  .262   0.462 +-0.012
+
+    kappa                  runs  S001  S002  S003  S004  S005   mean (+-seed)
+    group_atcnet@ft60         1 +0.08 +0.15 +0.08 +0.57 +0.22   +0.22 +-0.009
+    group_atcnet@ft15         1 +0.02 +0.07 +0.07 +0.50 +0.04   +0.14 +-0.013
+    group_atcnet_ea@ft60      1 +0.21 +0.18 +0.16 +0.54 +0.21   +0.26 +-0.033
+    group_atcnet_ea@ft15      1 +0.17 +0.15 +0.10 +0.47 +0.21   +0.22 +-0.033
+    ens_atcnet_ts@ft60        1 +0.41 +0.44 +0.03 +0.68 +0.23   +0.36 +-0.001
+    ens_atcnet_ts@ft15        1 +0.34 +0.38 +0.00 +0.65 +0.14   +0.30 +-0.023
+    chosen                    1 +0.52 +0.47 +0.04 +0.57 +0.21   +0.36 +-0.028
+    riemann                   1 +0.51 +0.47 +0.03 +0.56 +0.09   +0.33 +-0.024
+    ts_lr                     1 +0.41 +0.35 +0.03 +0.53 +0.05   +0.27 +-0.019
+
+    subjects: S001 S002 S003 S004 S005; seeds: 0 1
+
+   and with 40 pre-training epochs (seed 0, --methods group_atcnet_ea --pretrain-epochs 40):
+
+    balanced accuracy      runs  S001  S002  S003  S004  S005  S006  S007  S008   mean (+-seed)
+    group_atcnet_ea           1  .603  .493  .544  .617  .377  .395  .794  .459   0.535
+
+    kappa                  runs  S001  S002  S003  S004  S005  S006  S007  S008   mean (+-seed)
+    group_atcnet_ea           1 +0.35 +0.26 +0.26 +0.60 +0.23 +0.17 +0.68 +0.25   +0.35
+
+    subjects: S001 S002 S003 S004 S005 S006 S007 S008; seeds: 0
+
+   What it chose: fine-tuning 60 epochs rather than 15 (+0.02 to +0.04, above the noise, with and
+   without alignment, at the app's ~30 calibration epochs); Euclidean alignment (+0.02 to +0.05);
+   40 pre-training epochs (10 underfit the pool: training accuracy 0.36; 40: +0.08 on dev, group
+   model then above the Riemannian decoder); the per-participant choice (``chosen``) at least as
+   good as its best fixed candidate (it mostly picks ``riemann`` or the ensemble while the group
+   model is the weak one); the app's in-window Riemannian decoder above the whole-run TS+LR.
 
 Data and classes are those of ``benchmarks/decoder_accuracy.py`` (its loading, epoching,
 balancing, CSP+LDA, TS+LR and scoring are imported from there): eegmmidb layout, the app's 16
@@ -117,7 +233,7 @@ class BenchError(Exception):
 class CurveSettings:
     """Defaults chosen with ``--dev`` and the time budget (see the module docstring)."""
 
-    base: Settings = field(default_factory=lambda: Settings(ensemble=1, pretrain_epochs=10))
+    base: Settings = field(default_factory=lambda: Settings(ensemble=1, pretrain_epochs=40))
     finetune_epochs: tuple[int, ...] = (60,)
     pool_per_class: int = 10
     seeds: tuple[int, ...] = (0,)
