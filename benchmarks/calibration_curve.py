@@ -12,7 +12,7 @@ standard error of about 0.07 (about 53 test epochs), a mean over eight about 0.0
 
 1. Leave-one-subject-out on S001-S008, pool = the other 23 subjects of ../shared/data/eegmmidb
    (S009-S024 without feet), --pretrain-epochs 10 (what fitted the shared CPU; the default is now 40,
-   see 3), fine-tuning 60 epochs, seed 0 (wall time 4316 s):
+   see 2 and 3), fine-tuning 60 epochs, seed 0 (wall time 4316 s):
 
     python benchmarks/calibration_curve.py --data ../shared/data/eegmmidb --pretrain-data ../shared/data/eegmmidb
         --subjects S001 S002 S003 S004 S005 S006 S007 S008 --pretrain-epochs 10 --threads 1 --json curve.json
