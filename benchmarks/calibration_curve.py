@@ -501,8 +501,10 @@ def run(args) -> dict:
                 raise BenchError(f"{sub}: the pre-training pool is empty (it never holds the test subject)")
     distinct_pools = sorted({tuple(p) for p in pools.values()}) if uses_group else []
     variants = [ea for ea, m in ((False, "group_atcnet"), (True, "group_atcnet_ea")) if m in methods]
-    if ("ens_atcnet_ts" in methods or "chosen" in methods) and False not in variants:
+    if "ens_atcnet_ts" in methods and False not in variants:
         variants.insert(0, False)
+    if "chosen" in methods and args.chosen_ea not in variants:
+        variants.append(args.chosen_ea)
 
     t0 = time.perf_counter()
     data = {sub: load_subject(data_dir, sub, runs_of[sub]) for sub in subjects}
@@ -648,7 +650,8 @@ def run_fold(
     group_first: dict[int, np.ndarray] = {}
     for ea in (False, True):
         name = "group_atcnet_ea" if ea else "group_atcnet"
-        if name not in methods and (ea or not ({"ens_atcnet_ts", "chosen"} & set(methods))):
+        for_chosen = "chosen" in methods and ea == args.chosen_ea
+        if name not in methods and not for_chosen and (ea or "ens_atcnet_ts" not in methods):
             continue
         t = time.perf_counter()
         bases = [get_group(pool, ea, k) for k in nets]
@@ -657,7 +660,7 @@ def run_fold(
         for e in cs.finetune_epochs:
             models = [finetuned(b, bc, Xa_tr, yl, sub_classes, s, e, k) for (b, bc), k in zip(bases, nets)]
             p = net_proba(models, Xa_te)
-            if not ea:
+            if ea == args.chosen_ea:  # the chosen method's group candidate: one network
                 group_first[e] = net_proba(models[:1], Xa_te)
             if name in methods:
                 probs[name + ft_names[e]] = p
@@ -675,10 +678,11 @@ def run_fold(
             probs["riemann"] = riemann_p
     if "chosen" in methods:
         e = cs.finetune_epochs[0]
-        (b, bc), k = get_group(pool, False, nets[0]), nets[0]
+        (b, bc), k = get_group(pool, args.chosen_ea, nets[0]), nets[0]
 
         def finetune_fn(X, y, seed=0):  # a fold's half of one run holds 3-4 epochs of a class
-            return finetuned(b, bc, X, y, sub_classes, s, e, k, min_per_class=1)
+            A = reference_matrix(X) if args.chosen_ea else None  # from the fold's own training epochs
+            return finetuned(b, bc, align(X, A), y, sub_classes, s, e, k, min_per_class=1), A
 
         probs["chosen"] = chosen_proba(
             sub, Xtr, yl, rtr, train_runs, n_out, group_first[e], riemann_p, finetune_fn, seed, choices, amount
@@ -710,9 +714,14 @@ def chosen_proba(sub, Xtr, yl, rtr, train_runs, n_out, group_p, riemann_p, finet
     ensemble, chosen by :func:`decoder.selection.choose_decoder` on the calibration runs only."""
     from decoder.models.riemann import fit_riemann
     from decoder.selection import choose_decoder
+    from decoder.training import predict_proba
 
     def riemann(X, y, seed=0):
-        return fit_riemann(X, y, n_outputs=n_out, seed=seed)
+        return fit_riemann(X, y, n_outputs=n_out, seed=seed), None
+
+    def predict(model_and_alignment, X):  # the network sees its aligned input, Riemann the raw one
+        model, A = model_and_alignment
+        return predict_proba(model, align(X, A))
 
     groups = selection_groups(rtr, train_runs)
     choice = choose_decoder(
@@ -723,6 +732,7 @@ def chosen_proba(sub, Xtr, yl, rtr, train_runs, n_out, group_p, riemann_p, finet
         seed=seed,
         n_classes=n_out,
         ensembles={"ensemble": ("group_atcnet", "riemann")},
+        predict=predict,
     )
     choices.setdefault(sub, {}).setdefault(amount, []).append(choice.to_dict())
     print(f"    chosen: {choice.summary()}", flush=True)
@@ -778,6 +788,9 @@ def parse(argv=None):
     ap.add_argument("--seeds", type=int, nargs="+", help="repeat everything per seed; means +- seed noise")
     ap.add_argument("--threads", type=int, help="torch threads (default: torch's; 1 on a shared machine)")
     ap.add_argument("--dev", action="store_true", help="validation folds inside runs 4-10 (12 and 14 never read)")
+    ap.add_argument(
+        "--chosen-ea", action="store_true", help="chosen: the group candidate is the aligned one (group_atcnet_ea)"
+    )
     ap.add_argument("--pool-groups", type=int, help="pools leave out whole groups of test subjects (cheaper dev)")
     ap.add_argument("--cache", default=str(DEFAULT_CACHE), help="group model cache folder ('' for none)")
     ap.add_argument("--budget-s", type=float, default=3600.0, help="time the run should fit in (printed)")
