@@ -43,11 +43,14 @@ def test_quick_run_writes_the_curve_and_never_pretrains_on_the_test_subject(tmp_
     assert args.choices["S001"]["2"][0]["chosen"] in ("group_atcnet", "riemann", "ensemble")
 
     # a second run with the same pools loads the group models from the cache
-    args = cc.parse([*common, "--methods", "group_atcnet", "group_atcnet_ea"])
-    cc.run(args)
+    # (and the chosen method can take the aligned group model as its network candidate)
+    args = cc.parse([*common, "--methods", "group_atcnet", "group_atcnet_ea", "chosen", "--chosen-ea"])
+    results = cc.run(args)
     text = capsys.readouterr().out
     assert "pre-training group" not in text
     assert "group models trained: 0 (0 s), loaded from the cache: 4" in text
+    assert set(results["S009"]) == {"group_atcnet", "group_atcnet_ea", "chosen"}
+    assert set(args.choices["S009"]) == {"1", "2"}
 
 
 def test_bad_input_is_named_before_any_training(tmp_path, capsys):
