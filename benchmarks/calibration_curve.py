@@ -12,7 +12,7 @@ standard error of about 0.07 (about 53 test epochs), a mean over eight about 0.0
 
 1. Leave-one-subject-out on S001-S008, pool = the other 23 subjects of ../shared/data/eegmmidb
    (S009-S024 without feet), --pretrain-epochs 10 (what fitted the shared CPU; the default is now 40,
-   see 2 and 3), fine-tuning 60 epochs, seed 0 (wall time 4316 s):
+   see 3), fine-tuning 60 epochs, seed 0 (wall time 4316 s):
 
     python benchmarks/calibration_curve.py --data ../shared/data/eegmmidb --pretrain-data ../shared/data/eegmmidb
         --subjects S001 S002 S003 S004 S005 S006 S007 S008 --pretrain-epochs 10 --threads 1 --json curve.json
@@ -73,6 +73,32 @@ standard error of about 0.07 (about 53 test epochs), a mean over eight about 0.0
 
     subjects: S001 S002 S003 S004 S005 S006 S007 S008; seeds: 0
 
+   and the app's choice with that aligned group model as its network candidate (the same command
+   with --methods group_atcnet_ea chosen riemann ts_lr --chosen-ea; the group models came from the
+   cache; wall time 273 s):
+
+    balanced accuracy      runs  S001  S002  S003  S004  S005  S006  S007  S008   mean (+-seed)
+    group_atcnet_ea           1  .647  .569  .510  .556  .355  .411  .621  .525   0.524
+    chosen                    1  .564  .642  .548  .473  .449  .411  .783  .684   0.569
+    riemann                   1  .564  .642  .294  .473  .256  .100  .612  .568   0.439
+    ts_lr                     1  .440  .630  .321  .567  .361  .123  .394  .482   0.415
+    group_atcnet_ea           2  .672  .579  .491  .627  .412  .439  .756  .498   0.559
+    chosen                    2  .835  .751  .491  .698  .412  .311  .831  .498   0.603
+    riemann                   2  .645  .613  .244  .666  .416  .165  .681  .465   0.487
+    ts_lr                     2  .607  .642  .244  .697  .328  .140  .640  .410   0.464
+
+    kappa                  runs  S001  S002  S003  S004  S005  S006  S007  S008   mean (+-seed)
+    group_atcnet_ea           1 +0.43 +0.33 +0.27 +0.50 +0.22 +0.19 +0.40 +0.36   +0.34
+    chosen                    1 +0.38 +0.42 +0.27 +0.41 +0.38 +0.19 +0.58 +0.53   +0.40
+    riemann                   1 +0.38 +0.42 +0.04 +0.41 +0.09 -0.07 +0.37 +0.41   +0.26
+    ts_lr                     1 +0.24 +0.39 +0.04 +0.54 +0.17 -0.05 +0.16 +0.35   +0.23
+    group_atcnet_ea           2 +0.48 +0.30 +0.20 +0.59 +0.31 +0.20 +0.59 +0.27   +0.37
+    chosen                    2 +0.69 +0.49 +0.20 +0.67 +0.31 +0.14 +0.67 +0.27   +0.43
+    riemann                   2 +0.58 +0.37 +0.02 +0.66 +0.25 -0.04 +0.48 +0.17   +0.31
+    ts_lr                     2 +0.46 +0.43 +0.02 +0.69 +0.10 -0.14 +0.45 +0.16   +0.27
+
+    subjects: S001 S002 S003 S004 S005 S006 S007 S008; seeds: 0
+
 3. Development (--dev: 1 run per kind, folds 4 + 6 -> 8 + 10 and back, runs 12 and 14 of nobody
    read; --pool-groups 2; pre-training 10 epochs; seeds 0 and 1, wall time 4102 s):
 
@@ -126,9 +152,12 @@ standard error of about 0.07 (about 53 test epochs), a mean over eight about 0.0
 Against the issue's targets (table 1, 10 pre-training epochs): group model + alignment with 1 run
 per kind 0.497 vs subject-only ATCNet with 2 runs 0.505 (-0.008, within the noise: not shown to
 reach it) and vs the best classical peer with 2 runs, TS+LR 0.464 (+0.033: met); ``chosen`` with 2
-runs 0.499 vs TS+LR + 0.05 = 0.514 (not met). With 40 pre-training epochs (table 2, pools of 20)
-the group model + alignment reaches 0.524 with 1 run per kind (>= 0.505 and 0.464: both met) and
-0.559 with 2 (TS+LR + 0.095), but ``chosen`` has not been rerun with that group model.
+runs 0.499 vs TS+LR + 0.05 = 0.514 (not met). With 40 pre-training epochs and the aligned group
+model as the chosen method's candidate (table 2, pools of 20 instead of 23): the group model +
+alignment reaches 0.524 with 1 run per kind (>= 0.505 and >= 0.464: met), ``chosen`` 0.569 with 1
+run per kind and 0.603 with 2 (TS+LR + 0.139: met; it picked the ensemble 9 times, the group model
+4, riemann 3). Those settings (40 epochs, --chosen-ea) have not been run leave-one-subject-out
+with 23-subject pools (16 group models of 40 epochs did not fit the shared CPU before the deadline).
 
 Time: one group model of 10 epochs on the 760-epoch pool takes 28 s on a quiet machine and 80-160 s
 at load 6-9; 40 epochs four times that. Table 1 took 4316 s at load 6-9 (16 group models, 1274 s;
