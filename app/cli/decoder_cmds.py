@@ -51,6 +51,25 @@ def add_parsers(sub) -> None:
     p.add_argument("--epochs", type=EPOCHS, default=0, help="epochs (default: the paper's 500)")
 
     p = sub.add_parser(
+        "pretrain-group",
+        help="pre-train a group model on the calibration runs of any set of participants",
+        description="Pre-trains ATCNet on every complete calibration run (any day) of the named "
+        "participants (imported, simulated or recorded), balanced within each dataset over the classes "
+        "it has (a participant without feet runs is fine; a class that no participant has is an error), "
+        "validates on the pool's validation runs (none when the pool has none) and registers the model "
+        "with its pool. An interrupted pre-training resumes from its checkpoint when the same command "
+        "runs again. A first day can then fine-tune it: mi-teleop study --protocol paper-day0-group "
+        "--base-model ID.",
+    )
+    add_data_dir_argument(p)
+    p.add_argument("--participants", nargs="+", required=True, metavar="CODE", help="the pool's participants")
+    p.add_argument("--epochs", type=EPOCHS, default=0, help="epochs (default 100)")
+    p.add_argument("--seed", type=int_range(0, MAX_SEED), default=0)
+    p.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
+    p.add_argument("--name", default=None, help="the model's name (default group-<N>p); names its files")
+    p.add_argument("--threads", type=int_range(1, 256), default=None, help="torch CPU threads (default: torch's)")
+
+    p = sub.add_parser(
         "finetune",
         help="fine-tune the pre-trained model on one day's 3 calibration datasets",
         description="Fine-tunes (CV block and final layer, 15 epochs, Adam 1e-3, weight decay "
@@ -229,6 +248,7 @@ def _open_readonly(args, what: str, needs: int):
 def run(args) -> int:
     return {
         "train": cmd_train,
+        "pretrain-group": cmd_pretrain_group,
         "finetune": cmd_train,
         "evaluate": cmd_evaluate,
         "models": cmd_models,
@@ -339,6 +359,49 @@ def cmd_train(args) -> int:
         return 0 if not res.cancelled else 1
     except (TrainingJobError, ValueError, KeyError) as e:
         print(f"{args.command}: {_message(e)}", file=sys.stderr)
+        return 2
+    finally:
+        _close(db, lock)
+
+
+def cmd_pretrain_group(args) -> int:
+    from app.storage.db import validate_code
+    from app.training.group import GroupRequest, GroupTrainingJob, check_name
+    from app.training.job import TrainingJobError
+
+    try:
+        codes = [validate_code(p) for p in args.participants]
+        name = check_name(args.name) if args.name is not None else None
+        check_torch_device(args.device)
+    except ValueError as e:
+        print(f"pretrain-group: {e}", file=sys.stderr)
+        return 2
+    data_dir, db, lock = _open(args)
+    try:
+        req = GroupRequest(codes, epochs=args.epochs, seed=args.seed, device=args.device, name=name)
+        req.num_threads = args.threads
+        job = GroupTrainingJob(
+            db,
+            data_dir,
+            req,
+            progress=_progress_printer(),
+            status=lambda text: print(f"pretrain-group: {text}", flush=True),
+        )
+        try:
+            job.check()  # every participant has runs: before the first side effect
+            res = job.run()
+        except KeyboardInterrupt:
+            print(
+                "pretrain-group: interrupted; the same command resumes from the last completed epoch",
+                file=sys.stderr,
+            )
+            return 130
+        print(f"pretrain-group: {res.message}")
+        if res.evaluation is not None:
+            print(_matrix(res.evaluation))
+        return 0 if not res.cancelled else 1
+    except (TrainingJobError, ValueError, KeyError) as e:
+        print(f"pretrain-group: {_message(e)}", file=sys.stderr)
         return 2
     finally:
         _close(db, lock)

@@ -83,6 +83,18 @@ def main(argv=None) -> int:
         return EXIT_USAGE
 
 
+DECODER_COMMANDS = (
+    "train",
+    "pretrain-group",
+    "finetune",
+    "evaluate",
+    "models",
+    "import",
+    "simulate",
+    "replay-decisions",
+)
+
+
 def _dispatch(parser, args) -> int:
     if args.command == "sim-eeg":
         from drivers.eeg.simulator import cli as simulator
@@ -112,7 +124,7 @@ def _dispatch(parser, args) -> int:
         from app.cli import results_cmds
 
         return results_cmds.run(args)
-    if args.command in ("train", "finetune", "evaluate", "models", "import", "simulate", "replay-decisions"):
+    if args.command in DECODER_COMMANDS:
         from app.cli import decoder_cmds as decoder_cli
 
         return decoder_cli.run(args)
