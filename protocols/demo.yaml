@@ -3,7 +3,7 @@
 # Every field is documented in protocols/README.md. Check it: mi-teleop protocol check demo
 schema: 1
 name: demo
-description: "Demo day: every phase of day 0 with 1-2 runs each (about 5 minutes)."
+description: "Demo day: every phase of day 0 with 1-2 runs each, fine-tuning the shipped demo group model (about 5 minutes)."
 day_kind: first
 cue_seconds: 7
 sequences_per_class: 1
@@ -22,5 +22,8 @@ phases:
   - {kind: practice, runs: 1, rest_between_runs_s: 5, instructions: "Try the movements, then imagine them."}
   - {kind: calibration, datasets: 2, runs_per_dataset: 1, rest_between_runs_s: 5, rest_between_datasets_s: 5}
   - {kind: validation, datasets: 1, runs_per_dataset: 1, rest_between_runs_s: 5}
-  - {kind: training, mode: pretrain, epochs: 30}   # the demo trains briefly (the paper: 500)
+  # the day-N flow from a group model: fine-tunes resources/demo_group_model.pt (pre-trained on simulated
+  # participants; tools/make_demo_group_model.py) for the paper's 15 epochs; when that file is missing
+  # or corrupt it says so and pre-trains from scratch for 30 epochs instead
+  - {kind: training, mode: finetune, base_model: demo}
   - {kind: robot, sessions: 1, runs_per_session: 2, rest_between_runs_s: 5, rest_between_sessions_s: 5}

@@ -43,6 +43,9 @@ DAY_KINDS = ("first", "later")
 SYMBOLS = ("right", "left", "up", "down", "none")
 PHASE_KINDS = ("signal_check", "practice", "calibration", "validation", "training", "robot")
 TRAINING_MODES = ("pretrain", "finetune")
+#: where a fine-tuning starts: the participant's own pre-trained model (the paper's), a group model
+#: named when the day starts (``--base-model ID``), or the shipped demo group model
+BASE_MODELS = ("participant", "group", "demo")
 #: Phase kinds that record runs (the others are researcher steps without cues).
 RUN_KINDS = ("practice", "calibration", "validation", "robot")
 #: What a run of each kind sends to the robot (protocols.commands): the cued class during
@@ -145,6 +148,7 @@ class Phase:
     mode: str | None
     instructions: str
     epochs: int = 0  #: training phases: epochs to train; 0 = the paper's (pre-train 500, fine-tune 15)
+    base_model: str = "participant"  #: fine-tuning phases: what they start from (BASE_MODELS)
 
     @property
     def n_runs(self) -> int:
@@ -319,7 +323,7 @@ _PHASE_KEYS = {
         "rest_between_runs_s": ("seconds", DEFAULT_REST_BETWEEN_RUNS_S),
         "rest_between_datasets_s": ("seconds", DEFAULT_REST_BETWEEN_DATASETS_S),
     },
-    "training": {"mode": ("mode", _REQUIRED), "epochs": ("int", 0)},
+    "training": {"mode": ("mode", _REQUIRED), "epochs": ("int", 0), "base_model": ("base_model", "participant")},
     "robot": {
         "sessions": ("int", _REQUIRED),
         "runs_per_session": ("int", _REQUIRED),
@@ -333,6 +337,7 @@ _ENUMS = {
     "symbol": ("symbol", SYMBOLS),
     "kind": ("phase kind", PHASE_KINDS),
     "mode": ("training mode", TRAINING_MODES),
+    "base_model": ("base model", BASE_MODELS),
 }
 
 
@@ -695,7 +700,18 @@ class _Parser:
             else:
                 blocks, rpb, rb, rbb = 0, 0, 0.0, 0.0
             phases.append(
-                Phase(i, kind, blocks, rpb, rb, rbb, f.get("mode"), f["instructions"], int(f.get("epochs", 0)))
+                Phase(
+                    i,
+                    kind,
+                    blocks,
+                    rpb,
+                    rb,
+                    rbb,
+                    f.get("mode"),
+                    f["instructions"],
+                    int(f.get("epochs", 0)),
+                    f.get("base_model", "participant"),
+                )
             )
             nodes.append(pnode)
         return phases, nodes
@@ -784,12 +800,21 @@ class _Parser:
             path = f"phases[{p.index}]"
             if p.kind == "training":
                 mode_node = next(v for k, v in node.value if self.scalar(k) == "mode")
-                if p.mode == "finetune" and day_kind == "first":
+                if p.mode == "finetune" and day_kind == "first" and p.base_model == "participant":
                     self.err(
                         mode_node,
                         f"{path}.mode",
                         "finetune on a first day (day_kind: first): there "
-                        "is no pre-trained model yet; use mode: pretrain, or day_kind: later",
+                        "is no pre-trained model of the participant yet; use mode: pretrain, day_kind: later, "
+                        "or base_model: group (a group model chosen with --base-model)",
+                    )
+                elif p.mode == "pretrain" and p.base_model != "participant":
+                    base_node = next(v for k, v in node.value if self.scalar(k) == "base_model")
+                    self.err(
+                        base_node,
+                        f"{path}.base_model",
+                        f"base_model: {p.base_model} with mode: pretrain; a pre-training starts from scratch "
+                        "(base_model is for mode: finetune)",
                     )
                 elif p.mode == "pretrain" and day_kind == "later":
                     self.err(

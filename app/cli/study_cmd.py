@@ -20,7 +20,7 @@ from app.cli.options import DAY, SEED, SKILL, add_gui_options, add_headsets
 from app.paths import add_data_dir_argument
 from app.session.spec import RobotSpec, SessionSpec, SimSpec
 from drivers.robot.base import RobotLimits
-from protocols.argtypes import finite_float, shown
+from protocols.argtypes import finite_float, int_range, shown
 
 #: the Go1's high-level UDP endpoint on its wired network
 DEFAULT_ROBOT_ADDRESS = "192.168.123.161:8082"
@@ -58,9 +58,60 @@ def cmd_study(args) -> int:
         print(f"study: {e}", file=sys.stderr)
         return 2
     try:
-        return _run_study(args, session_spec(args, protocol, code, partners, robot, lock))
+        try:
+            base_id = check_base_model_arg(args, protocol, lock.data_dir)
+        except ValueError as e:
+            print(f"study: {e}", file=sys.stderr)
+            return 2
+        spec = session_spec(args, protocol, code, partners, robot, lock)
+        if base_id is not None:
+            import dataclasses
+
+            spec = dataclasses.replace(spec, base_model_id=base_id)
+        return _run_study(args, spec)
     finally:
         lock.release()
+
+
+def check_base_model_arg(args, protocol, data_dir: Path) -> int | None:
+    """``--base-model ID`` checked before anything starts: the protocol fine-tunes, and the model
+    exists in the data folder, is ok, has its registered file and fits the montage. A protocol
+    whose fine-tuning starts from a group model (``base_model: group``) needs it. ValueError naming
+    the problem; nothing is written (the database is read read-only)."""
+    from app.paths import DB_NAME
+
+    base_id = getattr(args, "base_model", None)
+    tune = [p for p in protocol.phases if p.kind == "training" and p.mode == "finetune"]
+    if base_id is None:
+        if any(p.base_model == "group" for p in tune):
+            raise ValueError(
+                f"protocol {protocol.name!r} fine-tunes a group model: name it with --base-model ID "
+                "(mi-teleop models lists the registered ones; mi-teleop pretrain-group makes one)"
+            )
+        return None
+    if not tune:
+        raise ValueError(
+            f"--base-model {base_id}: protocol {protocol.name!r} has no fine-tuning phase (its training pre-trains)"
+        )
+    db_path = Path(data_dir) / DB_NAME
+    if not db_path.is_file():
+        raise ValueError(f"--base-model {base_id}: {data_dir} holds no study database, so no model {base_id}")
+    from app.storage.db import DatabaseError
+    from app.storage.readonly import open_readonly
+    from app.training.group import check_base_model
+    from app.training.job import TrainingJobError
+
+    try:
+        db = open_readonly(db_path, "check --base-model", needs=4)
+    except DatabaseError as e:
+        raise ValueError(f"--base-model {base_id}: {e}") from None
+    try:
+        check_base_model(db, data_dir, base_id)
+    except TrainingJobError as e:
+        raise ValueError(str(e)) from None
+    finally:
+        db.close()
+    return int(base_id)
 
 
 def session_spec(args, protocol, code, partners, robot: RobotSpec, lock) -> SessionSpec:
@@ -378,6 +429,14 @@ def add_study_parser(sub) -> None:
         "day-0 calibration data (repeatable; the paper pairs A+B and C+D)",
     )
     p.add_argument("--device", default=None, help="torch device for training (default: cuda if available, else cpu)")
+    p.add_argument(
+        "--base-model",
+        type=int_range(1),
+        default=None,
+        metavar="ID",
+        help="the day's fine-tuning starts from this registered model, e.g. a group model of "
+        "`mi-teleop pretrain-group` (needed by paper-day0-group; checked before the day starts)",
+    )
     add_robot_arguments(p)
     add_data_dir_argument(p)
     add_gui_options(p)

@@ -209,7 +209,9 @@ def build_session(spec: SessionSpec, view: Callable[[SessionParts], object]) -> 
         if spec.train:
             from app.session.trainer import BackgroundTrainer
 
-            parts.trainer = BackgroundTrainer(partners=spec.partners, device=spec.device)
+            parts.trainer = BackgroundTrainer(
+                partners=spec.partners, device=spec.device, base_model_id=spec.base_model_id
+            )
         session.view = view(parts)
         session.controller = StudyController(parts, session.view.participant)
         session.view.attach(session.controller)

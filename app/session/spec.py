@@ -53,5 +53,6 @@ class SessionSpec:
     sim: SimSpec | None = None  # start the simulated participant
     partners: tuple[str, ...] = ()  # pre-training's partners (day 0)
     device: str | None = None  # torch device for training
+    base_model_id: int | None = None  # fine-tuning phases start from this model (``--base-model``, checked)
     train: bool = True  # a trainer for the training phases (False: they are skipped, saying so)
     out_dir: Path | None = None  # the recordings' folder (default: the data folder's recordings/)

@@ -58,10 +58,14 @@ class BackgroundTrainer(QtCore.QObject):
     result = QtCore.Signal(object)  # JobResult (or None on failure)
     _finished = QtCore.Signal(bool, str, object)
 
-    def __init__(self, partners=(), device: str | None = None, parent=None):
+    def __init__(self, partners=(), device: str | None = None, base_model_id: int | None = None, parent=None):
         super().__init__(parent)
         self.partners = list(partners)
         self.device = device
+        #: a fine-tuning's base model chosen when the day started (``--base-model``; checked by the caller)
+        self.base_model_id = base_model_id
+        #: how the window names the base model of this day's fine-tuning ("" before one is known)
+        self.base_model_text = ""
         self._cancel = threading.Event()
         self._thread: threading.Thread | None = None
         self._done = None
@@ -75,12 +79,14 @@ class BackgroundTrainer(QtCore.QObject):
     def start(self, controller, done) -> None:
         """Called by the controller when the study enters a training phase."""
         phase = controller.protocol.phases[controller.study.progress().phase_index]
+        mode, epochs, base_id, note = self._base(controller, phase)
         req = TrainRequest(
-            mode=phase.mode,
+            mode=mode,
             participant=controller.code,
             day_index=controller.day_index,
-            partners=self.partners if phase.mode == "pretrain" else [],
-            epochs=phase.epochs,
+            partners=self.partners if mode == "pretrain" else [],
+            base_model_id=base_id,
+            epochs=epochs,
             seed=controller.study.plan.seed,
             session_id=controller.live.session_id,
             device=self.device,
@@ -99,7 +105,10 @@ class BackgroundTrainer(QtCore.QObject):
         self.started.emit()
         who = " + ".join([req.participant, *req.partners])
         self.status.emit(
-            f"{'pre-training on ' + who if req.mode == 'pretrain' else 'fine-tuning for ' + who} (day {req.day_index})…"
+            f"{'pre-training on ' + who if req.mode == 'pretrain' else 'fine-tuning for ' + who} (day {req.day_index})"
+            + (f" from {self.base_model_text}" if req.mode == "finetune" and self.base_model_text else "")
+            + "…"
+            + (f" {note}" if note else "")
         )
 
         def work():
@@ -115,6 +124,36 @@ class BackgroundTrainer(QtCore.QObject):
 
         self._thread = threading.Thread(target=work, name="training", daemon=True)
         self._thread.start()
+
+    def _base(self, controller, phase) -> tuple[str, int, int | None, str]:
+        """(mode, epochs, base model id, note) of a training phase: the base model chosen with
+        ``--base-model`` for any fine-tuning, the shipped demo group model for ``base_model: demo``
+        (registered in this data folder; when it cannot be used, the old demo pre-training from
+        scratch, saying why), otherwise the phase's own (the participant's pre-trained model)."""
+        from app.training import group
+
+        db, data_dir = controller.live.db, controller.live.data_dir
+        if phase.mode != "finetune":
+            return phase.mode, phase.epochs, None, ""
+        base_id, note = self.base_model_id, ""
+        if base_id is None and phase.base_model == "demo":
+            try:
+                base_id = group.register_demo_model(db, data_dir)["id"]
+            except TrainingJobError as e:
+                log.warning("%s", e)
+                self.base_model_text = ""
+                return (
+                    "pretrain",
+                    group.DEMO_FALLBACK_EPOCHS,
+                    None,
+                    f"({e}; pre-training from scratch instead, {group.DEMO_FALLBACK_EPOCHS} epochs)",
+                )
+        if base_id is not None:
+            try:
+                self.base_model_text = group.describe(db.model(base_id))
+            except KeyError:
+                self.base_model_text = f"model {base_id}"
+        return phase.mode, phase.epochs, base_id, note
 
     def cancel(self) -> None:
         self._cancel.set()

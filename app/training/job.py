@@ -262,6 +262,9 @@ class TrainingJob:
             row = self.db.model(req.base_model_id)
         else:
             rows = [r for r in self.db.models(req.participant, kind="pretrained") if r["status"] == "ok"]
+            if not rows:  # a participant whose first day fine-tuned a group model: that model again
+                parents = [r["parent_id"] for r in self.db.models(req.participant, kind="finetuned") if r["parent_id"]]
+                rows = [r for r in map(self.db.model, parents[-1:]) if r["status"] == "ok"]
             if not rows:
                 raise TrainingJobError(
                     f"there is no pre-trained model that includes {req.participant}: pre-train on day 0 "
@@ -283,6 +286,9 @@ class TrainingJob:
             except ModelFileError as e:
                 raise TrainingJobError(str(e)) from e
         train_runs, train, trep, val_runs, val, vrep = self._data()
+        if base_row is not None:
+            who = "+".join(base_row["participants"])
+            self.status(f"starting from model {base_row['id']} ({base_row['kind']}, {who})")
         self.status(
             f"training data: {trep.text()}" + (f"; validation: {vrep.text()}" if vrep else "; no validation dataset")
         )

@@ -80,9 +80,25 @@ class StudyWindow(ResearcherWindow):
         c.message.connect(self._message)
         if hasattr(c.trainer, "progress"):  # a BackgroundTrainer
             self.training_view.follow(c.trainer)
+            c.trainer.result.connect(lambda _res: self._update_base_model())
+            c.trainer.started.connect(self._update_base_model)
+        self._update_base_model()
         self.status_timer.timeout.connect(self.refresh_study)
         self.status_timer.timeout.connect(self.refresh_robot)
         self.participant.set_symbols(c.protocol.symbols)
+        self.refresh_study()
+
+    def _update_base_model(self) -> None:
+        """Which model the day's fine-tuning starts (or started) from, for the study panel's head."""
+        from app.training.group import day_base_model_text
+
+        c = self.controller
+        if not any(p.kind == "training" for p in c.protocol.phases):
+            self.base_model_text = ""
+            return
+        chosen = getattr(c.trainer, "base_model_id", None)
+        text = day_base_model_text(c.live.db, c.live.session_id, chosen)
+        self.base_model_text = text or getattr(c.trainer, "base_model_text", "")
         self.refresh_study()
 
     def _on_decision(self, r) -> None:
@@ -166,6 +182,8 @@ class StudyWindow(ResearcherWindow):
         pr = st.progress()
         proto = c.protocol
         head = f"{c.code} · day {c.day_index} · {proto.name}"
+        if getattr(self, "base_model_text", ""):
+            head += f" · base model: {self.base_model_text}"
         if pr.phase_kind:
             name = PHASE_NAMES.get(pr.phase_kind, pr.phase_kind)
             where = f"phase {pr.phase_index + 1} of {pr.phase_count}: {name}"

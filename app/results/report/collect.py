@@ -77,6 +77,9 @@ class DayResult:
     robot_confusion: list  #: 4 x 5 counts: cued R L K N x decoded R L K N none
     rests: list  #: x positions (run numbers + 0.5) of the rests between robot sessions
     n_slots: int  #: planned robot runs of the day (the x axis of Fig. 2/3)
+    #: what the day's model started from: a group model, the participant's pre-trained model, or
+    #: "none (pre-trained from scratch)"; "—" when the day trained no model
+    base_model: str = "—"
 
     @property
     def included_runs(self) -> list:
@@ -282,6 +285,26 @@ def _mean_sd(values) -> tuple[float | None, float | None]:
     return statistics.fmean(vals), statistics.pstdev(vals)
 
 
+def _base_model(model: dict | None, sids, models: dict) -> str:
+    """What the day's model (its robot runs' model, else the day's own) was fine-tuned from."""
+    own = [m for m in models.values() if m.get("session_id") in sids]
+    model = own[-1] if own else model
+    if model is None:
+        return "—"
+    if model.get("session_id") not in sids:
+        return f"— (the day trained no model; its robot runs used model {model['id']})"
+    if model.get("kind") == "pretrained" or not model.get("parent_id"):
+        return "none (pre-trained from scratch)"
+    parent = models.get(model["parent_id"])
+    if parent is None:
+        return f"model {model['parent_id']}"
+    group = (_json(parent.get("metrics"), {}) or {}).get("group")
+    who = _json(parent.get("participants"), []) or []
+    if group:
+        return f"model {parent['id']} (group {group.get('name')}, {len(who)} participants)"
+    return f"model {parent['id']} ({parent.get('kind')}, {'+'.join(who)})"
+
+
 def _validation(model: dict | None) -> dict | None:
     if not model:
         return None
@@ -473,6 +496,7 @@ def _day(conn, data_dir, code, day, day_sessions, models, recordings, notes) -> 
         robot_confusion=_robot_confusion(included),
         rests=rests,
         n_slots=n_slots,
+        base_model=_base_model(model, sids, models),
     )
 
 

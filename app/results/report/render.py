@@ -250,12 +250,16 @@ def _html_tables(rep: Report) -> list[str]:
                 d.validation_windows or "—",
                 _pct(d.validation_accuracy),
                 "—" if d.validation_kappa is None else f"{d.validation_kappa:.2f}",
+                d.base_model,
             ]
             for d in rep.days
         ]
         parts.append("<h3>Validation: which model</h3>")
         parts.append(
-            _html_table(["participant", "day", "model", "kind", "source", "windows", "accuracy (%)", "kappa"], vrows)
+            _html_table(
+                ["participant", "day", "model", "kind", "source", "windows", "accuracy (%)", "kappa", "base model"],
+                vrows,
+            )
         )
     if rep.calibration:
         parts.append("<h2 id='calibration'>Calibration time per day</h2>")
