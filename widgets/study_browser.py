@@ -206,6 +206,10 @@ class StudyBrowser(QtWidgets.QWidget):
             summary = c.summary(session_id)
             runs = c.runs(session_id)
             models = c.models(summary["session"]["participant"])
+            # and the models they were fine-tuned from (a group model holds other participants' data)
+            bases = {m["parent_id"] for m in models} - {m["id"] for m in models} - {None}
+            if bases:
+                models = sorted(models + [m for m in c.models() if m["id"] in bases], key=lambda m: m["id"])
             notes = c.notes(session_id)
         except (RuntimeError, KeyError) as e:  # the database went away or became unreadable
             self._clear(str(e))

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import shutil
 import threading
 from collections.abc import Callable
@@ -309,7 +310,9 @@ def register_demo_model(db: Database, data_dir: str | Path, resource: Path | Non
     ``models/group/``; registered once per file, reused afterwards). TrainingJobError naming the
     problem when the file is missing, corrupt (its SHA-256 differs from the json's) or not a
     model of the montage."""
-    resource = Path(resource) if resource is not None else DEMO_MODEL
+    if resource is None:  # MI_TELEOP_DEMO_MODEL: another file in its place (benchmarks/demo_accuracy.py --no-group)
+        resource = Path(os.environ.get("MI_TELEOP_DEMO_MODEL") or DEMO_MODEL)
+    resource = Path(resource)
     info_path = resource.with_suffix(".json")
     if not resource.is_file():
         raise TrainingJobError(f"the shipped demo group model {resource} is missing")

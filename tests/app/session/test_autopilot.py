@@ -37,19 +37,22 @@ def test_autopilot_runs_the_demo_days_and_everything_it_stored_agrees(autopilot_
     }
     assert phases["signal_check"] == ("done", "") and phases["calibration"] == ("done", "")
     assert phases["training"][0] == "done"
-    # the training phase pre-trained a model on the day's calibration runs and validated it
+    # the training phase fine-tuned the shipped demo group model on the day's calibration runs and
+    # validated it (the paper's day-N flow from a group model)
     (model,) = con.execute("select * from models where session_id = ?", [session["id"]]).fetchall()
     assert (model["kind"], model["session_id"], json.loads(model["participants"])) == (
-        "pretrained",
+        "finetuned",
         session["id"],
         ["P01"],
     )
+    shipped = con.execute("select * from models where id = ?", [model["parent_id"]]).fetchone()
+    assert json.loads(shipped["metrics"])["group"]["shipped"] and shipped["session_id"] is None
     val = json.loads(model["metrics"])["validation"]
     # demo runs hold 1 cue of each of R, L, K (6 windows after the first): at most 4 x 6 balanced
     # windows per run, fewer when a simulated dropout falls into one
     assert val["n_windows"] % 4 == 0 and 16 <= val["n_windows"] <= 24
     assert model["n_windows"] % 4 == 0 and 32 <= model["n_windows"] <= 48
-    assert json.loads(model["hyperparameters"])["epochs"] == 30
+    assert json.loads(model["hyperparameters"])["epochs"] == 15
     assert f"validation accuracy {val['balanced_accuracy']:.1%}" in res.stdout
     quality = con.execute("select count(*) from quality_checks").fetchone()[0]
     assert quality >= 16 * (len(plan.runs) + 1)  # the signal check and every run's start
@@ -96,12 +99,12 @@ def test_autopilot_runs_the_demo_days_and_everything_it_stored_agrees(autopilot_
         if planned.phase_kind == "robot":
             check_robot_run(con, r, cues, model["id"], res.stdout, data)
 
-    # day 1: the day-0 model fine-tuned on the day's calibration run, validated, driving
+    # day 1: the group model the day-0 model started from, fine-tuned on the day's calibration run
     con = sqlite3.connect(data / "mi-teleop.sqlite")
     con.row_factory = sqlite3.Row
     day1 = con.execute("select * from sessions where day_index = 1").fetchone()
     tuned = con.execute("select * from models where session_id = ?", [day1["id"]]).fetchone()
-    assert tuned["kind"] == "finetuned" and tuned["parent_id"] == model["id"]
+    assert tuned["kind"] == "finetuned" and tuned["parent_id"] == model["parent_id"] == shipped["id"]
     assert json.loads(tuned["hyperparameters"])["epochs"] == 15  # the paper's fine-tuning
     val1 = json.loads(tuned["metrics"])["validation"]
     assert f"validation accuracy {val1['balanced_accuracy']:.1%}" in res1.stdout

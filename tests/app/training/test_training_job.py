@@ -191,7 +191,9 @@ def test_background_training_keeps_the_gui_responsive_and_shows_the_result(qtbot
     timer.stop()
     assert done[0][0], done[0][1]
     assert view.isVisible() and not view.cancel_button.isEnabled()
-    assert view.bar.value() == view.bar.maximum() == protocol.phases[training_phase].epochs
+    # demo.yaml fine-tunes the shipped demo group model for the paper's 15 epochs
+    assert protocol.phases[training_phase].base_model == "demo" and protocol.phases[training_phase].epochs == 0
+    assert view.bar.value() == view.bar.maximum() == 15
     assert view.accuracy.text().startswith("validation accuracy") and view.matrix.isVisible()
     total = sum(int(view.matrix.item(i, j).text()) for i in range(4) for j in range(4))
     assert total == 72  # one validation run: 4 classes x 3 cues x 6 windows

@@ -128,26 +128,27 @@ def test_runs_table_of_each_session_has_the_database_rows(qtbot, window, autopil
 
 
 @pytest.mark.timeout(1500)
-def test_models_table_shows_the_pretrained_and_the_finetuned_model_with_its_parent(
+def test_models_table_shows_the_group_model_and_the_finetuned_models_with_their_parent(
     qtbot, window, autopilot_study, tmp_path
 ):
     from widgets.study_browser import MODEL_COLUMNS
 
     _, _, models = _expected(autopilot_study.data, tmp_path)
-    pre = [m for m in models if m["kind"] == "pretrained"]
-    fine = [m for m in models if m["kind"] == "finetuned"]
-    assert len(pre) == 1 and len(fine) == 1 and fine[0]["parent_id"] == pre[0]["id"]
+    pre = [m for m in models if m["kind"] == "pretrained"]  # the shipped demo group model, registered
+    fine = [m for m in models if m["kind"] == "finetuned"]  # day 0 and day 1, each fine-tuned from it
+    assert len(pre) == 1 and len(fine) == 2 and all(f["parent_id"] == pre[0]["id"] for f in fine)
     b = window.browser
     b.select_session(b.session_ids()[1])
     b.tabs.setCurrentWidget(b.models_table)
     t = b.models_table
-    assert t.rowCount() == 2
-    assert _column(t, "kind", MODEL_COLUMNS) == ["pretrained", "finetuned"]
-    assert _column(t, "parent", MODEL_COLUMNS) == ["—", f"model {pre[0]['id']} (pretrained)"]
-    assert _column(t, "this session", MODEL_COLUMNS) == ["", "trained + used here"]
+    assert t.rowCount() == 3  # P01's two models and the group model they started from
+    assert _column(t, "kind", MODEL_COLUMNS) == ["pretrained", "finetuned", "finetuned"]
+    assert _column(t, "parent", MODEL_COLUMNS) == ["—"] + [f"model {pre[0]['id']} (pretrained)"] * 2
+    assert _column(t, "this session", MODEL_COLUMNS) == ["", "", "trained + used here"]
     data = _column(t, "data", MODEL_COLUMNS)
-    assert "day 0" in data[0] and f"{pre[0]['n_windows']} windows" in data[0]
-    assert "day 1" in data[1] and f"{fine[0]['n_windows']} windows" in data[1]
+    assert "SIM-01" in data[0] and f"{pre[0]['n_windows']} windows" in data[0]
+    assert "day 0" in data[1] and f"{fine[0]['n_windows']} windows" in data[1]
+    assert "day 1" in data[2] and f"{fine[1]['n_windows']} windows" in data[2]
     import json
 
     for m, acc, kappa in zip(models, _column(t, "validation acc.", MODEL_COLUMNS), _column(t, "kappa", MODEL_COLUMNS)):
