@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 
+import resources
 from app.paths import stored_path
 from app.storage.db import Database, validate_code
 from app.training.job import (
@@ -51,7 +52,7 @@ log = logging.getLogger(__name__)
 
 GROUP_EPOCHS = 100  #: default epochs of a group pre-training (many windows: fewer passes than the paper's 500)
 #: the shipped demo group model (tools/make_demo_group_model.py writes both files)
-DEMO_MODEL = Path(__file__).resolve().parents[2] / "resources" / "demo_group_model.pt"
+DEMO_MODEL = Path(resources.__file__).resolve().parent / "demo_group_model.pt"
 DEMO_MODEL_INFO = DEMO_MODEL.with_suffix(".json")
 #: the demo day's training when the shipped model cannot be used: the old demo pre-training
 DEMO_FALLBACK_EPOCHS = 30

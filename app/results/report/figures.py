@@ -11,13 +11,13 @@ from __future__ import annotations
 import io
 import math
 
-from app.results.report.collect import NONE_LABEL, DayResult, RunResult, StudyResults
+from app.results.report.collect import NONE_LABEL, CalibrationDay, DayResult, RunResult, StudyResults
 from protocols.markers import CLASSES
 
 #: PNG sizes in pixels (width, height); every figure is drawn at DPI with figsize = size / DPI
 #: (``decoded`` with all three of best, median and worst; with n < 3 distinct runs it is
 #: :func:`decoded_png_size` (n): 1200 x (100 + 300 n))
-PNG_SIZES = {"accuracy": (1000, 560), "decoded": (1200, 1000), "confusion": (1200, 520)}
+PNG_SIZES = {"accuracy": (1000, 560), "decoded": (1200, 1000), "confusion": (1200, 520), "calibration": (1000, 560)}
 DPI = 100
 CHANCE = 0.25
 DEFAULT_IMAGERY = {"R": "right hand", "L": "left hand", "K": "kicking", "N": "no movement"}
@@ -278,6 +278,46 @@ def confusion_figure(d: DayResult) -> bytes:
     return _png(fig)
 
 
+def calibration_figure(days: list[DayResult], calibration: list[CalibrationDay]) -> bytes:
+    """Accuracy against calibration minutes: one point per participant and day (robot-control mean,
+    filled; validation, hollow), labelled with the day and its calibration time saved against that
+    participant's day 0."""
+    fig = _figure("calibration")
+    ax = fig.add_subplot()
+    colors = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f"]
+    acc = {(d.participant, d.day_index): d for d in days}
+    codes = sorted({c.participant for c in calibration})
+    for i, code in enumerate(codes):
+        color = colors[i % len(colors)]
+        pts = sorted((c for c in calibration if c.participant == code), key=lambda c: c.day_index)
+        robot = [(c.calibration_min, acc[(code, c.day_index)].robot_mean, c) for c in pts if (code, c.day_index) in acc]
+        xs = [x for x, y, _c in robot if y is not None]
+        ys = [y * 100 for _x, y, _c in robot if y is not None]
+        if xs:
+            ax.plot(xs, ys, "o-", color=color, markersize=8, linewidth=1.2, label=f"{code}: robot control")
+        val = [(x, acc[(code, c.day_index)].validation_accuracy) for x, _y, c in robot]
+        vx = [x for x, v in val if v is not None]
+        if vx:
+            ax.plot(vx, [v * 100 for _x, v in val if v is not None], "o", mfc="none", color=color, markersize=9,
+                    label=f"{code}: validation")  # fmt: skip
+        for x, y, c in robot:
+            yy = y if y is not None else acc[(code, c.day_index)].validation_accuracy
+            if yy is None:
+                continue
+            red = "" if c.calibration_reduction_pct is None else f" ({-c.calibration_reduction_pct:+.0f} %)"
+            where = (x, yy * 100)
+            ax.annotate(f"day {c.day_index}{red}", where, textcoords="offset points", xytext=(6, 6), fontsize=10)
+    ax.axhline(CHANCE * 100, color="0.35", linestyle=":", linewidth=1.5, label="chance (25 %)")
+    ax.set_ylim(0, 100)
+    ax.set_xlim(left=0)
+    ax.grid(True, color="0.9")
+    ax.set_xlabel("calibration recorded that day (min)", fontsize=12)
+    ax.set_ylabel("accuracy (%)", fontsize=12)
+    ax.set_title("Accuracy against calibration time per participant and day (in brackets: against day 0)", fontsize=12)
+    fig.legend(loc="outside lower center", ncol=min(2 * len(codes) + 1, 4), fontsize=10, frameon=False)
+    return _png(fig)
+
+
 def report_figures(results: StudyResults) -> dict[str, tuple[bytes, str]]:
     """file name -> (PNG bytes, caption) of every figure the report shows: per participant with
     robot runs Fig. 2/3 and Fig. 4, and per day with robot runs or a validation confusion its
@@ -313,4 +353,13 @@ def report_figures(results: StudyResults) -> dict[str, tuple[bytes, str]]:
                         f"the validation of model {d.validation_model_id if d.validation_model_id is not None else '—'}"
                     ),
                 )
+    with_acc = {(d.participant, d.day_index) for d in results.days if d.robot_mean is not None}
+    with_acc |= {(d.participant, d.day_index) for d in results.days if d.validation_accuracy is not None}
+    cal = [c for c in results.calibration if (c.participant, c.day_index) in with_acc and c.calibration_min > 0]
+    if cal:
+        images["calibration_accuracy.png"] = (
+            calibration_figure(results.days, cal),
+            "Accuracy against calibration minutes per participant and day: robot-control mean (filled) and "
+            "validation (hollow); in brackets the calibration time against the participant's day 0",
+        )
     return images

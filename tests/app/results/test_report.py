@@ -7,6 +7,7 @@ sqlite3, never through app.results.report or decoder.live_scores."""
 import argparse
 import base64
 import csv
+import dataclasses
 import hashlib
 import json
 import re
@@ -218,6 +219,7 @@ def test_pngs_are_images_of_the_documented_sizes_and_the_html_embeds_them_with_t
         "decoded_P01.png": "decoded",
         "confusion_P01_day0.png": "confusion",
         "confusion_P01_day1.png": "confusion",
+        "calibration_accuracy.png": "calibration",
     }
     assert sorted(p.name for p in out.glob("*.png")) == sorted(expected)
     for name, kind in expected.items():
@@ -614,4 +616,13 @@ def test_paper_sized_study_summaries_and_calibration_reduction(paper_study):
     )
     page = (out / "report.html").read_text(encoding="utf-8")
     assert page.count("data:image/png;base64,") == len(list(out.glob("*.png")))
+    # accuracy against calibration minutes, per participant and day, with the reduction against day 0
+    assert png_size(out / "calibration_accuracy.png") == R.PNG_SIZES["calibration"]
+    assert 'data-file="calibration_accuracy.png"' in page and "Accuracy against calibration minutes" in page
+    from app.results.report.figures import report_figures
+
+    drawn = report_figures(rep)
+    assert "calibration_accuracy.png" in drawn
+    without_b = dataclasses.replace(rep, calibration=[c for c in rep.calibration if c.participant != "B"])
+    assert report_figures(without_b)["calibration_accuracy.png"][0] != drawn["calibration_accuracy.png"][0]
     assert "no complete robot runs" in page and " *" in page  # C said so; B day 1 marked in progress
