@@ -29,13 +29,15 @@ RUN_RE = re.compile(r"robot run (\d+)\.(\d+): robot-control accuracy ([\d.]+)%")
 VAL_RE = re.compile(r"study: model \d+ \((\w+), \d+ windows\): validation accuracy ([\d.]+)%")
 
 
-def run_demo(seed: int, data: Path, *, group: bool = True, timeout: float = 1200) -> dict:
+def run_demo(seed: int, data: Path, *, group: bool = True, model: Path | None = None, timeout: float = 1200) -> dict:
     tag = uuid.uuid4().hex[:8]
     cmd = [sys.executable, "-m", "app.cli", "demo", "--autopilot", "--seed", str(seed), "--data-dir", str(data)]
     cmd += ["--headsets", f"UN-B{tag}.01,UN-B{tag}.02"]  # unique: other processes may publish LSL streams
     env = dict(os.environ, QT_QPA_PLATFORM="offscreen")
     if not group:
         env["MI_TELEOP_DEMO_MODEL"] = str(data / "no-such-model.pt")
+    elif model is not None:
+        env["MI_TELEOP_DEMO_MODEL"] = str(model)
     res = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
     runs = [float(m.group(3)) / 100 for m in RUN_RE.finditer(res.stdout)]
     val = VAL_RE.search(res.stdout)
@@ -54,12 +56,13 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--no-group", action="store_true", help="the old demo: pre-training from scratch")
+    p.add_argument("--model", type=Path, default=None, help="another demo group model (its .json beside it)")
     p.add_argument("--json", type=Path, default=None)
     a = p.parse_args(argv)
     out = []
     with tempfile.TemporaryDirectory(prefix="demo-acc-") as tmp:
         for seed in a.seeds:
-            r = run_demo(seed, Path(tmp) / f"seed{seed}", group=not a.no_group)
+            r = run_demo(seed, Path(tmp) / f"seed{seed}", group=not a.no_group, model=a.model)
             out.append(r)
             runs = ", ".join(f"{x:.1%}" for x in r["robot_runs"]) or "none"
             val = "—" if r["validation"] is None else f"{r['validation']:.1%}"

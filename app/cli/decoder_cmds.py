@@ -463,8 +463,10 @@ def cmd_models(args) -> int:
             else "no validation"
         )
         parent = f" from {r['parent_id']}" if r["parent_id"] else ""
+        group = (r["metrics"] or {}).get("group")
+        who = f"group {group.get('name')} of {len(r['participants'])}" if group else "+".join(r["participants"])
         print(
-            f"{r['id']:>4} {r['kind']:<10} {'+'.join(r['participants']):<12} days {r['days']} "
+            f"{r['id']:>4} {r['kind']:<10} {who:<12} days {r['days']} "
             f"{r['n_windows']} windows {acc}{parent}  {r['created_at']}  {r['path']}"
         )
     return 0

@@ -75,7 +75,7 @@ def assert_error(text: str, line: int, field: str, *words: str) -> ProtocolError
 # ---- the shipped protocols ------------------------------------------------------------------
 def test_bundled_files_are_found_and_valid():
     names = set(bundled_protocols())
-    assert {"demo", "paper-day0", "paper-dayN"} <= names
+    assert {"demo", "paper-day0", "paper-dayN", "paper-day0-group"} <= names
     for name in names:
         p = load_named(name)
         assert p.name == name and p.schema == 1 and len(p.sha256) == 64
@@ -126,6 +126,17 @@ def test_paper_dayN_counts():
     assert plan.counts() == {"calibration": 18, "validation": 6, "robot": 12}
     # "3 datasets ... (38 min of recording)": the 3 calibration datasets' cues
     assert p.runs_of("calibration") * p.run_seconds / 60 == pytest.approx(37.8)
+
+
+def test_paper_day0_group_is_a_first_day_with_day_n_calibration_that_fine_tunes_a_group_model():
+    p = load_named("paper-day0-group")
+    (training,) = p.phases_of("training")
+    assert p.day_kind == "first" and (training.mode, training.base_model) == ("finetune", "group")
+    plan = build_day(p, 0)
+    assert plan.counts() == {"practice": 2, "calibration": 18, "validation": 6, "robot": 12}
+    day0 = load_named("paper-day0")
+    # 3 calibration datasets instead of the paper's 10: 70 % less calibration on day 0
+    assert p.runs_of("calibration") / day0.runs_of("calibration") == pytest.approx(0.3)
 
 
 def test_demo_is_short_but_complete():
@@ -458,6 +469,22 @@ def test_phase_sense():
     later = with_line(LINE["day_kind"], "day_kind: later")
     assert_error(later, train, "phases[2].mode", "later day")
     parse_protocol(with_line(train, "  - {kind: training, mode: finetune}", later))
+    # a first day may fine-tune a group model (chosen with --base-model) or the shipped demo one
+    for base in ("group", "demo"):
+        p = parse_protocol(with_line(train, f"  - {{kind: training, mode: finetune, base_model: {base}}}"))
+        assert next(ph for ph in p.phases if ph.kind == "training").base_model == base
+    assert_error(
+        with_line(train, "  - {kind: training, mode: pretrain, base_model: group}"),
+        train,
+        "phases[2].base_model",
+        "a pre-training starts from scratch",
+    )
+    assert_error(
+        with_line(train, "  - {kind: training, mode: finetune, base_model: grup}"),
+        train,
+        "phases[2].base_model",
+        "did you mean 'group'",
+    )
     robot = LINE["- {kind: robot, sessions: 1, runs_per_session: 2}"]
     swapped = with_line(train, "  - {kind: robot, sessions: 1, runs_per_session: 2}")
     swapped = with_line(robot, "  - {kind: training, mode: pretrain}", swapped)
