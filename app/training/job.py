@@ -251,6 +251,13 @@ class TrainingJob:
                     **({"min_per_class": minimum} if minimum else {}),
                 )
             except TrainingError as e:
+                if what == "validation":  # e.g. dropouts took a short day's only cue of a class: train, unvalidated
+                    self.status(
+                        f"the validation data of {req.participant} day {req.day_index} cannot be used ({e}): "
+                        "training without validation"
+                    )
+                    val = vrep = None
+                    continue
                 raise TrainingJobError(
                     f"the {what} data of {req.participant} day {req.day_index} cannot be used: {e}"
                 ) from e

@@ -277,3 +277,25 @@ def test_the_shipped_demo_model_is_what_its_json_says():
     model, minfo = load_model(group.DEMO_MODEL, expected_sha256=info["sha256"], channel_names=unicorn.CHANNEL_NAMES)
     assert minfo.meta["mode"] == "group" and sorted(minfo.meta["participants"]) == sorted(info["participants"])
     assert "make_demo_group_model" in info["command"]
+
+
+@pytest.mark.skipif(not (EEGMMIDB / "S009").is_dir(), reason="needs eegmmidb S009 (no feet runs)")
+def test_a_validation_dataset_without_a_class_trains_unvalidated_and_says_why(tmp_path, capsys):
+    """The demo's single validation run holds one cue per class: a dropout in it can take a class
+    away. The day's model is then trained without validation, saying so, not skipped."""
+    db = _db(tmp_path)
+    simulate_day(db, tmp_path, "P1", 0, datasets=1, runs_per_dataset=1, validation_runs=0, seed=2)
+    db.close()
+    dd = ["--data-dir", str(tmp_path)]
+    assert main(["import", *dd, "--eegmmidb", str(EEGMMIDB), "--subject", "S009", "--participant", "P1"]) == 0
+    db = Database(tmp_path / "mi-teleop.sqlite")
+    imported = max(s["id"] for s in db.db["sessions"].rows)
+    db.db.execute("update runs set phase_kind = 'validation' where session_id = ?", [imported])  # R, L, N only
+    db.db.conn.commit()
+    status = []
+    res = TrainingJob(db, tmp_path, TrainRequest("pretrain", "P1", 0, epochs=1), status=status.append).run()
+    assert res.model_id is not None and res.evaluation is None
+    assert any("validation data of P1 day 0 cannot be used" in s and "no windows of class K" in s for s in status)
+    assert any("training without validation" in s for s in status), status
+    assert db.model(res.model_id)["metrics"]["validation"] is None
+    db.close()
