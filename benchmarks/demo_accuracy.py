@@ -41,6 +41,13 @@ def run_demo(seed: int, data: Path, *, group: bool = True, model: Path | None = 
     res = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
     runs = [float(m.group(3)) / 100 for m in RUN_RE.finditer(res.stdout)]
     val = VAL_RE.search(res.stdout)
+    skipped = []
+    if (data / "mi-teleop.sqlite").exists():  # why a phase did not run (read-only)
+        import sqlite3
+
+        con = sqlite3.connect(f"file:{data / 'mi-teleop.sqlite'}?mode=ro", uri=True)
+        skipped = [f"{k}: {r}" for k, st, r in con.execute("select kind, status, reason from phases") if st != "done"]
+        con.close()
     return {
         "seed": seed,
         "ok": res.returncode == 0 and "study: done" in res.stdout,
@@ -48,6 +55,7 @@ def run_demo(seed: int, data: Path, *, group: bool = True, model: Path | None = 
         "mean": statistics.fmean(runs) if runs else None,
         "model_kind": val.group(1) if val else None,
         "validation": float(val.group(2)) / 100 if val else None,
+        "skipped": skipped,
         "tail": (res.stdout + res.stderr)[-1500:] if res.returncode else "",
     }
 
@@ -68,7 +76,9 @@ def main(argv=None) -> int:
             val = "—" if r["validation"] is None else f"{r['validation']:.1%}"
             print(
                 f"seed {seed}: robot runs {runs}; mean {r['mean']:.1%}" if r["mean"] is not None else f"seed {seed}: —",
-                f"(model {r['model_kind']}, validation {val})" + ("" if r["ok"] else " FAILED\n" + r["tail"]),
+                f"(model {r['model_kind']}, validation {val})"
+                + "".join(f"; {x}" for x in r["skipped"])
+                + ("" if r["ok"] else " FAILED\n" + r["tail"]),
                 flush=True,
             )
     runs = [x for r in out for x in r["robot_runs"]]

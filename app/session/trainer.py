@@ -139,7 +139,7 @@ class BackgroundTrainer(QtCore.QObject):
         if base_id is None and phase.base_model == "demo":
             try:
                 base_id = group.register_demo_model(db, data_dir)["id"]
-            except TrainingJobError as e:
+            except (TrainingJobError, OSError, ValueError) as e:
                 log.warning("%s", e)
                 self.base_model_text = ""
                 return (

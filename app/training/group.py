@@ -335,10 +335,13 @@ def register_demo_model(db: Database, data_dir: str | Path, resource: Path | Non
         raise TrainingJobError(f"the shipped demo group model cannot be used: {e}") from e
     rel = Path("models") / "group" / f"demo_group_model-{sha[:12]}.pt"
     dest = Path(data_dir) / rel
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dest.with_name(dest.name + ".tmp")
-    shutil.copyfile(resource, tmp)
-    tmp.replace(dest)
+    try:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        tmp = dest.with_name(dest.name + ".tmp")
+        shutil.copyfile(resource, tmp)
+        tmp.replace(dest)
+    except OSError as e:
+        raise TrainingJobError(f"the shipped demo group model cannot be copied into {dest.parent}: {e}") from e
     model_id = db.add_model(
         kind="pretrained",
         path=str(rel),
