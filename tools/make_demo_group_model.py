@@ -46,6 +46,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=OUT, help="the model file to write (its .json beside it)")
     p.add_argument("--participants", type=int, default=PARTICIPANTS)
     p.add_argument("--epochs", type=int, default=EPOCHS)
+    p.add_argument("--datasets", type=int, default=DATASETS, help="calibration datasets per participant")
     p.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     a = p.parse_args(argv)
@@ -61,12 +62,17 @@ def main(argv=None) -> int:
     for i, code in enumerate(codes):
         if db_path.exists():
             db = Database(db_path)
-            done = any(s["participant"] == code for s in db.db["sessions"].rows)
+            n = db.db.execute(
+                "select count(*) from runs join sessions on runs.session_id = sessions.id where "
+                "sessions.participant = ? and runs.phase_kind = 'calibration' and runs.status = 'complete'",
+                [code],
+            ).fetchone()[0]
+            done = n >= 6 * a.datasets  # an interrupted simulate is redone: delete --work to start over
             db.close()
             if done:
                 continue
         seed = str(FIRST_SEED + i)
-        sim = ["--seed", seed, "--skill", str(SKILL), "--datasets", str(DATASETS)]
+        sim = ["--seed", seed, "--skill", str(SKILL), "--datasets", str(a.datasets)]
         cli("simulate", *dd, "--participant", code, *sim, "--validation-runs", str(VALIDATION_RUNS))
         print()
     train = ["pretrain-group", *dd, "--participants", *codes, "--epochs", str(a.epochs), "--name", "demo"]
@@ -79,7 +85,7 @@ def main(argv=None) -> int:
     seeds = {code: FIRST_SEED + i for i, code in enumerate(codes)}
     recipe = {
         "participants": codes,
-        "simulated": {"seeds": seeds, "skill": SKILL, "day": 0, "calibration_datasets": DATASETS},
+        "simulated": {"seeds": seeds, "skill": SKILL, "day": 0, "calibration_datasets": a.datasets},
         "validation_runs": VALIDATION_RUNS,
         "epochs": a.epochs,
         "seed": 0,
