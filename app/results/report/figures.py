@@ -300,13 +300,16 @@ def calibration_figure(days: list[DayResult], calibration: list[CalibrationDay])
         if vx:
             ax.plot(vx, [v * 100 for _x, v in val if v is not None], "o", mfc="none", color=color, markersize=9,
                     label=f"{code}: validation")  # fmt: skip
+        seen: dict[int, int] = {}  # days with the same calibration minutes: their labels stacked
         for x, y, c in robot:
             yy = y if y is not None else acc[(code, c.day_index)].validation_accuracy
             if yy is None:
                 continue
             red = "" if c.calibration_reduction_pct is None else f" ({-c.calibration_reduction_pct:+.0f} %)"
+            k = seen[round(x)] = seen.get(round(x), -1) + 1
             where = (x, yy * 100)
-            ax.annotate(f"day {c.day_index}{red}", where, textcoords="offset points", xytext=(6, 6), fontsize=10)
+            label = f"day {c.day_index}{red}"
+            ax.annotate(label, where, textcoords="offset points", xytext=(6, 6 + 13 * k), fontsize=10)
     ax.axhline(CHANCE * 100, color="0.35", linestyle=":", linewidth=1.5, label="chance (25 %)")
     ax.set_ylim(0, 100)
     ax.set_xlim(left=0)
