@@ -238,7 +238,10 @@ class TrainingJob:
         from decoder.training import TrainingError, check_training_data
         from protocols.markers import CLASSES
 
-        for ws, what, minimum in ((train, "training", None), (val, "validation", 1)):
+        # a fine-tuning starts from a model that knows every class: a class that dropouts left with a
+        # window or two still fine-tunes (a pre-training needs MIN_PER_CLASS of each)
+        tune_min = 1 if req.mode == "finetune" else None
+        for ws, what, minimum in ((train, "training", tune_min), (val, "validation", 1)):
             if ws is None:
                 continue
             try:
@@ -332,7 +335,7 @@ class TrainingJob:
                     self.status(f"{e}; set aside as {stale.name}, training from the start")
                     result = T.pretrain(train.X, train.y, checkpoint=ckpt, **kw)
             else:
-                result = T.finetune(base, train.X, train.y, **kw)
+                result = T.finetune(base, train.X, train.y, min_per_class=1, **kw)
         except T.TrainingError as e:
             raise TrainingJobError(f"the training data cannot be used: {e}") from e
         if result.cancelled:

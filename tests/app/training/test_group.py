@@ -299,3 +299,30 @@ def test_a_validation_dataset_without_a_class_trains_unvalidated_and_says_why(tm
     assert any("training without validation" in s for s in status), status
     assert db.model(res.model_id)["metrics"]["validation"] is None
     db.close()
+
+
+def test_a_fine_tuning_whose_calibration_lost_most_windows_of_a_class_still_trains(pool, tmp_path):
+    """Dropouts in a short day's cues of one class can leave it a window or two (demo seed 4 kept one
+    R window): a fine-tuning still starts from the group model; a pre-training needs 5 per class."""
+    from app.paths import stored_path
+    from app.training.job import TrainingJobError, select_runs
+    from app.training.offline_runs import write_run
+    from drivers.eeg.recording import read_recording
+    from protocols import markers as mk
+
+    data = tmp_path / "data"
+    shutil.copytree(pool, data)
+    db = Database(data / "mi-teleop.sqlite")
+    simulate_day(db, data, "P3", 0, datasets=1, runs_per_dataset=1, validation_runs=0, seed=8)
+    rec = read_recording(stored_path(data, select_runs(db, "P3", day_index=0)[0]["path"]))
+    # the same EEG with every R cue cut to 2 s: the grid holds 2 window ends in it, 1 after the first
+    cut = [(onset + 2.0, 0.0, mk.CUE_END) for onset, _d, text in rec.annotations if text == "cue/R"]
+    sid = db.start_session("P3", 1, headsets=["sim"], protocol="test")
+    write_run(db, data, sid, "P3", rec.data, sorted(rec.annotations + cut), phase_kind="calibration", block=0, run=0)
+    with pytest.raises(TrainingJobError, match="at least 5 are needed"):
+        TrainingJob(db, data, TrainRequest("pretrain", "P3", 1, epochs=1, session_id=sid)).run()
+    res = TrainingJob(db, data, TrainRequest("finetune", "P3", 1, base_model_id=1, epochs=1, session_id=sid)).run()
+    row = db.model(res.model_id)
+    assert row["kind"] == "finetuned" and row["parent_id"] == 1
+    assert row["metrics"]["train_counts"] == {"R": 3, "L": 3, "K": 3, "N": 3}  # 3 R cues, balanced
+    db.close()
