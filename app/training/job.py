@@ -241,7 +241,10 @@ class TrainingJob:
         from decoder.training import TrainingError, check_training_data
         from protocols.markers import CLASSES
 
-        for ws, what, minimum in ((train, "training", None), (val, "validation", 1)):
+        # a fine-tuning starts from a model that knows every class: a class that dropouts left with a
+        # window or two still fine-tunes (a pre-training needs MIN_PER_CLASS of each)
+        tune_min = 1 if req.mode == "finetune" else None
+        for ws, what, minimum in ((train, "training", tune_min), (val, "validation", 1)):
             if ws is None:
                 continue
             try:
@@ -254,6 +257,13 @@ class TrainingJob:
                     **({"min_per_class": minimum} if minimum else {}),
                 )
             except TrainingError as e:
+                if what == "validation":  # e.g. dropouts took a short day's only cue of a class: train, unvalidated
+                    self.status(
+                        f"the validation data of {req.participant} day {req.day_index} cannot be used ({e}): "
+                        "training without validation"
+                    )
+                    val = vrep = None
+                    continue
                 raise TrainingJobError(
                     f"the {what} data of {req.participant} day {req.day_index} cannot be used: {e}"
                 ) from e
@@ -269,6 +279,9 @@ class TrainingJob:
                 for r in self.db.models(req.participant, kind="pretrained")
                 if r["status"] == "ok" and r.get("arch") != "RiemannTS"  # nothing to fine-tune in it
             ]
+            if not rows:  # a participant whose first day fine-tuned a group model: that model again
+                parents = [r["parent_id"] for r in self.db.models(req.participant, kind="finetuned") if r["parent_id"]]
+                rows = [r for r in map(self.db.model, parents[-1:]) if r["status"] == "ok"]
             if not rows:
                 raise TrainingJobError(
                     f"there is no pre-trained model that includes {req.participant}: pre-train on day 0 "
@@ -305,6 +318,9 @@ class TrainingJob:
             except ModelFileError as e:
                 raise TrainingJobError(str(e)) from e
         train_runs, train, trep, val_runs, val, vrep = self._data()
+        if base_row is not None:
+            who = "+".join(base_row["participants"])
+            self.status(f"starting from model {base_row['id']} ({base_row['kind']}, {who})")
         self.status(
             f"training data: {trep.text()}" + (f"; validation: {vrep.text()}" if vrep else "; no validation dataset")
         )
@@ -379,7 +395,7 @@ class TrainingJob:
                     self.status(f"{e}; set aside as {stale.name}, training from the start")
                     result = T.pretrain(train.X, train.y, checkpoint=ckpt, **kw)
             else:
-                result = T.finetune(base, train.X, train.y, **kw)
+                result = T.finetune(base, train.X, train.y, min_per_class=1, **kw)
         except T.TrainingError as e:
             raise TrainingJobError(f"the training data cannot be used: {e}") from e
         if result.cancelled:

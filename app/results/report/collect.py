@@ -79,6 +79,9 @@ class DayResult:
     n_slots: int  #: planned robot runs of the day (the x axis of Fig. 2/3)
     #: that model's decoder (ATCNet, Riemann TS+LR, ensemble) and, when chosen, its fold scores
     validation_model_decoder: str | None = None
+    #: what the day's model started from: a group model, the participant's pre-trained model, or
+    #: "none (pre-trained from scratch)"; "—" when the day trained no model
+    base_model: str = "—"
 
     @property
     def included_runs(self) -> list:
@@ -301,6 +304,26 @@ def decoder_label(model: dict | None) -> str | None:
     return label
 
 
+def _base_model(model: dict | None, sids, models: dict) -> str:
+    """What the day's model (its robot runs' model, else the day's own) was fine-tuned from."""
+    own = [m for m in models.values() if m.get("session_id") in sids]
+    model = own[-1] if own else model
+    if model is None:
+        return "—"
+    if model.get("session_id") not in sids:
+        return f"— (the day trained no model; its robot runs used model {model['id']})"
+    if model.get("kind") == "pretrained" or not model.get("parent_id"):
+        return "none (pre-trained from scratch)"
+    parent = models.get(model["parent_id"])
+    if parent is None:
+        return f"model {model['parent_id']}"
+    group = (_json(parent.get("metrics"), {}) or {}).get("group")
+    who = _json(parent.get("participants"), []) or []
+    if group:
+        return f"model {parent['id']} (group {group.get('name')}, {len(who)} participants)"
+    return f"model {parent['id']} ({parent.get('kind')}, {'+'.join(who)})"
+
+
 def _validation(model: dict | None) -> dict | None:
     if not model:
         return None
@@ -493,6 +516,7 @@ def _day(conn, data_dir, code, day, day_sessions, models, recordings, notes) -> 
         rests=rests,
         n_slots=n_slots,
         validation_model_decoder=decoder_label(model),
+        base_model=_base_model(model, sids, models),
     )
 
 

@@ -251,13 +251,26 @@ def _html_tables(rep: Report) -> list[str]:
                 d.validation_windows or "—",
                 _pct(d.validation_accuracy),
                 "—" if d.validation_kappa is None else f"{d.validation_kappa:.2f}",
+                d.base_model,
             ]
             for d in rep.days
         ]
         parts.append("<h3>Validation: which model</h3>")
         parts.append(
             _html_table(
-                ["participant", "day", "model", "kind", "decoder", "source", "windows", "accuracy (%)", "kappa"], vrows
+                [
+                    "participant",
+                    "day",
+                    "model",
+                    "kind",
+                    "decoder",
+                    "source",
+                    "windows",
+                    "accuracy (%)",
+                    "kappa",
+                    "base model",
+                ],
+                vrows,
             )
         )
     if rep.calibration:
@@ -402,6 +415,9 @@ def _html(rep: Report, images: dict[str, tuple[bytes, str]]) -> str:
     for code, msg in rep.messages.items():
         parts.append(f"<p class='message' data-participant='{e(code)}'>{e(msg)}</p>")
     parts.extend(_html_tables(rep))
+    if "calibration_accuracy.png" in images:
+        data, alt = images["calibration_accuracy.png"]
+        parts.append(_img(data, alt, "calibration_accuracy.png"))
     for code in rep.participants:
         parts.extend(_html_participant(rep, code, images))
     parts.extend(_html_timing(rep))
