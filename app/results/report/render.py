@@ -415,9 +415,6 @@ def _html(rep: Report, images: dict[str, tuple[bytes, str]]) -> str:
     for code, msg in rep.messages.items():
         parts.append(f"<p class='message' data-participant='{e(code)}'>{e(msg)}</p>")
     parts.extend(_html_tables(rep))
-    if "calibration_accuracy.png" in images:
-        data, alt = images["calibration_accuracy.png"]
-        parts.append(_img(data, alt, "calibration_accuracy.png"))
     for code in rep.participants:
         parts.extend(_html_participant(rep, code, images))
     parts.extend(_html_timing(rep))

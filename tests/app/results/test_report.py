@@ -7,7 +7,6 @@ sqlite3, never through app.results.report or decoder.live_scores."""
 import argparse
 import base64
 import csv
-import dataclasses
 import hashlib
 import html
 import json
@@ -617,15 +616,6 @@ def test_paper_sized_study_summaries_and_calibration_reduction(paper_study):
     )
     page = (out / "report.html").read_text(encoding="utf-8")
     assert page.count("data:image/png;base64,") == len(list(out.glob("*.png")))
-    # accuracy against calibration minutes, per participant and day, with the reduction against day 0
-    assert png_size(out / "calibration_accuracy.png") == R.PNG_SIZES["calibration"]
-    assert 'data-file="calibration_accuracy.png"' in page and "Accuracy against calibration minutes" in page
-    from app.results.report.figures import report_figures
-
-    drawn = report_figures(rep)
-    assert "calibration_accuracy.png" in drawn
-    without_b = dataclasses.replace(rep, calibration=[c for c in rep.calibration if c.participant != "B"])
-    assert report_figures(without_b)["calibration_accuracy.png"][0] != drawn["calibration_accuracy.png"][0]
     assert "no complete robot runs" in page and " *" in page  # C said so; B day 1 marked in progress
 
 

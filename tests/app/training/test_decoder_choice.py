@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 
 import numpy as np
 import pytest
@@ -156,8 +157,9 @@ def test_the_studys_training_phase_fits_the_protocols_decoder(qtbot, tmp_path):
     db = Database(tmp_path / "mi-teleop.sqlite")
     sid = simulate_day(db, tmp_path, "G02", 0, datasets=2, runs_per_dataset=1, validation_runs=1)
     text = resolve_protocol("demo").read_text(encoding="utf-8")
-    assert "{kind: training, mode: pretrain, epochs: 30}" in text
-    protocol = parse_protocol(text.replace("mode: pretrain, epochs: 30", "mode: pretrain, decoder: riemann"), "d.yaml")
+    training = re.compile(r"\{kind: training, [^}]*\}")
+    assert len(training.findall(text)) == 1, "the demo protocol has one training phase"
+    protocol = parse_protocol(training.sub("{kind: training, mode: pretrain, decoder: riemann}", text), "d.yaml")
     phase = next(p.index for p in protocol.phases if p.kind == "training")
     controller = SimpleNamespace(
         protocol=protocol,
