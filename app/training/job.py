@@ -43,6 +43,13 @@ from drivers.eeg.recording import RecordingError, read_recording
 log = logging.getLogger(__name__)
 
 PRETRAIN_EPOCHS = 500
+#: Fine-tuning epochs: the paper's 15 stay the app's default. benchmarks/calibration_curve.py --dev
+#: prefers 60 over 15 (0.403 +-0.002 vs 0.378 +-0.012) on eegmmidb-sized data, about 30 four-second
+#: epochs, i.e. one batch of 32 per epoch: about 60 optimizer steps. The app's data are far larger:
+#: a day-N (or paper-day0-group) set is 1296 seven-second windows (41 batches), so 15 epochs are
+#: about 600 steps, and about 100 passes over each cue's worth of distinct signal (1296 windows
+#: overlap 6/7, ~185 cues) against the benchmark's 60; on the demo's tiny sets 60 epochs did worse
+#: than 15 (tools/make_demo_group_model.py, offline check on unseen simulated participants).
 FINETUNE_EPOCHS = 15
 _DECODER_NAMES = {"atcnet": "ATCNet", "riemann": "Riemann TS+LR", "ensemble": "ATCNet + Riemann ensemble"}
 
