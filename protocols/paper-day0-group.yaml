@@ -44,6 +44,8 @@ phases:
   - kind: training
     mode: finetune             # CV block + final layer of the group model, 15 epochs
     base_model: group          # the model named with --base-model when the day starts
+    decoder: auto              # the group network, the Riemannian decoder or both, chosen on this day's
+                               # calibration datasets (leave-one-dataset-out; benchmarks/calibration_curve.py)
   - kind: robot
     sessions: 2
     runs_per_session: 6
