@@ -32,9 +32,10 @@ class ModelFileError(ValueError):
 
 
 def _architectures():
+    from .models.aligned import Aligned
     from .models.ensemble import ProbEnsemble, member_architectures
 
-    return {**member_architectures(), "ProbEnsemble": ProbEnsemble}
+    return {**member_architectures(), "ProbEnsemble": ProbEnsemble, "Aligned": Aligned}
 
 
 @dataclass
@@ -74,8 +75,9 @@ def save_model(
     path : path
         The ``.pt`` file (its folder is created).
     model : nn.Module
-        An ATCNet, EEGNet, RiemannTS or ProbEnsemble of them (its ``hparams`` rebuild it; an
-        ensemble's members are saved inside it).
+        An ATCNet, EEGNet, RiemannTS or ProbEnsemble of them, or an Aligned one of those (its
+        ``hparams`` rebuild it; an ensemble's members and an aligned model's inner model and
+        alignment matrix are saved inside it).
     channel_names : sequence of str
         The electrodes in input order.
     sfreq : float

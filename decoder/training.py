@@ -270,9 +270,13 @@ def forward_module(model: nn.Module) -> nn.Module:
     """The module to run forward passes with: ``accelerate(model)`` for an ATCNet when
     :mod:`decoder.models.fast_atcnet` is available (it shares the model's parameters and gives
     the same outputs), a :class:`~decoder.models.ensemble.ProbEnsemble`'s members each through
-    theirs, otherwise the model itself."""
+    theirs, an :class:`~decoder.models.aligned.Aligned` model's inner model through its own (after
+    ``A @ x``), otherwise the model itself."""
+    from decoder.models.aligned import Aligned, AlignedForward
     from decoder.models.ensemble import EnsembleForward, ProbEnsemble
 
+    if isinstance(model, Aligned):
+        return AlignedForward(model, forward_module(model.inner))
     if isinstance(model, ProbEnsemble):
         return EnsembleForward(model, [forward_module(m) for m in model.members])
     try:
@@ -320,11 +324,22 @@ def frozen_batchnorms(model: nn.Module, trainable: Iterable[str] | None) -> list
     return out
 
 
+def finetune_trainable(model: nn.Module) -> tuple[str, ...]:
+    """The parameter prefixes fine-tuning trains in ``model``: :data:`FINETUNE_TRAINABLE`, under
+    ``inner.`` for an :class:`~decoder.models.aligned.Aligned` model (its network is ``inner``)."""
+    from decoder.models.aligned import Aligned
+
+    prefix = ""
+    while isinstance(model, Aligned):
+        model, prefix = model.inner, prefix + "inner."
+    return tuple(prefix + p for p in FINETUNE_TRAINABLE)
+
+
 def freeze_for_finetuning(model: nn.Module) -> list[str]:
-    """Freeze everything except ``conv_block.*`` and ``max_norm_linears.*``; returns the names of
-    the trainable parameters. (:func:`finetune` also keeps the BatchNorms outside
-    ``conv_block`` in eval mode while it trains.)"""
-    return set_trainable(model, FINETUNE_TRAINABLE)
+    """Freeze everything except ``conv_block.*`` and ``max_norm_linears.*`` (of the inner network
+    of an aligned model); returns the names of the trainable parameters. (:func:`finetune` also
+    keeps the BatchNorms outside ``conv_block`` in eval mode while it trains.)"""
+    return set_trainable(model, finetune_trainable(model))
 
 
 def is_cancelled(cancel) -> bool:
@@ -907,7 +922,8 @@ def finetune(model: nn.Module, X, y, *, config: TrainConfig = FINETUNE, **kw) ->
         Default :data:`FINETUNE` (15 epochs, the paper's optimiser).
     **kw
         Passed to :func:`train`; ``phase`` defaults to ``"finetune"`` and ``trainable`` to
-        :data:`FINETUNE_TRAINABLE`.
+        :data:`FINETUNE_TRAINABLE` (``inner.``-prefixed for an aligned model,
+        :func:`finetune_trainable`).
 
     Returns
     -------
@@ -916,5 +932,5 @@ def finetune(model: nn.Module, X, y, *, config: TrainConfig = FINETUNE, **kw) ->
     """
     model = copy.deepcopy(model)
     kw.setdefault("phase", "finetune")
-    kw.setdefault("trainable", FINETUNE_TRAINABLE)
+    kw.setdefault("trainable", finetune_trainable(model))
     return train(model, X, y, config=config, **kw)
