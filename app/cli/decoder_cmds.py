@@ -70,6 +70,12 @@ def add_parsers(sub) -> None:
     p.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
     p.add_argument("--name", default=None, help="the model's name (default group-<N>p); names its files")
     p.add_argument("--threads", type=int_range(1, 256), default=None, help="torch CPU threads (default: torch's)")
+    p.add_argument(
+        "--align",
+        action="store_true",
+        help="Euclidean alignment: whiten each participant's windows with their own calibration reference "
+        "before pre-training; a day that fine-tunes this model aligns its windows with its own calibration",
+    )
 
     p = sub.add_parser(
         "finetune",
@@ -393,7 +399,9 @@ def cmd_pretrain_group(args) -> int:
         return 2
     data_dir, db, lock = _open(args)
     try:
-        req = GroupRequest(codes, epochs=args.epochs, seed=args.seed, device=args.device, name=name)
+        req = GroupRequest(
+            codes, epochs=args.epochs, seed=args.seed, device=args.device, name=name, align=bool(args.align)
+        )
         req.num_threads = args.threads
         job = GroupTrainingJob(
             db,

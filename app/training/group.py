@@ -19,6 +19,12 @@ What trains on what:
   and ends with the weights of an uninterrupted run (:func:`decoder.training.train`).
 * **registry**: kind ``pretrained``, its participants the pool, ``metrics["group"]`` the pool's
   data: per participant the run ids and the recordings' SHA-256.
+* **alignment** (``--align``, He & Wu 2019): every pool participant's training and validation
+  windows are multiplied by that participant's own ``R^{-1/2}`` (:mod:`decoder.alignment`, ``R``
+  the mean covariance of their *calibration* windows) before pre-training. The saved model is the
+  bare network (the matrix is per participant); ``metrics["alignment"] == "euclidean"`` tells a
+  fine-tuning to align the day's windows with the participant's own calibration
+  (:class:`app.training.job.TrainingJob`, which saves a :class:`decoder.models.aligned.Aligned`).
 """
 
 from __future__ import annotations
@@ -33,16 +39,20 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 
+import numpy as np
+
 import resources
 from app.paths import stored_path
 from app.storage.db import Database, validate_code
 from app.training.job import (
+    ALIGNMENT,
     JobResult,
     TrainingJobError,
     load_windows,
     predict,
     select_runs,
 )
+from decoder import windows as W
 from decoder.metrics import evaluate
 from decoder.model_files import ModelFileError, load_model, save_model
 from drivers.eeg import unicorn
@@ -67,10 +77,33 @@ class GroupRequest:
     name: str | None = None  #: default "group-<n>p"
     num_threads: int | None = None
     hparams: dict = field(default_factory=dict)  #: ATCNet arguments (default: the app's ATCNet)
+    align: bool = False  #: Euclidean alignment per participant (from their calibration windows)
 
     @property
     def label(self) -> str:
         return self.name or f"group-{len(self.participants)}p"
+
+
+def align_per_participant(train, val):
+    """``train`` and ``val`` (WindowSets, ``val`` may be None) with each participant's windows
+    multiplied by ``R^{-1/2}`` of that participant's *training* (calibration) windows."""
+    from decoder.alignment import AlignmentError, align, reference_matrix
+
+    def aligned(ws, refs):
+        X = np.array(ws.X, dtype=np.float32, copy=True)
+        for code, A in refs.items():
+            rows = ws.groups["participant"] == code
+            if rows.any():
+                X[rows] = align(X[rows], A)
+        return W.WindowSet(X, ws.y, ws.groups, ws.ends, ws.channel_names)
+
+    refs = {}
+    for code in sorted(set(train.groups["participant"])):
+        try:
+            refs[code] = reference_matrix(train.X[train.groups["participant"] == code])
+        except AlignmentError as e:
+            raise TrainingJobError(f"cannot align {code}'s calibration windows: {e}") from e
+    return aligned(train, refs), (None if val is None else aligned(val, refs))
 
 
 def check_name(name: str) -> str:
@@ -149,11 +182,14 @@ class GroupTrainingJob:
                 T.check_training_data(val.X, val.y, what="validation", min_per_class=1, **names)
         except T.TrainingError as e:
             raise TrainingJobError(f"the pool's data cannot be used: {e}") from e
+        if req.align:
+            train, val = align_per_participant(train, val)
         lacking = {p: sorted(set(CLASSES) - s, key=CLASSES.index) for p, s in has.items() if s != set(CLASSES)}
         self.status(
             f"pool of {len(has)} participants: {trep.text()}"
             + (f"; validation: {vrep.text()}" if vrep else "; no validation runs in the pool: no validation")
             + ("; without " + ", ".join(f"{p} {'/'.join(c)}" for p, c in sorted(lacking.items())) if lacking else "")
+            + ("; Euclidean alignment per participant" if req.align else "")
         )
         epochs = req.epochs or GROUP_EPOCHS
         config = T.TrainConfig(
@@ -226,6 +262,7 @@ class GroupTrainingJob:
             "train_windows": trep.n_windows,
             "parent_sha256": None,
             "pool": pool,
+            "alignment": ALIGNMENT if req.align else None,
         }
         sha = save_model(self.data_dir / rel, result.model, channel_names=unicorn.CHANNEL_NAMES, meta=meta)
         metrics = {
@@ -238,6 +275,7 @@ class GroupTrainingJob:
             "train_counts": trep.counts,
             "validation_counts": vrep.counts if vrep else None,
             "group": {"name": req.label, "pool": pool},
+            "alignment": ALIGNMENT if req.align else None,
         }
         model_id = self.db.add_model(
             kind="pretrained",
@@ -248,7 +286,13 @@ class GroupTrainingJob:
             days=sorted({int(d) for d in train.groups["day"]}),
             runs=[r["run_id"] for r in train_runs + val_runs],
             sessions=sorted({r["session_id"] for r in train_runs}),
-            hyperparameters={**config.to_dict(), "model": result.model.hparams, "trainable": "all", "group": True},
+            hyperparameters={
+                **config.to_dict(),
+                "model": result.model.hparams,
+                "trainable": "all",
+                "group": True,
+                "alignment": ALIGNMENT if req.align else None,
+            },
             metrics=metrics,
             channel_names=unicorn.CHANNEL_NAMES,
             n_windows=trep.n_windows,
@@ -257,7 +301,7 @@ class GroupTrainingJob:
         if ckpt.exists():
             ckpt.unlink()
         msg = f"model {model_id} (group {req.label}, {len(pool)} participants, {trep.n_windows} windows, "
-        msg += f"{result.seconds:.0f} s)"
+        msg += f"{result.seconds:.0f} s{', Euclidean alignment' if req.align else ''})"
         msg += f": validation {evaluation.summary()}" if evaluation else ": no validation"
         return JobResult(model_id, self.data_dir / rel, evaluation, msg, seconds=result.seconds)
 

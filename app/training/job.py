@@ -12,6 +12,12 @@ What trains on what (SPEC.md, paper Sec. III):
 * **fine-tuning** (day N): starts from the newest pre-trained model that includes the
   participant (or one the researcher names) and trains on that day's calibration datasets,
   validated on that day's validation dataset.
+* **alignment**: a base model pre-trained on Euclidean-aligned windows (``pretrain-group
+  --align``, ``metrics["alignment"] == "euclidean"``) is fine-tuned on the day's calibration
+  windows multiplied by ``A = R^{-1/2}`` of those same windows (never of the validation dataset);
+  the validation windows get the same ``A``, and the saved model is
+  :class:`decoder.models.aligned.Aligned` ``(net, A)``, so validation, robot runs, ``evaluate``
+  and ``replay-decisions`` all apply it.
 
 Only runs whose status is ``complete`` are used (``bad``, aborted and incomplete runs are not).
 Every window comes from the app's own recordings, high-passed with the same causal filter
@@ -20,6 +26,7 @@ as online, labelled and balanced by :mod:`decoder.windows`.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
@@ -42,6 +49,7 @@ from drivers.eeg.recording import RecordingError, read_recording
 
 log = logging.getLogger(__name__)
 
+ALIGNMENT = "euclidean"  #: what ``metrics["alignment"]`` says of a model trained on aligned windows
 PRETRAIN_EPOCHS = 500
 FINETUNE_EPOCHS = 15
 _DECODER_NAMES = {"atcnet": "ATCNet", "riemann": "Riemann TS+LR", "ensemble": "ATCNet + Riemann ensemble"}
@@ -49,6 +57,12 @@ _DECODER_NAMES = {"atcnet": "ATCNet", "riemann": "Riemann TS+LR", "ensemble": "A
 
 class TrainingJobError(ValueError):
     """Why a model cannot be trained from this data (names the participant, day or run)."""
+
+
+def is_aligned(row: dict) -> bool:
+    """A registered model trained on Euclidean-aligned windows (``pretrain-group --align``, or a
+    fine-tuning of one)."""
+    return (row.get("metrics") or {}).get("alignment") == ALIGNMENT
 
 
 # ----------------------------------------------------------------------------- data
@@ -221,6 +235,7 @@ class TrainingJob:
         self.progress = progress
         self.cancel = cancel or threading.Event()
         self.status = status or (lambda text: log.info("%s", text))
+        self.base_aligned = False  #: the base model was trained on aligned windows (set by _base_model)
 
     def _data(self):
         req = self.req
@@ -289,9 +304,13 @@ class TrainingJob:
                 )
             row = rows[-1]
         model = load_registered(self.db, self.data_dir, row)
+        from decoder.models.aligned import Aligned
         from decoder.models.ensemble import ProbEnsemble
         from decoder.models.riemann import RiemannTS
 
+        self.base_aligned = is_aligned(row) or isinstance(model, Aligned)
+        if isinstance(model, Aligned):  # the day's own calibration gives the new matrix
+            model = model.inner
         if isinstance(model, ProbEnsemble):  # fine-tune its network
             model = next((m for m in model.members if not isinstance(m, RiemannTS)), model)
         if isinstance(model, (RiemannTS, ProbEnsemble)):
@@ -311,7 +330,7 @@ class TrainingJob:
             raise TrainingJobError(f"training mode {req.mode!r}; use pretrain or finetune")
         if req.decoder not in DECODERS:
             raise TrainingJobError(f"decoder {req.decoder!r}; use one of {', '.join(DECODERS)}")
-        base_row = None
+        base_row, self.base_aligned = None, False
         if req.mode == "finetune" and req.decoder != "riemann":  # the Riemannian decoder needs no base
             try:
                 base_row, base = self._base_model()
@@ -321,6 +340,20 @@ class TrainingJob:
         if base_row is not None:
             who = "+".join(base_row["participants"])
             self.status(f"starting from model {base_row['id']} ({base_row['kind']}, {who})")
+        A, raw_val = None, val
+        if self.base_aligned:  # from the day's calibration windows only (train holds the participant's day)
+            from decoder.alignment import AlignmentError, align, reference_matrix
+
+            try:
+                A = reference_matrix(train.X)
+            except AlignmentError as e:
+                raise TrainingJobError(f"cannot align {req.participant}'s calibration windows: {e}") from e
+            train = dataclasses.replace(train, X=align(train.X, A))
+            val = None if val is None else dataclasses.replace(val, X=align(val.X, A))
+            self.status(
+                f"Euclidean alignment (the base model was pre-trained on aligned windows): {req.participant}'s "
+                f"windows are aligned with the reference of the day's {len(train)} calibration windows"
+            )
         self.status(
             f"training data: {trep.text()}" + (f"; validation: {vrep.text()}" if vrep else "; no validation dataset")
         )
@@ -412,6 +445,11 @@ class TrainingJob:
             from decoder.models.ensemble import ProbEnsemble
 
             result.model = ProbEnsemble([result.model.cpu(), riemann]).eval()
+        if A is not None:  # the model applies the day's matrix itself: it takes raw windows
+            from decoder.models.aligned import Aligned
+
+            result.model = Aligned(result.model.cpu(), A).eval()
+        val = raw_val
         evaluation = evaluate(val.y, predict(result.model, val.X)) if val is not None else None
         kind = "pretrained" if req.mode == "pretrain" else "finetuned"
         if decoder == "riemann":  # fitted on the participant's own windows only (auto may have loaded partners')
@@ -427,6 +465,7 @@ class TrainingJob:
             "parent_sha256": base_row["sha256"] if base_row else None,
             "decoder": decoder,
             "decoder_choice": choice.to_dict() if choice else None,
+            "alignment": ALIGNMENT if A is not None else None,
         }
         sha = save_model(self.data_dir / rel, result.model, channel_names=unicorn.CHANNEL_NAMES, meta=meta)
         days = sorted({int(d) for d in train.groups["day"]})
@@ -440,6 +479,8 @@ class TrainingJob:
             "validation_counts": vrep.counts if vrep else None,
             "decoder": decoder,
             "decoder_choice": {**choice.to_dict(), "seconds": choice_s} if choice else None,
+            "alignment": ALIGNMENT if A is not None else None,
+            "alignment_data": f"{len(train)} calibration windows of day {req.day_index}" if A is not None else None,
         }
         model_id = self.db.add_model(
             kind=kind,
@@ -454,6 +495,7 @@ class TrainingJob:
                 **(config.to_dict() if decoder != "riemann" else {}),
                 "decoder": decoder,
                 "requested_decoder": req.decoder,
+                "alignment": ALIGNMENT if A is not None else None,
                 "model": result.model.hparams,
                 "trainable": (
                     "none (fitted)"
