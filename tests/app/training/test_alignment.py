@@ -16,6 +16,7 @@ from app.storage.db import Database
 from app.training.group import align_per_participant
 from app.training.job import TrainingJob, TrainRequest, evaluate_model, load_registered, load_windows, select_runs
 from app.training.offline_runs import simulate_day
+from decoder import training as T
 from decoder.alignment import align, reference_matrix
 from decoder.metrics import evaluate
 from decoder.models.aligned import Aligned
@@ -28,6 +29,20 @@ pytestmark = pytest.mark.timeout(240)
 def _db(d: Path) -> Database:
     (d / "recordings").mkdir(parents=True, exist_ok=True)
     return Database(d / "mi-teleop.sqlite")
+
+
+def _config(row) -> T.TrainConfig:
+    """The training config a registry row records (on the CPU, one thread)."""
+    names = set(T.TrainConfig.__dataclass_fields__)
+    hp = {k: v for k, v in row["hyperparameters"].items() if k in names}
+    return T.TrainConfig(**{**hp, "device": "cpu", "num_threads": 1})
+
+
+def _same_weights(a, b) -> None:
+    sa, sb = a.state_dict(), b.state_dict()
+    assert sa.keys() == sb.keys()
+    for k in sa:
+        np.testing.assert_allclose(sa[k].cpu().double().numpy(), sb[k].cpu().double().numpy(), atol=1e-5, err_msg=k)
 
 
 @pytest.fixture(scope="module")
@@ -64,6 +79,10 @@ def test_pretrain_group_align_trains_on_each_participants_aligned_windows(aligne
             np.testing.assert_allclose(aval.X[rows], align(val.X[rows], A), rtol=1e-5, atol=1e-5)
         ev = evaluate(aval.y, predict_proba(net, aval.X).argmax(1))
         assert row["metrics"]["validation"]["confusion"] == ev.to_dict()["confusion"]
+        # and it was trained on the aligned windows: the same training on them gives its weights
+        atrain, _ = align_per_participant(train, None)
+        again = T.pretrain(atrain.X, atrain.y, config=_config(row)).model
+        _same_weights(again, net)
     finally:
         db.close()
 
@@ -92,6 +111,10 @@ def test_finetuning_an_aligned_group_model_saves_the_days_alignment_with_the_mod
         np.testing.assert_allclose(predict_proba(model, val.X), want, atol=1e-5)
         ev = evaluate(val.y, want.argmax(1))
         assert row["metrics"]["validation"]["confusion"] == ev.to_dict()["confusion"]
+        # the network was fine-tuned on the aligned calibration windows: the same fine-tuning gives its weights
+        base = load_registered(db, d, db.model(1))
+        tuned = T.finetune(base, align(cal.X, reference_matrix(cal.X)), cal.y, config=_config(row), min_per_class=1)
+        _same_weights(tuned.model, model.inner)
         again, _ = evaluate_model(db, d, res.model_id, "N01", 0)  # mi-teleop evaluate: the same figure
         assert again.confusion == ev.confusion
     finally:
