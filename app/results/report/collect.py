@@ -294,7 +294,14 @@ def decoder_label(model: dict | None) -> str | None:
     """The decoder of a registry row, e.g. ``Riemann TS+LR (auto: atcnet 41%, riemann 55%, ...)``."""
     if not model:
         return None
-    label = _DECODER_LABELS.get(model.get("arch") or "", model.get("arch") or "?")
+    arch = model.get("arch") or ""
+    aligned = arch == "Aligned"
+    if aligned:  # the network behind the participant's alignment matrix
+        hp = model.get("hyperparameters")
+        hp = hp if isinstance(hp, dict) else _json(hp, {})  # a registry row's dict or its JSON column
+        inner = ((hp or {}).get("model") or {}).get("inner") or {}
+        arch = inner.get("arch") or ""
+    label = _DECODER_LABELS.get(arch, arch or "?") + (" (Euclidean-aligned)" if aligned else "")
     choice = (_json(model.get("metrics"), {}) or {}).get("decoder_choice")
     if isinstance(choice, dict) and isinstance(choice.get("mean_scores"), dict):
         scores = ", ".join(

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from app.cli import main
+from app.results.report.collect import decoder_label
 from app.storage.db import Database
 from app.training.group import align_per_participant
 from app.training.job import TrainingJob, TrainRequest, evaluate_model, load_registered, load_windows, select_runs
@@ -98,6 +99,7 @@ def test_finetuning_an_aligned_group_model_saves_the_days_alignment_with_the_mod
         assert any("Euclidean alignment" in m for m in msgs), msgs
         row = db.model(res.model_id)
         assert row["arch"] == "Aligned" and row["parent_id"] == 1
+        assert decoder_label(row) == "ATCNet (Euclidean-aligned)"  # what the report calls it
         assert row["metrics"]["alignment"] == "euclidean" and row["hyperparameters"]["alignment"] == "euclidean"
         model = load_registered(db, d, row)
         assert isinstance(model, Aligned) and type(model.inner) is ATCNet
