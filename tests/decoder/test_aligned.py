@@ -1,7 +1,7 @@
 """Aligned models (decoder/models/aligned.py): ``inner(A @ x)`` with a fixed alignment matrix from
 calibration windows, the same after a save/load round trip, through predict_proba, the accelerated
-forward module and a real decoder child process; fine-tuning trains only the inner network's
-fine-tuned blocks and never the alignment matrix."""
+forward module, the online decoder (replay-decisions) and a real decoder child process;
+fine-tuning trains only the inner network's fine-tuned blocks and never the alignment matrix."""
 
 from __future__ import annotations
 
@@ -15,7 +15,9 @@ from decoder.inference_process import InferenceProcess
 from decoder.model_files import load_model, save_model
 from decoder.models.aligned import Aligned
 from decoder.models.atcnet import ATCNet
+from decoder.online import OnlineDecoder
 from drivers.eeg import unicorn
+from protocols.markers import CLASSES
 
 pytestmark = pytest.mark.timeout(240)
 C, N_TIMES = 16, 1750
@@ -55,6 +57,9 @@ def test_outputs_are_the_inner_model_on_aligned_windows_after_a_round_trip(tmp_p
     with torch.no_grad():  # the (accelerated) forward module the decoder process uses gives the same
         got = torch.softmax(T.forward_module(back)(torch.from_numpy(X)), dim=1).numpy()
     np.testing.assert_allclose(got, want, atol=1e-5)
+    online = OnlineDecoder(back, CLASSES, unicorn.CHANNEL_NAMES)  # what replay-decisions runs
+    for k in range(len(X)):
+        np.testing.assert_allclose(online.probabilities(np.ascontiguousarray(X[k].T)), want[k], atol=1e-5)
 
 
 def test_a_matrix_that_does_not_fit_the_network_is_refused():
