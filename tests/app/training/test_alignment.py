@@ -138,3 +138,22 @@ def test_a_group_model_without_alignment_is_fine_tuned_without_it(aligned_pool):
         assert type(load_registered(db, d, row)) is ATCNet
     finally:
         db.close()
+
+
+def test_an_ensemble_fine_tuned_from_an_aligned_group_model_is_aligned_as_a_whole(aligned_pool):
+    d = aligned_pool
+    db = _db(d)
+    try:
+        req = TrainRequest("finetune", "N01", 0, base_model_id=1, epochs=1, num_threads=1, decoder="ensemble")
+        res = TrainingJob(db, d, req).run()
+        row = db.model(res.model_id)
+        model = load_registered(db, d, row)
+        assert isinstance(model, Aligned) and type(model.inner).__name__ == "ProbEnsemble"
+        assert [type(m).__name__ for m in model.inner.members] == ["ATCNet", "RiemannTS"]
+        assert decoder_label(row) == "ensemble (Euclidean-aligned)"
+        cal, _ = load_windows(db, d, select_runs(db, "N01", day_index=0), balance_seed=0)
+        val, _ = load_windows(db, d, select_runs(db, "N01", day_index=0, phase_kind="validation"), balance_seed=0)
+        want = predict_proba(model.inner, align(val.X, reference_matrix(cal.X)))
+        np.testing.assert_allclose(predict_proba(model, val.X), want, atol=1e-5)
+    finally:
+        db.close()
