@@ -43,6 +43,7 @@ import numpy as np
 
 import resources
 from app.paths import stored_path
+from app.storage import queries
 from app.storage.db import Database, validate_code
 from app.training.job import (
     ALIGNMENT,
@@ -150,7 +151,7 @@ class GroupTrainingJob:
             train_runs += runs
             val_runs += select_runs(self.db, code, phase_kind="validation")
         if missing:
-            known = sorted({r["participant"] for r in self.db._rows("select participant from sessions", [])})
+            known = sorted({r["participant"] for r in queries.session_rows(self.db, ["participant"])})
             raise TrainingJobError(
                 f"{', '.join(missing)} {'has' if len(missing) == 1 else 'have'} no complete calibration runs "
                 f"(import or record them first); participants in this data folder: {', '.join(known) or 'none'}"

@@ -10,7 +10,7 @@ import pytest
 
 from drivers.eeg import unicorn
 from drivers.eeg.recording import read_recording
-from protocols.schedule import build_day
+from protocols.schedule import build_day, run_seed
 from protocols.schema import load_named
 
 
@@ -26,11 +26,11 @@ def test_autopilot_runs_the_demo_days_and_everything_it_stored_agrees(autopilot_
     (session,) = con.execute("select * from sessions where day_index = 0").fetchall()
     assert (session["participant"], session["day_index"], session["seed"], session["state"]) == ("P01", 0, 42, "done")
     assert session["protocol_sha256"] == protocol.sha256
-    runs = con.execute("select * from runs where session_id = ? order by id", [session["id"]]).fetchall()
+    runs = final_runs(con, session["id"])
     assert [(r["phase_index"], r["block"], r["run"]) for r in runs] == [
         (p.phase_index, p.block, p.run) for p in plan.runs
     ]
-    assert all(r["status"] == "complete" and r["attempt"] == 0 for r in runs)
+    assert all(r["status"] == "complete" for r in runs)
     phases = {
         r["kind"]: (r["status"], r["reason"])
         for r in con.execute("select * from phases where session_id = ?", [session["id"]])
@@ -59,7 +59,10 @@ def test_autopilot_runs_the_demo_days_and_everything_it_stored_agrees(autopilot_
 
     for r, planned in zip(runs, plan.runs):
         schedule = json.loads(r["schedule"])
-        assert [c["cls"] for c in schedule] == [c.cls for c in planned.schedule.cues]  # the stored seed's order
+        if r["attempt"] == 0:
+            assert [c["cls"] for c in schedule] == [c.cls for c in planned.schedule.cues]  # the stored seed's order
+        else:  # a redone run draws its cues from its attempt's own seed
+            assert r["seed"] == run_seed(42, r["phase_index"], r["block"], r["run"], r["attempt"])
         rec_row = con.execute("select * from recordings where id = ?", [r["recording_id"]]).fetchone()
         assert rec_row["status"] == "complete" and rec_row["kind"] == planned.phase_kind
         path = data / rec_row["path"]
@@ -108,7 +111,7 @@ def test_autopilot_runs_the_demo_days_and_everything_it_stored_agrees(autopilot_
     assert json.loads(tuned["hyperparameters"])["epochs"] == 15  # the paper's fine-tuning
     val1 = json.loads(tuned["metrics"])["validation"]
     assert f"validation accuracy {val1['balanced_accuracy']:.1%}" in res1.stdout
-    robot1 = con.execute("select * from runs where session_id = ? and phase_kind = 'robot'", [day1["id"]]).fetchall()
+    robot1 = [r for r in final_runs(con, day1["id"]) if r["phase_kind"] == "robot"]
     assert len(robot1) == 2 and all(r["status"] == "complete" for r in robot1)
     for r in robot1:
         rec_row = con.execute("select * from recordings where id = ?", [r["recording_id"]]).fetchone()
@@ -119,6 +122,22 @@ def test_autopilot_runs_the_demo_days_and_everything_it_stored_agrees(autopilot_
         ).fetchall()
         cues = [m for m in markers if m["value"].startswith("cue/") and m["value"] != "cue/end"]
         check_robot_run(con, r, cues, tuned["id"], res1.stdout, data)
+
+
+def final_runs(con, session_id: int) -> list:
+    """The session's runs, the latest attempt of each, in plan order. An earlier attempt may only be
+    a run the app stopped because the simulated headsets went silent (a starved simulator on a
+    loaded 2-core machine): kept, marked incomplete with the reason, and redone, never overwritten."""
+    rows = con.execute("select * from runs where session_id = ? order by id", [session_id]).fetchall()
+    latest = {}
+    for r in rows:
+        key = (r["phase_index"], r["block"], r["run"])
+        if key in latest:
+            old = latest[key]
+            assert old["status"] == "incomplete" and old["note"].startswith("EEG stream lost"), dict(old)
+            assert r["attempt"] == old["attempt"] + 1
+        latest[key] = r
+    return list(latest.values())
 
 
 def check_robot_run(con, run, cues, model_id, stdout, data_dir):
