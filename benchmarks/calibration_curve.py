@@ -16,6 +16,7 @@ standard error of about 0.07 (about 53 test epochs), a mean over eight about 0.0
 
     python benchmarks/calibration_curve.py --data ../shared/data/eegmmidb --pretrain-data ../shared/data/eegmmidb
         --subjects S001 S002 S003 S004 S005 S006 S007 S008 --pretrain-epochs 10 --threads 1 --json curve.json
+        --no-chosen-ea
 
     balanced accuracy      runs  S001  S002  S003  S004  S005  S006  S007  S008   mean (+-seed)
     atcnet                    1  .526  .312  .463  .486  .182  .119  .432  .568   0.386
@@ -104,7 +105,7 @@ standard error of about 0.07 (about 53 test epochs), a mean over eight about 0.0
 
     python benchmarks/calibration_curve.py --data ../shared/data/eegmmidb --subjects S001 S002 S003 S004 S005
         S006 S007 S008 --dev --pool-groups 2 --seeds 0 1 --finetune-epochs 60 15
-        --methods group_atcnet group_atcnet_ea ens_atcnet_ts chosen riemann ts_lr --threads 1
+        --methods group_atcnet group_atcnet_ea ens_atcnet_ts chosen riemann ts_lr --threads 1 --no-chosen-ea
 
     balanced accuracy      runs  S001  S002  S003  S004  S005  S006  S007  S008   mean (+-seed)
     group_atcnet@ft60         1  .337  .365  .340  .545  .356  .380  .546  .354   0.403 +-0.002
@@ -818,7 +819,11 @@ def parse(argv=None):
     ap.add_argument("--threads", type=int, help="torch threads (default: torch's; 1 on a shared machine)")
     ap.add_argument("--dev", action="store_true", help="validation folds inside runs 4-10 (12 and 14 never read)")
     ap.add_argument(
-        "--chosen-ea", action="store_true", help="chosen: the group candidate is the aligned one (group_atcnet_ea)"
+        "--chosen-ea",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="chosen: the group candidate is the aligned one (group_atcnet_ea), as the app recommends "
+        "(pretrain-group --align); --no-chosen-ea: the unaligned one (table 1)",
     )
     ap.add_argument("--pool-groups", type=int, help="pools leave out whole groups of test subjects (cheaper dev)")
     ap.add_argument("--cache", default=str(DEFAULT_CACHE), help="group model cache folder ('' for none)")
