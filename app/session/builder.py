@@ -158,8 +158,10 @@ class StudySession:
             getattr(p.sink, "close", None),
             p.camera is not None and p.camera.stop,
             p.robot is not None and p.robot.close,
-            p.markers.close,
+            # the acquisition first: its marker reader may be opening an inlet to our outlet, and liblsl
+            # crashes (SIGSEGV, seen in a test run) when an outlet is destroyed under open_stream
             p.live is not None and p.live.close,
+            p.markers.close,
             self.sim is not None and self.sim.stop,
         ]
         for step in steps:

@@ -303,7 +303,7 @@ class Acquisition:
         self._started = True
         return self
 
-    def stop(self, timeout: float = 2.0) -> None:
+    def stop(self, timeout: float = 3.0) -> None:  # > the marker reader's 2 s open_stream
         for r in self.readers:
             r.stop()
         if self.marker_reader:
