@@ -142,6 +142,10 @@ class Recorder:
         self._queue: queue.Queue = queue.Queue()
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._target: int | None = None  # samples to end at, once stopping
+        #: a stop (not an exact ``stop_at``) waits for the samples of the markers sent before it: the
+        #: run's last marker can reach us ahead of its samples, and a file must hold its markers' data
+        self._soft_target = False
+        self._marker_end = 0  # one past the latest marker's sample
         self._done = threading.Event()
         self._stop_wait = threading.Event()  # set: stop batching, write at once
         self.drain_s = 0.25
@@ -287,11 +291,14 @@ class Recorder:
             elif kind == "marker":
                 self._write_marker(*item)
             elif kind == "stop":
-                target = math.ceil(self.n_queued / spr) * spr
-                self._target = target if self._target is None else min(self._target, target)
+                target = math.ceil(max(self.n_queued, self._marker_end) / spr) * spr
+                if self._target is None:
+                    self._target, self._soft_target = target, True
+                elif not self._soft_target:  # after an exact stop_at: whichever comes first
+                    self._target = min(self._target, target)
                 self._stop_wait.set()
             elif kind == "limit":
-                self._target = item
+                self._target, self._soft_target = item, False
             elif kind == "force":
                 return True
             if self._target is not None and self.n_queued >= self._target:
@@ -330,6 +337,12 @@ class Recorder:
         idx = sample_index - self.first_slot
         if idx < 0:
             return
+        if self._target is not None and idx >= self._target:
+            if not self._soft_target:  # after an exact stop_at: outside the file
+                return
+            spr = self.writer.samples_per_record  # its samples are still on their way
+            self._target = (idx // spr + 1) * spr
+        self._marker_end = max(self._marker_end, idx + 1)
         try:
             self.writer.annotate(idx, 0, text)  # into the file at once, whatever the database does
         except ValueError as e:  # a marker text the file cannot hold must not end the recording

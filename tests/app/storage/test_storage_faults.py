@@ -394,6 +394,31 @@ def test_a_full_disk_ends_the_recording_with_a_clear_message_and_a_file_mne_open
     assert {e["value"] for e in db.events(result.recording_id, kind="marker")} >= set(want)
 
 
+@pytest.mark.parametrize("marker_first", [True, False], ids=["marker-then-stop", "stop-then-marker"])
+def test_a_stop_waits_for_the_samples_of_a_marker_that_came_ahead_of_them(tmp_path, marker_first):
+    """The run's last marker can reach the recorder before its samples (they come in chunks): the
+    file ends on the record holding the marker, with real samples there, not padding."""
+    db = Database(tmp_path / "s.sqlite")
+    src = BlockSource()
+    path = tmp_path / "P07_recording.bdf"
+    rec = Recorder(src, db, tmp_path, path, subject_code="P07").start()
+    src.feed(3 * SPR + 10)
+    ahead = 1000 + src.n + SPR + 40  # in the record after the one the stop would end on
+    steps = [lambda: src.listeners[0].on_marker(ahead, "run/end", 0.0), rec.request_stop]
+    for step in steps if marker_first else steps[::-1]:
+        step()
+    assert not rec.wait(0.5), "the recording ended before the marker's samples arrived"
+    while not rec.wait(0):
+        src.feed(5)
+        time.sleep(0.002)
+    result = rec.stop()
+    assert result.error is None
+    r = read_recording(path)
+    assert r.n_padding == 0 and len(r.data) == result.n_samples == 5 * SPR and continuous(r.data[:, 0])
+    assert [(round(onset * 250), text) for onset, _, text in r.annotations] == [(ahead - 1000, "run/end")]
+    assert read_mne(path).n_times == len(r.data)
+
+
 # ---------------------------------------------------------------------------- ENOSPC elsewhere
 
 
