@@ -9,6 +9,7 @@ from PySide6 import QtCore, QtWidgets
 STATE_STYLE = {
     "connected": ("ok", "#2ea043"),
     "searching": ("searching…", "#d29922"),
+    "silent": ("silent", "#d29922"),
     "lost": ("LOST", "#d73a49"),
     "error": ("wrong stream", "#d73a49"),
 }
@@ -48,7 +49,7 @@ class HeadsetStatusPanel(QtWidgets.QGroupBox):
             row["rate"].setText(f"{st.rate_hz:.1f} Hz")
             row["dropped"].setText(f"{st.dropped}" + (f" (+{st.late} late)" if st.late else ""))
             row["battery"].setText("—" if math.isnan(st.battery) else f"{st.battery:.0f} %")
-            if st.state in ("lost", "error"):
+            if st.state in ("silent", "lost", "error"):
                 problems.append(f"device {st.device + 1}: {st.message}")
         self.message.setText("\n".join(problems))
 

@@ -70,6 +70,9 @@ RUN_PHASES = ("practice", "calibration", "validation", "robot")
 #: first decoded window (7 s ending 1 s into the run) and a replay sees what the decoder saw
 ROBOT_GET_READY_S = 6.5
 CUED_COMMAND_PHASES = ("practice", "calibration", "validation")
+#: a headset silent this long (its stream still open) stops a cued run; shorter silences only stand
+#: the robot (liblsl keeps the samples, which arrive late: nothing is lost)
+SILENCE_ABORT_S = 1.5
 #: a cued command holds for its cue and this much longer (the next cue renews it at once)
 CUE_HOLD_S = 0.5
 #: one frame of a 60 Hz monitor (ms): a cue later than this is drawn a frame late (logged as a warning)
@@ -191,6 +194,7 @@ class StudyController(QtCore.QObject):
         )
         self.robot_control.message.connect(self.message)
         self._stall_reported = False
+        self._silence_stood = False  # the robot was stood for the silence going on now
         study.listener = self
         self.run: RunClock | None = None
         self.recorder = None
@@ -665,6 +669,31 @@ class StudyController(QtCore.QObject):
         self._act(self.study.training_finished, ok, message)
 
     # ---- health, countdowns -------------------------------------------------------------
+    def _check_headsets(self) -> None:
+        """A lost headset stops the run (kept, redone). A silent one (its stream open, no sample
+        for 0.3 s: a starved PC, a radio hiccup) stands the robot at once; its samples arrive late
+        and none is lost, so a cued run goes on unless the silence outlasts SILENCE_ABORT_S. A
+        robot run stops at once: its decoder would steer on late data."""
+        bad = [s for s in self.live.acq.status() if s.state != "connected"]
+        if not bad:
+            self._silence_stood = False
+            return
+        robot_run = self.study.current is not None and self.study.current.phase_kind == "robot"
+        stop = [s for s in bad if s.state != "silent" or s.since_last_sample_s > SILENCE_ABORT_S or robot_run]
+        if stop:
+            msg = "; ".join(f"device {s.device + 1} ({s.serial}) {s.state}" for s in stop)
+            self.last_error = msg
+            self.message.emit(f"run stopped: {msg}; redo it when the headset is back")
+            self._act(self.study.stream_lost, msg)
+        elif not self._silence_stood:
+            self._silence_stood = True
+            self.stand_now("a headset is silent")
+            names = ", ".join(f"device {s.device + 1} ({s.serial})" for s in bad)
+            self.message.emit(
+                f"{names}: no samples for {max(s.since_last_sample_s for s in bad):.1f} s; the robot stands "
+                f"and the run goes on (it stops if the silence lasts {SILENCE_ABORT_S:.1f} s)"
+            )
+
     @guarded
     def _on_tick(self) -> None:
         if hasattr(self.sink, "heartbeat"):
@@ -678,12 +707,7 @@ class StudyController(QtCore.QObject):
             title, sub = self._countdown_text
             self.screen.set_message(title, sub.format(max(0.0, left)))
         if state in (GET_READY, RUNNING):
-            lost = [s for s in self.live.acq.status() if s.state != "connected"]
-            if lost:
-                msg = "; ".join(f"device {s.device + 1} ({s.serial}) {s.state}" for s in lost)
-                self.last_error = msg
-                self.message.emit(f"run stopped: {msg}; redo it when the headset is back")
-                self._act(self.study.stream_lost, msg)
+            self._check_headsets()
         if state == RUNNING and self.live.acq.error:
             self.message.emit(f"acquisition: {self.live.acq.error}")
         if state == RUNNING and self.robot_control.stalled() and not self._stall_reported:

@@ -69,7 +69,9 @@ class Listener(Protocol):
 class HeadsetStatus:
     device: int
     serial: str
-    state: str = "searching"  # searching | connected | lost | error
+    #: searching | connected | silent (no sample for ``lost_after``; the stream is still open) |
+    #: lost (the stream went away) | error (a wrong stream)
+    state: str = "searching"
     message: str = ""
     rate_hz: float = 0.0
     received: int = 0
@@ -193,12 +195,17 @@ class HeadsetReader(threading.Thread):
                     self.state, self.message = "connected", f"stream {self.serial!r} is back"
                 self.on_chunk(self.device, data.copy(), np.asarray(ts, dtype=np.float64))
             elif now - self.last_arrival > self.lost_after and self.state == "connected":
+                # silent, not gone: liblsl keeps what the outlet sends, so late samples lose nothing
                 self.state, self.message = (
-                    "lost",
+                    "silent",
                     f"no samples from {self.serial!r} for {now - self.last_arrival:.1f} s",
                 )
             if now - silent_since > 3.0:
-                # silent for long: look the stream up again (it may have been restarted)
+                # silent for long: lost; look the stream up again (it may have been restarted)
+                self.state, self.message = (
+                    "lost",
+                    f"no samples from {self.serial!r} for {now - self.last_arrival:.1f} s; looking for it again",
+                )
                 return
 
 

@@ -73,8 +73,9 @@ def test_lost_stream_is_shown_within_half_a_second_and_reconnects(serials, heads
         with pump.lock:
             headsets[1].outlet = None  # the headset's stream disappears
         t_lost = time.monotonic()
-        assert wait_until(lambda: acq.status()[1].state == "lost", 2)
-        assert time.monotonic() - t_lost < 0.5
+        assert wait_until(lambda: acq.status()[1].state != "connected", 2)
+        assert time.monotonic() - t_lost < 0.5  # shown at once (silent, or lost if liblsl noticed)
+        assert wait_until(lambda: acq.status()[1].state == "lost", 5)  # and then lost
         assert acq.status()[0].state == "connected"
         # device 1 goes on; device 2's channels are NaN meanwhile
         e = acq.end

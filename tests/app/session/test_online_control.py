@@ -62,12 +62,16 @@ def rig(qtbot: QtBot, tmp_path, serials, request):
     fake.close()
 
 
-def to_robot_phase(c):
+def to_phase(c, kind: str):
     c.start()
     c.signal_ok()
-    while c.study.current is not None and c.study.current.phase_kind != "robot":
-        c.skip_phase("the test goes straight to the robot runs")
-    assert c.study.state == "ready" and c.study.current.phase_kind == "robot"
+    while c.study.current is not None and c.study.current.phase_kind != kind:
+        c.skip_phase(f"the test goes straight to the {kind} runs")
+    assert c.study.state == "ready" and c.study.current.phase_kind == kind
+
+
+def to_robot_phase(c):
+    to_phase(c, "robot")
 
 
 def walking(p) -> bool:
@@ -208,6 +212,53 @@ def test_killing_the_eeg_process_stands_the_robot_within_half_a_second(qtbot, ri
     assert not any(walking(p) for p in fake.since(stood[0]))
     # the study noticed: the run stops and is redone later
     qtbot.waitUntil(lambda: c.study.state != "running", timeout=3000)
+
+
+def _silence_the_headsets(qtbot, rig, seconds: float) -> float:
+    """Start a cued calibration run, wait for a cued walk, then freeze the simulated headsets'
+    process (SIGSTOP: a starved PC; the streams stay open) for ``seconds``. The freeze's start."""
+    c, fake = rig.c, rig.fake
+    to_phase(c, "calibration")
+    c.begin()
+    qtbot.waitUntil(lambda: c.study.state == "running", timeout=10000)
+    qtbot.waitUntil(lambda: walking(fake.last()), timeout=15000)
+    t = time.monotonic()
+    os.kill(rig.sim.pid, signal.SIGSTOP)
+    try:
+        qtbot.waitUntil(lambda: any(not walking(p) for p in fake.since(t)), timeout=3000)
+        qtbot.wait(int(seconds * 1000 - (time.monotonic() - t) * 1000))
+    finally:
+        os.kill(rig.sim.pid, signal.SIGCONT)
+    return t
+
+
+@pytest.mark.skipif(not hasattr(signal, "SIGSTOP"), reason="SIGSTOP freezes a process on POSIX only")
+def test_a_headset_silent_for_a_moment_stands_the_robot_and_the_cued_run_goes_on_with_every_sample(qtbot, rig):
+    c, fake = rig.c, rig.fake
+    messages = []
+    c.message.connect(messages.append)
+    t = _silence_the_headsets(qtbot, rig, 0.8)
+    stood = next(p for p in fake.since(t) if not walking(p))
+    assert stood[0] - t < 0.6  # 0.3 s of silence, then the next tick
+    assert any("no samples for" in m and "the robot stands and the run goes on" in m for m in messages), messages
+    # the samples arrive late, none is lost: the run completes with a whole recording
+    qtbot.waitUntil(lambda: c.study.state != "running", timeout=30000)
+    (run,) = c.store.runs()
+    assert run["status"] == "complete", dict(run)
+    c.wait_for_recordings(10.0)
+    rec = rig.live.db.recording(run["recording_id"])
+    assert rec["status"] == "complete" and rec["n_gaps"] == 0 and rec["gap_samples"] == 0, dict(rec)
+
+
+@pytest.mark.skipif(not hasattr(signal, "SIGSTOP"), reason="SIGSTOP freezes a process on POSIX only")
+def test_a_headset_silent_for_long_stops_the_cued_run_and_it_is_redone(qtbot, rig):
+    c, fake = rig.c, rig.fake
+    t = _silence_the_headsets(qtbot, rig, 2.5)
+    qtbot.waitUntil(lambda: c.study.state != "running", timeout=5000)
+    (run,) = c.store.runs()
+    assert run["status"] == "incomplete" and "EEG stream lost" in run["note"] and "silent" in run["note"], dict(run)
+    stood = next(p for p in fake.since(t) if not walking(p))
+    assert not any(walking(p) for p in fake.since(stood[0]))  # it stood and nothing walked it on
 
 
 @pytest.mark.parametrize("rig", ["K"], indirect=True)
