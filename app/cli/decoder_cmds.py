@@ -368,16 +368,7 @@ def cmd_train(args) -> int:
             cancel=cancel,
             status=lambda text: print(f"{args.command}: {text}", flush=True),
         )
-        try:
-            res = job.run()
-        except KeyboardInterrupt:
-            cancel.set()
-            print(f"{args.command}: interrupted", file=sys.stderr)
-            return 130
-        print(f"{args.command}: {res.message}")
-        if res.evaluation is not None:
-            print(_matrix(res.evaluation))
-        return 0 if not res.cancelled else 1
+        return _run_job(args.command, job, on_interrupt=cancel.set)
     except (TrainingJobError, ValueError, KeyError) as e:
         print(f"{args.command}: {_message(e)}", file=sys.stderr)
         return 2
@@ -410,24 +401,30 @@ def cmd_pretrain_group(args) -> int:
             progress=_progress_printer(),
             status=lambda text: print(f"pretrain-group: {text}", flush=True),
         )
-        try:
-            job.check()  # every participant has runs: before the first side effect
-            res = job.run()
-        except KeyboardInterrupt:
-            print(
-                "pretrain-group: interrupted; the same command resumes from the last completed epoch",
-                file=sys.stderr,
-            )
-            return 130
-        print(f"pretrain-group: {res.message}")
-        if res.evaluation is not None:
-            print(_matrix(res.evaluation))
-        return 0 if not res.cancelled else 1
+        job.check()  # every participant has runs: before the first side effect
+        return _run_job(
+            "pretrain-group", job, interrupted="interrupted; the same command resumes from the last completed epoch"
+        )
     except (TrainingJobError, ValueError, KeyError) as e:
         print(f"pretrain-group: {_message(e)}", file=sys.stderr)
         return 2
     finally:
         _close(db, lock)
+
+
+def _run_job(command: str, job, on_interrupt=None, interrupted: str = "interrupted") -> int:
+    """Run a training job, print its message and confusion matrix; the exit status (130: Ctrl-C)."""
+    try:
+        res = job.run()
+    except KeyboardInterrupt:
+        if on_interrupt is not None:
+            on_interrupt()
+        print(f"{command}: {interrupted}", file=sys.stderr)
+        return 130
+    print(f"{command}: {res.message}")
+    if res.evaluation is not None:
+        print(_matrix(res.evaluation))
+    return 0 if not res.cancelled else 1
 
 
 def _message(e: Exception) -> str:

@@ -33,8 +33,6 @@ import json
 import logging
 import os
 import shutil
-import threading
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -47,6 +45,7 @@ from app.storage import queries
 from app.storage.db import Database, validate_code
 from app.training.job import (
     ALIGNMENT,
+    Job,
     JobResult,
     TrainingJobError,
     load_windows,
@@ -116,22 +115,10 @@ def check_name(name: str) -> str:
     return name
 
 
-class GroupTrainingJob:
+class GroupTrainingJob(Job):
     """One group pre-training, from the pool's runs to the registered model file."""
 
-    def __init__(
-        self,
-        db: Database,
-        data_dir: str | Path,
-        request: GroupRequest,
-        progress: Callable | None = None,
-        cancel: threading.Event | None = None,
-        status: Callable[[str], None] | None = None,
-    ):
-        self.db, self.data_dir, self.req = db, Path(data_dir), request
-        self.progress = progress
-        self.cancel = cancel or threading.Event()
-        self.status = status or (lambda text: log.info("%s", text))
+    req: GroupRequest
 
     def check(self) -> tuple[list[dict], list[dict]]:
         """The pool's calibration and validation runs; TrainingJobError naming what is missing

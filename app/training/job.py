@@ -226,14 +226,15 @@ def predict(model, X: np.ndarray) -> np.ndarray:
     return predict_proba(model, X).argmax(axis=1)
 
 
-class TrainingJob:
-    """One pre-training or fine-tuning, from data selection to the registered model file."""
+class Job:
+    """A training job's parts: the database, the data folder, the request, and its progress,
+    cancel and status hooks."""
 
     def __init__(
         self,
         db: Database,
         data_dir: str | Path,
-        request: TrainRequest,
+        request,
         progress: Callable | None = None,
         cancel: threading.Event | None = None,
         status: Callable[[str], None] | None = None,
@@ -242,6 +243,13 @@ class TrainingJob:
         self.progress = progress
         self.cancel = cancel or threading.Event()
         self.status = status or (lambda text: log.info("%s", text))
+
+
+class TrainingJob(Job):
+    """One pre-training or fine-tuning, from data selection to the registered model file."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
         self.base_aligned = False  #: the base model was trained on aligned windows (set by _base_model)
 
     def _data(self):
