@@ -246,6 +246,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
+from benchmarks._common import write_json  # noqa: E402
 from benchmarks.decoder_accuracy import (  # noqa: E402
     IMAGERY_RUNS,
     Settings,
@@ -874,9 +875,7 @@ def main(argv=None) -> int:
     except (BenchError, TrainingError, AlignmentError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=2))
-        print(f"wrote {args.json}")
+    write_json(args.json, results)
     return 0
 
 

@@ -85,7 +85,6 @@ Benchmark-only dependencies: scikit-learn and pyriemann (imported here, never by
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from dataclasses import dataclass, field
@@ -96,6 +95,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from benchmarks._common import write_json  # noqa: E402
 from decoder.alignment import align, reference_matrix  # noqa: E402
 from decoder.edf_import import eegmmidb_describe, eegmmidb_event_map, eegmmidb_runs, read_labelled_edf  # noqa: E402
 from drivers.eeg.filters import highpass  # noqa: E402
@@ -599,9 +599,7 @@ def main(argv=None) -> int:
         ensemble=pick(args.ensemble, d.ensemble, 1),
     )
     results = run(args)
-    if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=2))
-        print(f"wrote {args.json}")
+    write_json(args.json, results)
     return 0
 
 
