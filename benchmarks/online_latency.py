@@ -21,12 +21,14 @@ command and the driver sends it at once instead of with its next 50 Hz packet).
 GUI: the duration of each scope refresh and each participant-screen paint, and the lateness of
 a 16 ms precise timer on the GUI thread (how long the event loop was busy).
 
-    QT_QPA_PLATFORM=offscreen python benchmarks/online_latency.py [--robot-runs 2] [--switch-intervals app,5]
-        [--json out.json]
+    QT_QPA_PLATFORM=offscreen python benchmarks/online_latency.py [--robot-runs 2] [--switch-intervals app]
+        [--decision-quiet on,off] [--json out.json]
 
-Side by side in one run: the robot runs take turns with the GIL switch interval the study session
-sets (``app``: 1 ms, :data:`app.session.builder.GIL_SWITCH_S`) and Python's default 5 ms; the JSON's
-top level (``ready_to_sent.p99_ms``) is the first one's, ``by_switch_interval`` has each.
+Side by side in one run: the robot runs take turns with each variant: the GIL switch interval (the
+study session's ``app``: 1 ms, :data:`app.session.builder.GIL_SWITCH_S`, or e.g. Python's default 5)
+times the views' redraws held around each decision (``on``, the app's
+:data:`app.session.controller.DECISION_QUIET`) or not (``off``, the baseline). The JSON's top level
+(``ready_to_sent.p99_ms``) is the first variant's, ``by_variant`` has each.
 
 Measured on this 2-core VM (2 robot runs = 84 decisions; three runs at 15:00-15:40 on
 2026-12-13, the machine otherwise idle in the last two):
@@ -190,9 +192,11 @@ def open_bench_session(robot_runs: int, tmp: Path, fake: FakeGo1, camera):
     return session
 
 
-def drive(app, session, timing: GuiTiming, robot_runs: int, intervals: list[float] | None = None) -> None:
-    """One practice run (the baseline), then the robot runs (in turns with each GIL switch interval
-    of ``intervals``, ms)."""
+def drive(app, session, timing: GuiTiming, robot_runs: int, variants: list | None = None, current=None) -> None:
+    """One practice run (the baseline), then the robot runs, in turns with each of ``variants``
+    ((GIL switch interval in ms, decision quiet window on) pairs; ``current[0]`` says which)."""
+    from app.session import controller as ctl
+
     c, live, markers = session.controller, session.live, session.markers
 
     said: list[str] = []
@@ -225,8 +229,11 @@ def drive(app, session, timing: GuiTiming, robot_runs: int, intervals: list[floa
     while c.study.current is not None and c.study.current.phase_kind != "robot":
         c.skip_phase("benchmark: straight to the robot runs")
     for k in range(robot_runs):
-        if intervals:  # side by side: the robot runs take turns with each GIL switch interval
-            sys.setswitchinterval(intervals[k % len(intervals)] / 1000.0)
+        if variants:  # side by side: the robot runs take turns with each variant
+            ms, quiet = variants[k % len(variants)]
+            sys.setswitchinterval(ms / 1000.0)
+            ctl.DECISION_QUIET = quiet
+            current[0] = variant_name(ms, quiet)
         wait(lambda: c.study.state in ("ready", "paused", "rest"), 30)
         if c.study.state == "rest":
             c._act(c.study.rest_elapsed)
@@ -300,16 +307,27 @@ def print_report(out: dict, changed: int) -> None:
     print(f"  GUI frame p99 robot/baseline ratio: {r['p99_ms'] / b['p99_ms']:.2f}")
 
 
+def variant_name(ms: float, quiet: bool) -> str:
+    return f"switch {ms:g} ms, decision quiet {'on' if quiet else 'off'}"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--robot-runs", type=int, default=2, help="robot runs per switch interval")
+    ap.add_argument("--robot-runs", type=int, default=2, help="robot runs per variant")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument(
         "--switch-intervals",
-        default="app,5",
+        default="app",
         metavar="MS,MS",
         help="Python's GIL switch intervals to compare, in turns over the robot runs: 'app' is the one the "
-        "study session sets (app.session.builder.GIL_SWITCH_S), 5 is Python's default (default: app,5)",
+        "study session sets (app.session.builder.GIL_SWITCH_S), 5 is Python's default (default: app)",
+    )
+    ap.add_argument(
+        "--decision-quiet",
+        default="on,off",
+        metavar="on,off",
+        help="the views' redraws held around each decision (app.session.controller.DECISION_QUIET), in "
+        "turns: on is the app's, off the baseline (default: on,off)",
     )
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
@@ -323,7 +341,12 @@ def main(argv=None) -> int:
         ) from None
     if not intervals or any(not 0.05 <= v <= 100 for v in intervals):
         raise SystemExit(f"--switch-intervals {args.switch_intervals!r}: each between 0.05 and 100 ms")
-    print("GIL switch intervals, in turns: " + ", ".join(f"{v:g} ms" for v in intervals))
+    quiets = [v.strip() for v in args.decision_quiet.split(",")]
+    if not quiets or any(v not in ("on", "off") for v in quiets):
+        raise SystemExit(f"--decision-quiet {args.decision_quiet!r}: on, off or on,off")
+    variants = [(ms, q == "on") for ms in intervals for q in quiets]
+    names = [variant_name(*v) for v in variants]
+    print("robot runs in turns: " + "; ".join(names))
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
     tmp = Path(tempfile.mkdtemp(prefix="mi-bench-online-"))
     fake = FakeGo1()
@@ -332,35 +355,36 @@ def main(argv=None) -> int:
         lambda: (3.0 + 0.5 * np.sin(time.monotonic() - t_start), 2.0, 0.3 * (time.monotonic() - t_start))
     )
     camera.start()
-    n_runs = args.robot_runs * len(intervals)
+    n_runs = args.robot_runs * len(variants)
     session = open_bench_session(n_runs, tmp, fake, camera)
     try:
         timing = GuiTiming(session.view)
-        results = []  # (switch interval in ms when it was decided, OnlineResult)
+        results = []  # (the variant when it was decided, OnlineResult)
+        current = [names[0]]
         rc = session.controller.robot_control
-        rc.decided.connect(lambda r: results.append((round(sys.getswitchinterval() * 1e3, 3), r)))
+        rc.decided.connect(lambda r: results.append((current[0], r)))
         rc.worker.policy = Alternate(rc.worker.policy)
-        drive(app, session, timing, n_runs, intervals)
-        out, changed = analyse([r for ms, r in results if ms == round(intervals[0], 3)], fake, timing)
-        print(f"== switch interval {intervals[0]:g} ms (the first: its figures are the JSON's top level)")
+        drive(app, session, timing, n_runs, variants, current)
+        out, changed = analyse([r for v, r in results if v == names[0]], fake, timing)
+        print(f"== {names[0]} (the first: its figures are the JSON's top level)")
         print_report(out, changed)
-        out["switch_interval_ms"] = intervals[0]
-        out["by_switch_interval"] = {}
-        for v in intervals:
-            sub, sub_changed = analyse([r for ms, r in results if ms == round(v, 3)], fake, timing)
-            out["by_switch_interval"][f"{v:g}"] = {
+        out["variant"] = names[0]
+        out["switch_interval_ms"] = variants[0][0]
+        out["by_variant"] = {}
+        for name in names:
+            sub, _ = analyse([r for v, r in results if v == name], fake, timing)
+            out["by_variant"][name] = {
                 k: sub[k]
                 for k in ("decisions", "ready_to_sent", "ready_to_received", "model_round_trip", "ready_to_model")
             }
             s = sub["ready_to_sent"]
             print(
-                f"  switch {v:g} ms: last sample -> socket median {s['median_ms']:.2f} ms "
-                f"p99 {s['p99_ms']:.2f} ms (n={s['n']})"
+                f"  {name}: last sample -> socket median {s['median_ms']:.2f} ms p99 {s['p99_ms']:.2f} ms (n={s['n']})"
             )
-        if len(intervals) > 1:
-            a, b = (out["by_switch_interval"][f"{v:g}"]["ready_to_sent"]["p99_ms"] for v in intervals[:2])
+        if len(names) > 1:
+            a, b = (out["by_variant"][n]["ready_to_sent"]["p99_ms"] for n in names[:2])
             out["p99_ratio_first_to_second"] = a / b
-            print(f"  p99 ratio {intervals[0]:g} ms / {intervals[1]:g} ms: {a / b:.2f}")
+            print(f"  p99 ratio ({names[0]}) / ({names[1]}): {a / b:.2f}")
         out["loadavg"] = _common.load_average() if hasattr(_common, "load_average") else None
         if args.json:
             args.json.write_text(json.dumps(out, indent=2))

@@ -62,6 +62,12 @@ LEAD_S = 0.040  # the timer fires this much before an onset; the rest is spun of
 #: under way when the cue timer fires: a scope frame and the signal-quality check took up to 60 ms on
 #: the GUI thread, more than LEAD_S, and made cues late by up to 33 ms within a whole day
 QUIET_BEFORE_S = 0.15
+#: and in robot runs from this long before each decoded window's last sample until its command is sent
+#: (at most DECISION_QUIET_LATE_S after that sample): the decision never waits for a paint to end
+DECISION_QUIET_BEFORE_S = 0.03
+DECISION_QUIET_LATE_S = 0.1
+#: benchmarks/online_latency.py switches this off for its baseline runs
+DECISION_QUIET = True
 #: a run's start (and first cue) is this far after the get-ready ends: room for arming the decoder
 #: and resetting the views before the first cue, so that it is drawn on time on a busy machine
 FIRST_CUE_MARGIN_S = 0.25
@@ -556,11 +562,14 @@ class StudyController(QtCore.QObject):
 
     def quiet(self) -> bool:
         """True from :data:`QUIET_BEFORE_S` before a run's next cue onset (or its end) until it is
-        drawn: the windows skip their periodic redraws meanwhile (a frame or two of the scope and
-        the video), and the event loop is free when the cue timer fires."""
+        drawn, and in robot runs around each decision (:data:`DECISION_QUIET_BEFORE_S`): the windows
+        skip their periodic redraws meanwhile (a frame or two of the scope and the video), and the
+        event loop is free when the cue timer fires or the decision is made."""
         run = self.run
         if not QUIET_WINDOW or run is None or run.next_event >= len(run.events) or self.study.state != RUNNING:
             return False
+        if DECISION_QUIET and self.robot_control.worker.decision_due(DECISION_QUIET_BEFORE_S, DECISION_QUIET_LATE_S):
+            return True
         return run.events[run.next_event][0] - pylsl.local_clock() < QUIET_BEFORE_S
 
     def _schedule_next(self) -> None:

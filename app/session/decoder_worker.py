@@ -40,6 +40,7 @@ import numpy as np
 
 from decoder.inference_process import InferenceError
 from decoder.online import STEP, WINDOW, CommandPolicy, CueSpan, Decision, OnlineDecoder, grid_end, label_window
+from drivers.eeg.unicorn import SFREQ
 from protocols.commands import RobotCommand
 
 log = logging.getLogger(__name__)
@@ -153,6 +154,17 @@ class DecoderWorker:
     @property
     def armed(self) -> bool:
         return self._plan is not None
+
+    def decision_due(self, before_s: float, late_s: float) -> bool:
+        """True from ``before_s`` before the next window's last sample arrives until its command is
+        sent, for at most ``late_s`` after that sample (a slow decoder never holds the views
+        longer): the GUI holds its redraws meanwhile, so the decision does not wait for a paint."""
+        with self._lock:
+            plan, k, draining = self._plan, self._k, self._draining
+        if plan is None or draining or k >= plan.n_windows:
+            return False
+        ahead = (grid_end(plan.anchor, k) - self.buffer.end) / SFREQ  # seconds until the window is whole
+        return -late_s < ahead < before_s
 
     def close(self) -> None:
         self.disarm()

@@ -308,3 +308,35 @@ def test_disarmed_the_worker_sends_nothing():
     time.sleep(0.3)
     worker.close()
     assert sent == []
+
+
+def test_the_views_are_held_from_just_before_each_window_until_its_command_is_sent(rig):
+    """decision_due (the study window holds its redraws while it says so): from 30 ms before the
+    window's last sample until the decision, never for more than 0.1 s after that sample."""
+    plan, _ = plan_of(["K", "R"])
+    written = [0]
+
+    def write_to(end):
+        n = end - written[0]
+        rig.buffer.write(written[0], np.zeros((n, 16), np.float32))
+        written[0] = end
+
+    due = lambda: rig.worker.decision_due(0.03, 0.1)  # noqa: E731
+    write_to(plan.anchor)
+    assert not due()  # not armed
+    rig.worker.arm(plan)
+    first = grid_end(plan.anchor, 0)
+    write_to(first - 20)  # 80 ms before the first window is whole
+    assert not due()
+    write_to(first - 5)  # 20 ms before
+    assert due()
+    write_to(first + 10)
+    assert wait_until(lambda: len(rig.results) == 1, 5)
+    assert not due()  # decided: the next window is a second away
+    write_to(grid_end(plan.anchor, 1) - 5)
+    assert due()
+    rig.model.hang.set()  # the decoder is slow: the views are held 0.1 s after the sample at most
+    write_to(grid_end(plan.anchor, 1) + 30)  # 120 ms after the window's last sample
+    assert not due()
+    rig.worker.disarm()
+    assert not due()
