@@ -93,9 +93,13 @@ def test_a_run_shows_the_cues_sends_the_cued_commands_and_records_markers_on_the
     events = c.live.db.events(rec_row["id"], kind="marker")
     cues = [e for e in events if e["value"].startswith("cue/") and e["value"] != "cue/end"]
     assert [e["value"][4:] for e in cues] == [cue["cls"] for cue in schedule]
-    # each cue is exactly one cue length (250 samples) after the previous one, on the recording's grid
+    # each marker lands on the sample it was sent at: on the recording's grid the cues are as far
+    # apart as their LSL times say (to rounding and the clock mapping's jitter), and that is one cue
+    # length (250 samples) give or take the lateness allowed above (a loaded machine draws late)
     idx = np.array([e["sample_index"] for e in cues])
-    assert set(np.diff(idx)) <= {249, 250, 251}
+    lsl = np.array([e["lsl_time"] for e in cues])
+    assert np.all(np.abs(np.diff(idx) - np.diff(lsl) * 250) <= 2), (np.diff(idx), np.diff(lsl) * 250)
+    assert np.all(np.abs(np.diff(idx) - 250) <= 25), np.diff(idx)
     rec = read_recording(c.live.data_dir / rec_row["path"])
     ann = {(round(o * 250), t) for o, d, t in rec.annotations}
     assert all((e["sample_index"], e["value"]) in ann for e in cues)
