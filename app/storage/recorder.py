@@ -102,6 +102,10 @@ class RecorderResult:
         return self.file_error is None
 
 
+#: a stop waits for the samples of a marker at most this far ahead of the samples queued (1 s)
+MARKER_WAIT_SAMPLES = 250
+
+
 class Recorder:
     """Listens to an :class:`~drivers.eeg.acquisition.Acquisition` and records what it merges."""
 
@@ -337,12 +341,17 @@ class Recorder:
         idx = sample_index - self.first_slot
         if idx < 0:
             return
+        # its samples are on their way (markers outrun them by tens of ms); one far ahead of them has a
+        # wrong time: the recording does not wait for it (its onset then lies in a padding record)
+        wait = idx - self.n_queued <= MARKER_WAIT_SAMPLES
         if self._target is not None and idx >= self._target:
             if not self._soft_target:  # after an exact stop_at: outside the file
                 return
-            spr = self.writer.samples_per_record  # its samples are still on their way
-            self._target = (idx // spr + 1) * spr
-        self._marker_end = max(self._marker_end, idx + 1)
+            if wait:
+                spr = self.writer.samples_per_record
+                self._target = (idx // spr + 1) * spr
+        if wait:
+            self._marker_end = max(self._marker_end, idx + 1)
         try:
             self.writer.annotate(idx, 0, text)  # into the file at once, whatever the database does
         except ValueError as e:  # a marker text the file cannot hold must not end the recording

@@ -419,6 +419,24 @@ def test_a_stop_waits_for_the_samples_of_a_marker_that_came_ahead_of_them(tmp_pa
     assert read_mne(path).n_times == len(r.data)
 
 
+def test_a_marker_with_a_time_far_ahead_does_not_keep_the_recording_open(tmp_path):
+    """A marker 20 s ahead of the samples (a wrong clock) is not waited for: the stop ends the file
+    on the next record boundary, and the marker's onset lies in padding, as the reader says."""
+    db = Database(tmp_path / "s.sqlite")
+    src = BlockSource()
+    path = tmp_path / "P07_recording.bdf"
+    rec = Recorder(src, db, tmp_path, path, subject_code="P07").start()
+    src.feed(3 * SPR + 10)
+    src.listeners[0].on_marker(1000 + src.n + 20 * 250, "cue/R", 0.0)
+    rec.request_stop()
+    while not rec.wait(0) and src.n < 30 * 250:  # feeding faster than real time, past the marker too
+        src.feed(5)
+        time.sleep(0.002)
+    result = rec.stop()
+    assert result.error is None and result.n_samples == 4 * SPR, "the recording waited for the marker's samples"
+    assert len(read_recording(path).data) == 4 * SPR
+
+
 # ---------------------------------------------------------------------------- ENOSPC elsewhere
 
 
