@@ -617,7 +617,8 @@ class StudyController(QtCore.QObject):
             self._act(self.study.run_finished)
 
     def _send_command(self, pr: PlannedRun, cue) -> None:
-        if pr.phase_kind in CUED_COMMAND_PHASES and not self.robot_control.estopped:
+        # a silent headset keeps the robot standing: anything wrong stands it, cues do not walk it on
+        if pr.phase_kind in CUED_COMMAND_PHASES and not self.robot_control.estopped and not self._silence_stood:
             # held for the cue and CUE_HOLD_S more: a frozen app never lets the robot walk on
             self.sink.command(RobotCommand(self.protocol.mapping[cue.cls]), "cue", hold=cue.duration + CUE_HOLD_S)
         # robot runs: the decoder worker sends the decoded command itself

@@ -214,9 +214,9 @@ def test_killing_the_eeg_process_stands_the_robot_within_half_a_second(qtbot, ri
     qtbot.waitUntil(lambda: c.study.state != "running", timeout=3000)
 
 
-def _silence_the_headsets(qtbot, rig, seconds: float) -> float:
+def _silence_the_headsets(qtbot, rig, seconds: float) -> tuple[float, float]:
     """Start a cued calibration run, wait for a cued walk, then freeze the simulated headsets'
-    process (SIGSTOP: a starved PC; the streams stay open) for ``seconds``. The freeze's start."""
+    process (SIGSTOP: a starved PC; the streams stay open) for ``seconds``. The freeze's start and end."""
     c, fake = rig.c, rig.fake
     to_phase(c, "calibration")
     c.begin()
@@ -229,7 +229,7 @@ def _silence_the_headsets(qtbot, rig, seconds: float) -> float:
         qtbot.wait(int(seconds * 1000 - (time.monotonic() - t) * 1000))
     finally:
         os.kill(rig.sim.pid, signal.SIGCONT)
-    return t
+    return t, time.monotonic()
 
 
 @pytest.mark.skipif(not hasattr(signal, "SIGSTOP"), reason="SIGSTOP freezes a process on POSIX only")
@@ -237,9 +237,11 @@ def test_a_headset_silent_for_a_moment_stands_the_robot_and_the_cued_run_goes_on
     c, fake = rig.c, rig.fake
     messages = []
     c.message.connect(messages.append)
-    t = _silence_the_headsets(qtbot, rig, 0.8)
+    t, t_back = _silence_the_headsets(qtbot, rig, 0.8)
     stood = next(p for p in fake.since(t) if not walking(p))
     assert stood[0] - t < 0.6  # 0.3 s of silence, then the next tick
+    # and stands while silent, a new cue's command included (2 s cues: one may start meanwhile)
+    assert not any(walking(p) for p in fake.since(stood[0]) if p[0] < t_back)
     assert any("no samples for" in m and "the robot stands and the run goes on" in m for m in messages), messages
     # the samples arrive late, none is lost: the run completes with a whole recording
     qtbot.waitUntil(lambda: c.study.state != "running", timeout=30000)
@@ -253,7 +255,7 @@ def test_a_headset_silent_for_a_moment_stands_the_robot_and_the_cued_run_goes_on
 @pytest.mark.skipif(not hasattr(signal, "SIGSTOP"), reason="SIGSTOP freezes a process on POSIX only")
 def test_a_headset_silent_for_long_stops_the_cued_run_and_it_is_redone(qtbot, rig):
     c, fake = rig.c, rig.fake
-    t = _silence_the_headsets(qtbot, rig, 2.5)
+    t, _ = _silence_the_headsets(qtbot, rig, 2.5)
     qtbot.waitUntil(lambda: c.study.state != "running", timeout=5000)
     (run,) = c.store.runs()
     assert run["status"] == "incomplete" and "EEG stream lost" in run["note"] and "silent" in run["note"], dict(run)
