@@ -733,9 +733,10 @@ class StudyController(QtCore.QObject):
     # ---- shutdown -----------------------------------------------------------------------
     def close(self) -> None:
         if self.trainer is not None:
-            self.trainer.cancel()
-            if hasattr(self.trainer, "wait"):
-                self.trainer.wait(10.0)
+            if hasattr(self.trainer, "stop"):
+                self.trainer.stop()
+            else:
+                self.trainer.cancel()
         self._tick.stop()
         self._model_wait.stop()
         self._cue_timer.stop()

@@ -1,54 +1,25 @@
-"""The study's training phase in the background: a :class:`TrainingJob` on a worker thread.
+"""The study's training phase in the background: a :class:`TrainingJob` in a child process.
 
-The worker thread runs at a lower OS priority than the GUI thread (:func:`lower_thread_priority`) and
-never touches a widget: progress, status lines and the result reach the
-GUI thread through queued Qt signals. Cancelling sets an event the training loop checks
-between batches; a cancelled pre-training keeps its checkpoint and resumes next time.
+The job runs in its own process at a lower OS priority (:mod:`app.training.process`: a training
+thread holding the app's GIL froze the GUI for seconds on a loaded machine). This object never
+lets the child touch a widget: its progress, status lines and result reach the GUI thread through
+queued Qt signals. Cancelling sets an event the training loop checks between batches; a cancelled
+pre-training keeps its checkpoint and resumes next time.
 """
 
 from __future__ import annotations
 
 import logging
-import os
-import sys
-import threading
 
 from PySide6 import QtCore
 
-from app.training.job import TrainingJob, TrainingJobError, TrainRequest
+from app.training.job import TrainingJobError, TrainRequest
+from app.training.process import TrainingProcess, training_threads
 
 log = logging.getLogger(__name__)
 
-
-def training_threads() -> int:
-    """Torch threads for training beside a live session: all cores but one, which stays for the
-    GUI, acquisition and cue timing. On this shared 2-core machine torch's 2 threads slowed a
-    training step up to 10x when another process was busy (benchmarks/decoder_speed.py)."""
-    return max(1, (os.cpu_count() or 2) - 1)
-
-
-#: how much lower than the GUI's the training thread runs (POSIX nice; on Windows BELOW_NORMAL)
-TRAINING_NICE = 10
-
-
-def lower_thread_priority(nice: int = TRAINING_NICE) -> bool:
-    """Lower the calling thread's OS priority (only this thread and the threads it starts later, such
-    as torch's worker pool, not the GUI thread): on Linux ``setpriority`` on the thread's id, on
-    Windows ``SetThreadPriority(BELOW_NORMAL)``; elsewhere (macOS: per process only) nothing. Returns
-    whether it was lowered; never raises (a training that cannot be lowered still runs)."""
-    try:
-        if sys.platform == "win32":
-            import ctypes
-
-            kernel32 = ctypes.windll.kernel32
-            return bool(kernel32.SetThreadPriority(kernel32.GetCurrentThread(), -1))  # THREAD_PRIORITY_BELOW_NORMAL
-        if sys.platform.startswith("linux"):
-            tid = threading.get_native_id()
-            os.setpriority(os.PRIO_PROCESS, tid, max(os.getpriority(os.PRIO_PROCESS, tid), nice))
-            return True
-    except (OSError, AttributeError):
-        log.debug("could not lower the training thread's priority", exc_info=True)
-    return False
+#: seconds :meth:`BackgroundTrainer.stop` gives a cancelled job to stop before its process is ended
+KILL_AFTER_S = 10.0
 
 
 class BackgroundTrainer(QtCore.QObject):
@@ -66,15 +37,14 @@ class BackgroundTrainer(QtCore.QObject):
         self.base_model_id = base_model_id
         #: how the window names the base model of this day's fine-tuning ("" before one is known)
         self.base_model_text = ""
-        self._cancel = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._proc: TrainingProcess | None = None
         self._done = None
         self.last_result = None
-        self._finished.connect(self._on_finished)  # queued: emitted from the worker thread
+        self._finished.connect(self._on_finished)  # queued: emitted from the reader thread
 
     @property
     def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
+        return self._proc is not None and self._proc.running
 
     def start(self, controller, done) -> None:
         """Called by the controller when the study enters a training phase."""
@@ -94,15 +64,6 @@ class BackgroundTrainer(QtCore.QObject):
             decoder=phase.decoder,
         )
         self._done = done
-        self._cancel.clear()
-        job = TrainingJob(
-            controller.live.db,
-            controller.live.data_dir,
-            req,
-            progress=self.progress.emit,
-            cancel=self._cancel,
-            status=self.status.emit,
-        )
         self.started.emit()
         who = " + ".join([req.participant, *req.partners])
         self.status.emit(
@@ -111,20 +72,18 @@ class BackgroundTrainer(QtCore.QObject):
             + "…"
             + (f" {note}" if note else "")
         )
-
-        def work():
-            lower_thread_priority()  # the GUI thread's cues and the acquisition come first
-            try:
-                res = job.run()
-                self._finished.emit(not res.cancelled, res.message, res)
-            except TrainingJobError as e:
-                self._finished.emit(False, str(e), None)
-            except Exception as e:  # noqa: BLE001 - a failed training must not kill the study
-                log.exception("training failed")
-                self._finished.emit(False, f"training failed: {type(e).__name__}: {e}", None)
-
-        self._thread = threading.Thread(target=work, name="training", daemon=True)
-        self._thread.start()
+        try:
+            self._proc = TrainingProcess(
+                controller.live.db.path,
+                controller.live.data_dir,
+                req,
+                on_done=self._finished.emit,  # queued: emitted from the reader thread
+                on_progress=self.progress.emit,
+                on_status=self.status.emit,
+            )
+        except OSError as e:  # no process could be started (out of memory, too many processes)
+            self._proc = None
+            self._finished.emit(False, f"training could not start a process: {e}", None)
 
     def _base(self, controller, phase) -> tuple[str, int, int | None, str]:
         """(mode, epochs, base model id, note) of a training phase: the base model chosen with
@@ -157,12 +116,25 @@ class BackgroundTrainer(QtCore.QObject):
         return phase.mode, phase.epochs, base_id, note
 
     def cancel(self) -> None:
-        self._cancel.set()
+        if self._proc is not None:
+            self._proc.cancel()
 
     def wait(self, timeout: float | None = None) -> bool:
-        if self._thread is not None:
-            self._thread.join(timeout)
+        """Wait for the training to end; True if it has."""
+        if self._proc is not None:
+            self._proc.wait(timeout)
         return not self.running
+
+    def stop(self, timeout: float = KILL_AFTER_S) -> None:
+        """Cancel, wait up to ``timeout`` for the job to stop at a batch boundary (a pre-training
+        keeps its checkpoint), then end the process (the app is closing)."""
+        if self._proc is None:
+            return
+        self._proc.cancel()
+        if not self._proc.wait(timeout):
+            log.warning("the training did not stop within %g s of its cancel: its process is ended", timeout)
+            self._proc.kill()
+            self._proc.wait(5.0)
 
     def _on_finished(self, ok: bool, message: str, res) -> None:
         self.last_result = res

@@ -6,9 +6,7 @@ participant in this process, markers over LSL, a real SQLite file."""
 from __future__ import annotations
 
 import json
-import os
 import sqlite3
-import sys
 import threading
 
 import pylsl
@@ -16,7 +14,6 @@ import pytest
 
 import app.session.controller as sc
 from app.session.builder import SessionSpec, build_session
-from app.session.trainer import TRAINING_NICE, lower_thread_priority
 from drivers.eeg.simulator import SimSettings, SimulatedHeadsets
 from protocols.schema import parse_protocol
 from tests.fakes.study_rig import protocol_text, study_window, wait_connected
@@ -137,23 +134,3 @@ def test_the_spin_never_ends_before_the_onset_and_returns_its_lsl_time(monkeypat
     finally:
         stop.set()
         t.join(5)
-
-
-def test_the_training_thread_runs_below_the_gui_threads_priority():
-    """The training phase's thread (and torch's pool it starts) yields the CPU to the GUI thread."""
-    out = {}
-
-    def work():
-        out["lowered"] = lower_thread_priority()
-        if sys.platform.startswith("linux"):
-            out["nice"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
-
-    gui_nice = os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) if hasattr(os, "getpriority") else None
-    t = threading.Thread(target=work)
-    t.start()
-    t.join(10)
-    if sys.platform.startswith("linux") or sys.platform == "win32":
-        assert out["lowered"] is True
-    if sys.platform.startswith("linux"):
-        assert out["nice"] >= TRAINING_NICE > 0
-        assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == gui_nice  # this thread unchanged

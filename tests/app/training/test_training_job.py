@@ -198,8 +198,9 @@ def test_background_training_keeps_the_gui_responsive_and_shows_the_result(qtbot
     total = sum(int(view.matrix.item(i, j).text()) for i in range(4) for j in range(4))
     assert total == 72  # one validation run: 4 classes x 3 cues x 6 windows
     gaps = [b - a for a, b in zip(ticks, ticks[1:])]
-    # the 20 ms timer goes on ticking: training never holds the GUI thread (a training step on it
-    # would be a gap of seconds); a loaded 2-core machine may still delay a tick by a few 100 ms
+    # the 20 ms timer goes on ticking: training never holds the GUI thread nor its GIL (in a thread,
+    # with both cores busy, it froze the GUI for 2.7 s); a loaded 2-core machine may still delay a
+    # tick by a few 100 ms
     assert max(gaps) < 1.5, f"the GUI froze for {max(gaps):.2f} s during training"
     assert sorted(gaps)[len(gaps) // 2] < 0.1
     assert db.models("G01")[0]["session_id"] == sid
