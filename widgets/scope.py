@@ -2,7 +2,9 @@
 
 Plot items are created once; ``set_data`` only calls ``setData``. Each headset's eight lanes are
 one curve (one path, device 1 blue, device 2 amber), which keeps a frame well inside 16 ms; lane
-ends and NaN gaps are left unconnected.
+ends and NaN gaps are left unconnected. The lanes are joined with a NaN after each one and drawn
+with ``connect="finite"``: pyqtgraph then builds the path from one polygon per lane, where a
+per-point connect array went through its slow general path (serialising every point).
 Values beyond a lane's +-50 uV are drawn clipped at the lane edge, so one bad electrode never
 covers its neighbours; the lane's label turns red while it is clipped.
 """
@@ -72,36 +74,35 @@ class ScopeWidget(QtWidgets.QWidget):
         with np.errstate(invalid="ignore"):
             self.clipped = (np.abs(block) > LANE_UV).any(axis=0)
             lanes = np.clip(block, -LANE_UV, LANE_UV) + self._offsets  # (n, n_ch)
-        if self._x is None or len(self._x) != n * self.lanes_per_curve:
-            self._x = np.tile(self._t[self.n - n :], self.lanes_per_curve)
-            joins = np.ones(n * self.lanes_per_curve, dtype=bool)
-            joins[n - 1 :: n] = False  # the last sample of a lane does not connect to the next lane
-            self._joins = joins
         m = self.lanes_per_curve
+        if self._x is None or len(self._x) != (n + 1) * m:
+            x = np.empty((m, n + 1), dtype=np.float32)
+            x[:, :n] = self._t[self.n - n :]
+            x[:, n] = self._t[-1]  # the separator's y is NaN: nothing drawn to or from it
+            self._x = x.reshape(-1)
         for k, curve in enumerate(self.curves):
-            y = lanes[:, k * m : (k + 1) * m].T.reshape(-1)  # lane-major
-            finite = np.isfinite(y)
-            connect = self._joins.copy()
-            connect[:-1] &= finite[:-1] & finite[1:]
-            curve.setData(self._x, np.where(finite, y, 0.0), connect=connect)
+            y = np.empty((m, n + 1), dtype=np.float32)  # new each frame: the curve keeps it
+            y[:, :n] = lanes[:, k * m : (k + 1) * m].T  # lane-major; NaN gaps stay NaN
+            y[:, n] = np.nan
+            curve.setData(self._x, y.reshape(-1), connect="finite")
         self._update_ticks()
 
     def lane(self, channel: int) -> tuple[np.ndarray, np.ndarray]:
         """(t, y) drawn for one channel (y relative to its lane centre; NaN where not drawn)."""
         m = self.lanes_per_curve
         x, y = self.curves[channel // m].getData()
-        if x is None:
+        if x is None or len(x) == 0:
             return np.empty(0), np.empty(0)
-        n = len(x) // m
+        n = len(x) // m - 1  # each lane is followed by its NaN separator
         j = channel % m
-        conn = self.curves[channel // m].opts.get("connect")
-        yy = y[j * n : (j + 1) * n].astype(float) - self._offsets[channel]
-        if isinstance(conn, np.ndarray):
-            seg = conn[j * n : (j + 1) * n].copy()
-            seg[-1] = seg[-2] if n > 1 else seg[-1]
-            drawn = seg | np.concatenate([[False], seg[:-1]])
-            yy[~drawn] = np.nan
-        return x[j * n : (j + 1) * n], yy
+        yy = y[j * (n + 1) : j * (n + 1) + n].astype(float) - self._offsets[channel]
+        finite = np.isfinite(yy)
+        # a point is drawn when a line reaches it: a finite neighbour in the same lane
+        near = np.zeros(n, dtype=bool)
+        near[1:] |= finite[:-1]
+        near[:-1] |= finite[1:]
+        yy[~(finite & near)] = np.nan
+        return x[j * (n + 1) : j * (n + 1) + n], yy
 
     def _update_ticks(self) -> None:
         axis = self.plot.getPlotItem().getAxis("left")

@@ -148,6 +148,13 @@ def test_scope_lanes_hold_each_channel_clipped_to_50_uv_with_gaps_left_open(qtbo
     assert np.nanmax(y5) == 50 and scope.clipped[5] and not scope.clipped[0]
     _, y9 = scope.lane(9)
     assert np.isnan(y9[1000:1100]).all() and np.isfinite(y9[:999]).all()
+
+    def strokes(curve) -> int:  # the pen lifts at each lane's end and at each gap
+        path = curve.getPath()
+        return sum(path.elementAt(i).isMoveTo() for i in range(path.elementCount()))
+
+    assert strokes(scope.curves[0]) == 8  # device 1: eight lanes, none joined to the next
+    assert strokes(scope.curves[1]) == 9  # device 2: eight lanes, FC3 broken by its dropout
     ticks = scope.plot.getPlotItem().getAxis("left")._tickLevels[0]
     assert "! P3" in [label for _, label in ticks]
 
