@@ -194,7 +194,7 @@ def open_bench_session(robot_runs: int, tmp: Path, fake: FakeGo1, camera):
 
 def drive(app, session, timing: GuiTiming, robot_runs: int, variants: list | None = None, current=None) -> None:
     """One practice run (the baseline), then the robot runs, in turns with each of ``variants``
-    ((GIL switch interval in ms, decision quiet window on) pairs; ``current[0]`` says which)."""
+    ((GIL switch interval in ms, decision quiet window on, camera hold on); ``current[0]`` says which)."""
     from app.session import controller as ctl
 
     c, live, markers = session.controller, session.live, session.markers
@@ -230,10 +230,11 @@ def drive(app, session, timing: GuiTiming, robot_runs: int, variants: list | Non
         c.skip_phase("benchmark: straight to the robot runs")
     for k in range(robot_runs):
         if variants:  # side by side: the robot runs take turns with each variant
-            ms, quiet = variants[k % len(variants)]
+            ms, quiet, hold = variants[k % len(variants)]
             sys.setswitchinterval(ms / 1000.0)
             ctl.DECISION_QUIET = quiet
-            current[0] = variant_name(ms, quiet)
+            ctl.CAMERA_QUIET = hold
+            current[0] = variant_name(ms, quiet, hold)
         wait(lambda: c.study.state in ("ready", "paused", "rest"), 30)
         if c.study.state == "rest":
             c._act(c.study.rest_elapsed)
@@ -307,8 +308,9 @@ def print_report(out: dict, changed: int) -> None:
     print(f"  GUI frame p99 robot/baseline ratio: {r['p99_ms'] / b['p99_ms']:.2f}")
 
 
-def variant_name(ms: float, quiet: bool) -> str:
-    return f"switch {ms:g} ms, decision quiet {'on' if quiet else 'off'}"
+def variant_name(ms: float, quiet: bool, hold: bool = True) -> str:
+    onoff = {True: "on", False: "off"}
+    return f"switch {ms:g} ms, decision quiet {onoff[quiet]}" + ("" if hold else ", camera hold off")
 
 
 def main(argv=None) -> int:
@@ -329,6 +331,13 @@ def main(argv=None) -> int:
         help="the views' redraws held around each decision (app.session.controller.DECISION_QUIET), in "
         "turns: on is the app's, off the baseline (default: on,off)",
     )
+    ap.add_argument(
+        "--camera-hold",
+        default="on",
+        metavar="on,off",
+        help="the camera's render/decoding deferred in the same quiet windows "
+        "(app.session.controller.CAMERA_QUIET), in turns: on is the app's (default: on)",
+    )
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     from app.session.builder import GIL_SWITCH_S
@@ -344,7 +353,10 @@ def main(argv=None) -> int:
     quiets = [v.strip() for v in args.decision_quiet.split(",")]
     if not quiets or any(v not in ("on", "off") for v in quiets):
         raise SystemExit(f"--decision-quiet {args.decision_quiet!r}: on, off or on,off")
-    variants = [(ms, q == "on") for ms in intervals for q in quiets]
+    holds = [v.strip() for v in args.camera_hold.split(",")]
+    if not holds or any(v not in ("on", "off") for v in holds):
+        raise SystemExit(f"--camera-hold {args.camera_hold!r}: on, off or on,off")
+    variants = [(ms, q == "on", h == "on") for ms in intervals for q in quiets for h in holds]
     names = [variant_name(*v) for v in variants]
     print("robot runs in turns: " + "; ".join(names))
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])

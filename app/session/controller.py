@@ -68,6 +68,9 @@ DECISION_QUIET_BEFORE_S = 0.03
 DECISION_QUIET_LATE_S = 0.1
 #: benchmarks/online_latency.py switches this off for its baseline runs
 DECISION_QUIET = True
+#: the camera defers its render or decoding in the quiet windows too (:meth:`StudyController.camera_quiet`);
+#: benchmarks/online_latency.py's --camera-hold switches it off for its baseline runs
+CAMERA_QUIET = True
 #: a run's start (and first cue) is this far after the get-ready ends: room for arming the decoder
 #: and resetting the views before the first cue, so that it is drawn on time on a busy machine
 FIRST_CUE_MARGIN_S = 0.25
@@ -571,6 +574,11 @@ class StudyController(QtCore.QObject):
         if DECISION_QUIET and self.robot_control.worker.decision_due(DECISION_QUIET_BEFORE_S, DECISION_QUIET_LATE_S):
             return True
         return run.events[run.next_event][0] - pylsl.local_clock() < QUIET_BEFORE_S
+
+    def camera_quiet(self) -> bool:
+        """:meth:`quiet`, asked by the camera's own thread before each picture (``VideoSource.hold``):
+        it reads the run's state and the decoder worker's (behind its lock), and changes nothing."""
+        return CAMERA_QUIET and self.quiet()
 
     def _schedule_next(self) -> None:
         run = self.run

@@ -56,6 +56,8 @@ class StudyWindow(ResearcherWindow):
     def attach(self, controller) -> None:
         self.controller = c = controller
         self.hold_redraws = c.quiet  # no scope, status or video redraw while a cue is about to be drawn
+        if self.video is not None:
+            self.video.hold = c.camera_quiet  # nor a camera picture made (its own thread asks)
         p = self.panel
         p.begin_clicked.connect(c.begin)
         p.pause_clicked.connect(c.pause)

@@ -494,6 +494,7 @@ class StreamCamera(VideoSource):
                             arrivals.setdefault(packet.pts, now)
                             while len(arrivals) > 64:
                                 arrivals.pop(next(iter(arrivals)))
+                    self.wait_hold(stop)  # no decoding in the study's quiet windows
                     c0 = time.thread_time()
                     try:
                         frames = packet.decode()

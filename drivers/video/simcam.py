@@ -159,6 +159,7 @@ class SimulatedCamera(VideoSource):
         period = 1.0 / self._fps
         next_t = time.monotonic()
         while not stop.is_set():
+            self.wait_hold(stop)  # no render in the study's quiet windows
             try:
                 self.capture()
             except Exception as exc:  # keep the last good frame; the owner sees last_error

@@ -18,12 +18,22 @@ Rules for implementations
   :meth:`Frame.age` is the latency the participant sees, minus the display's.
 * ``start()`` and ``stop()`` are idempotent; ``latest()`` is ``None`` until the first frame.
   After ``stop()`` the last frame stays available.
+* ``hold``: an optional callable, called from the source's thread. While it returns True the
+  source defers its work (the simulated camera its render, a stream its decoding; packets still
+  arrive and wait in the socket), for at most :data:`MAX_HOLD_S` at a time, so a hold that never
+  ends never freezes the video, and one that raises counts as no hold. The study window sets it
+  to the study's quiet windows (just before a cue onset, around each robot-run decision), so the
+  camera takes no CPU and no GIL from the cue and the command. Each deferred picture is made as
+  soon as the hold ends, and the views hold their own redraws meanwhile, so a participant never
+  sees the difference.
 """
 
 from __future__ import annotations
 
+import threading
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,8 +71,33 @@ class Frame:
         return (time.monotonic() if now is None else now) - self.t_capture
 
 
+#: the longest a source defers its work for :attr:`VideoSource.hold` at a time (seconds)
+MAX_HOLD_S = 0.25
+#: how often a held source asks again whether the hold is over (seconds)
+HOLD_POLL_S = 0.005
+
+
 class VideoSource(ABC):
     """A camera: frames in its own thread, the newest one on demand."""
+
+    #: while this returns True the source defers its work (see the module docstring)
+    hold: Callable[[], bool] | None = None
+
+    def wait_hold(self, stop: threading.Event) -> float:
+        """In the source's thread, before its work: wait while :attr:`hold` says so (at most
+        :data:`MAX_HOLD_S`, or until ``stop``). Returns the seconds waited."""
+        hold = self.hold
+        if hold is None:
+            return 0.0
+        t0 = time.monotonic()
+        while not stop.is_set() and time.monotonic() - t0 < MAX_HOLD_S:
+            try:
+                if not hold():
+                    break
+            except Exception:  # noqa: BLE001 - a faulty hold never stops the video
+                break
+            stop.wait(HOLD_POLL_S)
+        return time.monotonic() - t0
 
     @abstractmethod
     def start(self) -> None:

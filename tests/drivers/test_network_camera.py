@@ -270,3 +270,35 @@ def test_the_rtp_stream_is_shown_on_the_participant_screen_under_the_cue(qtbot, 
     finally:
         win.close()
         live.close()
+
+
+def test_a_stream_held_in_the_studys_quiet_windows_decodes_nothing_then_catches_up_losing_no_frame(
+    tmp_path, port, cameras
+):
+    """The study holds the camera for ~0.12 s around each decision: its packets wait in the
+    socket meanwhile and are all decoded once the hold ends (no frame lost, no lasting backlog)."""
+    cam = rtp_camera(tmp_path, port, cameras)
+    cam.start()
+    snd = sender(port, cameras)
+    assert wait_for(lambda: cam.latest() is not None, 8.0), cam.message
+    period, held = 0.5, 0.12
+    t0 = time.monotonic()
+    cam.hold = lambda: (time.monotonic() - t0) % period < held
+    seen, lags, last = [], [], -1
+    while time.monotonic() - t0 < 3.0:
+        f = cam.latest()
+        if f.index != last:
+            last = f.index
+            seen.append((f.index, read_pattern(f.image)))
+            lags.append(snd.last_index - seen[-1][1])
+        time.sleep(0.005)
+    cam.hold = None
+    idx = np.array(seen)
+    offsets = idx[:, 1] - idx[:, 0]
+    assert np.mean(offsets == np.median(offsets)) > 0.9, offsets  # every frame decoded, in order
+    assert np.median(lags) <= 2 and max(lags) <= 10, lags  # it catches up after each hold
+    # decoding waited: a picture made well inside a hold can only be one already being decoded
+    published = [t - t0 for t in list(cam._frame_times) if t > t0]
+    inside = [t for t in published if 0.03 < t % period < held]
+    assert len(inside) <= int(3.0 / period), (inside, len(published))
+    assert len(published) >= 45  # 30 fps for 3 s, held 24% of the time, still all decoded

@@ -184,3 +184,48 @@ def test_realtime_frames_at_fps_follow_the_robot():
     time.sleep(0.1)
     assert cam.latest().index > n
     cam.stop()
+
+
+def _frames(cam, n, timeout=30.0):
+    """The next ``n`` new frames of a running camera (waits for each)."""
+    got, last = [], cam.latest().index if cam.latest() else -1
+    t_end = time.monotonic() + timeout
+    while len(got) < n:
+        assert time.monotonic() < t_end, f"only {len(got)} of {n} frames in {timeout} s"
+        f = cam.latest()
+        if f is not None and f.index != last:
+            got.append(f)
+            last = f.index
+        time.sleep(0.002)
+    return got
+
+
+def test_a_held_camera_renders_nothing_until_the_hold_ends_and_never_for_longer_than_its_bound():
+    """The study holds the camera in its quiet windows (a cue about to be drawn, a decision due):
+    no render then, but a hold that never ends still lets a frame through every MAX_HOLD_S."""
+    from drivers.video.source import MAX_HOLD_S
+
+    cam = SimulatedCamera(lambda: (0.0, 0.0, 0.0), width=64, height=36, fps=60)
+    state = {"held": True}
+    cam.hold = lambda: state["held"]
+    with cam:
+        stuck = _frames(cam, 3)
+        gaps = [b.t_capture - a.t_capture for a, b in zip(stuck, stuck[1:])]
+        assert min(gaps) >= MAX_HOLD_S - 0.01, gaps  # each frame waited out the whole bound
+        state["held"] = False
+        free = _frames(cam, 6)
+        gaps = sorted(b.t_capture - a.t_capture for a, b in zip(free, free[1:]))
+        assert gaps[len(gaps) // 2] < MAX_HOLD_S / 2, gaps  # back to its frame rate
+
+
+def test_a_hold_that_raises_never_stops_the_video():
+    def broken():
+        raise RuntimeError("the study is gone")
+
+    cam = SimulatedCamera(lambda: (0.0, 0.0, 0.0), width=64, height=36, fps=60)
+    cam.hold = broken
+    with cam:
+        frames = _frames(cam, 6)
+    gaps = sorted(b.t_capture - a.t_capture for a, b in zip(frames, frames[1:]))
+    assert gaps[len(gaps) // 2] < 0.1, gaps
+    assert cam.last_error is None
