@@ -18,23 +18,20 @@ def _db(tmp_path):
 
 
 @pytest.mark.timeout(900)
-def test_zero_skill_participant_validates_at_chance_and_a_skilled_one_does_not(tmp_path):
+@pytest.mark.parametrize("skill", [0.0, 1.0], ids=["zero-skill", "skilled"])
+def test_zero_skill_participant_validates_at_chance_and_a_skilled_one_does_not(tmp_path, skill):
     """If labels leaked into the windows (or validation shared EEG with training), a
-    participant whose EEG carries no class information would score above chance."""
-    results = {}
-    for skill in (0.0, 1.0):
-        d = tmp_path / f"skill{skill:g}"
-        d.mkdir()
-        db = _db(d)
-        simulate_day(db, d, "SIM1", 0, skill=skill, datasets=2, runs_per_dataset=3, validation_runs=6, seed=7)
-        res = TrainingJob(db, d, TrainRequest("pretrain", "SIM1", 0, epochs=30, seed=0)).run()
-        results[skill] = res.evaluation
-        db.close()
-    chance = results[0.0]
-    assert chance.n_windows == 432  # the 6 validation runs, balanced: 4 classes x 18 cues x 6 windows
-    assert abs(chance.balanced_accuracy - 0.25) < 0.07, chance.summary()
-    # the same pipeline does learn when the EEG carries the classes (432 windows, 30 epochs)
-    assert results[1.0].balanced_accuracy > 0.33, results[1.0].summary()
+    participant whose EEG carries no class information would score above chance. (Two cases, so
+    that two test workers share the training.)"""
+    db = _db(tmp_path)
+    simulate_day(db, tmp_path, "SIM1", 0, skill=skill, datasets=2, runs_per_dataset=3, validation_runs=6, seed=7)
+    res = TrainingJob(db, tmp_path, TrainRequest("pretrain", "SIM1", 0, epochs=30, seed=0)).run().evaluation
+    db.close()
+    assert res.n_windows == 432  # the 6 validation runs, balanced: 4 classes x 18 cues x 6 windows
+    if skill == 0.0:
+        assert abs(res.balanced_accuracy - 0.25) < 0.07, res.summary()
+    else:  # the same pipeline does learn when the EEG carries the classes (432 windows, 30 epochs)
+        assert res.balanced_accuracy > 0.33, res.summary()
 
 
 def test_commands_simulate_train_finetune_evaluate_and_list(tmp_path, capsys):
