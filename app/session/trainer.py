@@ -128,13 +128,8 @@ class BackgroundTrainer(QtCore.QObject):
     def stop(self, timeout: float = KILL_AFTER_S) -> None:
         """Cancel, wait up to ``timeout`` for the job to stop at a batch boundary (a pre-training
         keeps its checkpoint), then end the process (the app is closing)."""
-        if self._proc is None:
-            return
-        self._proc.cancel()
-        if not self._proc.wait(timeout):
-            log.warning("the training did not stop within %g s of its cancel: its process is ended", timeout)
-            self._proc.kill()
-            self._proc.wait(5.0)
+        if self._proc is not None:
+            self._proc.stop(timeout)
 
     def _on_finished(self, ok: bool, message: str, res) -> None:
         self.last_result = res

@@ -177,6 +177,17 @@ class TrainingProcess:
         if self.proc.is_alive():
             self.proc.kill()
 
+    def stop(self, timeout: float) -> bool:
+        """Cancel, wait up to ``timeout`` for the job to stop at a batch boundary (a pre-training
+        keeps its checkpoint), else end the process. True if it stopped by itself."""
+        self.cancel()
+        if self.wait(timeout):
+            return True
+        log.warning("the training did not stop within %g s of its cancel: its process is ended", timeout)
+        self.kill()
+        self.wait(5.0)
+        return False
+
     def _read(self) -> None:
         last = None
         try:

@@ -75,8 +75,7 @@ def test_a_cancelled_training_stops_in_its_own_lower_priority_process_and_keeps_
     assert tp.proc.pid != os.getpid() and tp.running
     if hasattr(os, "getpriority"):
         assert os.getpriority(os.PRIO_PROCESS, tp.proc.pid) >= TRAINING_NICE > os.getpriority(os.PRIO_PROCESS, 0)
-    tp.cancel()
-    assert tp.wait(400) and calls.finished.is_set()
+    assert tp.stop(400) and calls.finished.is_set()  # cancelled: it stopped by itself, not killed
     ok, message, res = calls.done[0]
     assert not ok and res.cancelled and "resumes from its checkpoint" in message
     assert calls.progress[0].epoch == 1 and calls.progress[0].epochs == 200
