@@ -94,10 +94,14 @@ def _child_main(conn, db_path: str, data_dir: str, request, cancel, nice: int) -
             pass
 
     try:
-        from app.storage.db import Database
+        from app.storage.db import Database, DatabaseError
         from app.training.job import TrainingJob, TrainingJobError
 
-        db = Database(db_path)
+        try:
+            db = Database(db_path)
+        except DatabaseError as e:  # damaged, locked, newer: its own message, no traceback
+            send("error", f"training failed: {e}")
+            return
         try:
             job = TrainingJob(
                 db,

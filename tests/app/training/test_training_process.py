@@ -133,3 +133,16 @@ def test_no_training_goes_on_when_the_app_is_gone(tmp_path):
         parent.kill()
     # it stopped at a batch boundary: the checkpoint of its last epoch is there for the next start
     assert list((tmp_path / "models" / "T01").glob("*.ckpt"))
+
+
+def test_a_damaged_study_database_is_named_and_left_as_it_was(tmp_path):
+    db_file = tmp_path / "mi-teleop.sqlite"
+    junk = b"not a database" * 100
+    db_file.write_bytes(junk)
+    calls = _Calls()
+    TrainingProcess(db_file, tmp_path, TrainRequest("finetune", "P01", 1), on_done=calls.on_done)
+    assert calls.finished.wait(400)
+    ok, message, res = calls.done[0]
+    assert not ok and res is None
+    assert str(db_file) in message and "not a mi-teleop database" in message and "Traceback" not in message
+    assert db_file.read_bytes() == junk  # nothing written to it
