@@ -45,6 +45,44 @@ while True:
 """
 
 
+def wait_in_event_loop(cond, timeout: float, what: str, poll_ms: int = 10) -> None:
+    """Run the Qt event loop until ``cond()`` is true, checking it every ``poll_ms``, as the app's own
+    ``exec()`` would run it; RuntimeError naming ``what`` after ``timeout`` seconds.
+
+    Not ``while not cond(): app.processEvents(..., 20)``: processEvents returns as soon as no event
+    is pending, so that loop spins, and took a whole core of this 2-core machine (and the GIL, in
+    Python) from the app it was measuring (``top -H``: the GUI thread at 99.8 %)."""
+    from PySide6 import QtCore
+
+    if cond():
+        return
+    loop = QtCore.QEventLoop()
+    t_end = time.monotonic() + timeout
+    failed: list[BaseException] = []
+
+    def check() -> None:
+        try:
+            if cond():
+                loop.quit()
+            elif time.monotonic() > t_end:
+                failed.append(RuntimeError(f"timed out waiting for {what}"))
+                loop.quit()
+        except BaseException as exc:  # noqa: BLE001 - raised again below, outside the slot
+            failed.append(exc)
+            loop.quit()
+
+    timer = QtCore.QTimer()
+    timer.setInterval(poll_ms)
+    timer.timeout.connect(check)
+    timer.start()
+    try:
+        loop.exec()
+    finally:
+        timer.stop()
+    if failed:
+        raise failed[0]
+
+
 def start_publisher(mode: str = "chunks") -> tuple[subprocess.Popen, tuple[str, str]]:
     tag = uuid.uuid4().hex[:6]
     serials = (f"UN-BENCH{tag}.1", f"UN-BENCH{tag}.2")

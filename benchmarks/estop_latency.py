@@ -33,7 +33,7 @@ import tempfile
 import time
 from pathlib import Path
 
-import _common  # noqa: F401  (the checkout on sys.path)
+import _common
 import numpy as np
 import torch
 from online_latency import open_bench_session, pct
@@ -46,11 +46,7 @@ from tests.fakes.go1 import FakeGo1
 
 
 def _wait(app, cond, timeout: float, what: str) -> None:
-    t_end = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > t_end:
-            raise RuntimeError(f"timed out waiting for {what}")
-        app.processEvents(QtCore.QEventLoop.ProcessEventsFlag.AllEvents, 20)
+    _common.wait_in_event_loop(cond, timeout, what)
 
 
 def _to_robot_runs(app, session) -> None:

@@ -203,11 +203,10 @@ def drive(app, session, timing: GuiTiming, robot_runs: int, variants: list | Non
     c.message.connect(said.append)
 
     def wait(cond, timeout):
-        t_end = time.monotonic() + timeout
-        while not cond():
-            if time.monotonic() > t_end:
-                raise RuntimeError(f"timed out waiting ({c.study.state}); the app said: {said[-5:]}")
-            app.processEvents(QtCore.QEventLoop.ProcessEventsFlag.AllEvents, 20)
+        try:
+            _common.wait_in_event_loop(cond, timeout, "the study")
+        except RuntimeError as exc:
+            raise RuntimeError(f"{exc} ({c.study.state}); the app said: {said[-5:]}") from None
 
     wait(
         lambda: (
@@ -273,6 +272,18 @@ def analyse(results, fake: FakeGo1, timing: GuiTiming) -> tuple[dict, int]:
     wake = [(r.decision.t_inference - r.decision.t_ready) * 1e3 for r in results if r.decision.cls is not None]
     infer = [r.decision.inference_s * 1e3 for r in results if r.decision.cls is not None]
     frames, late = timing.frames, timing.late
+    # the slowest decisions, split: where a tail comes from (waking the worker, the decoder process, sending)
+    worst = sorted(
+        (r for r in results if r.sent and r.decision.cls is not None), key=lambda r: r.t_sent - r.decision.t_ready
+    )
+    slowest = [
+        {
+            "ready_to_sent_ms": (r.t_sent - r.decision.t_ready) * 1e3,
+            "wake_ms": (r.decision.t_inference - r.decision.t_ready) * 1e3,
+            "round_trip_ms": r.decision.inference_s * 1e3,
+        }
+        for r in worst[-5:][::-1]
+    ]
     out = {
         "decisions": len(results),
         "no_decision": sum(r.decision.cls is None for r in results),
@@ -285,6 +296,7 @@ def analyse(results, fake: FakeGo1, timing: GuiTiming) -> tuple[dict, int]:
         "gui_frame_robot": summary(frames["robot"]),
         "event_loop_late_baseline": summary(late["baseline"]),
         "event_loop_late_robot": summary(late["robot"]),
+        "slowest": slowest,
     }
     return out, changed
 
@@ -304,6 +316,11 @@ def print_report(out: dict, changed: int) -> None:
     ):
         s = out[key]
         print(f"  {label:<42} median {s['median_ms']:6.2f} ms   p99 {s['p99_ms']:6.2f} ms   (n={s['n']})")
+    for w in out["slowest"]:
+        print(
+            f"  slow decision: {w['ready_to_sent_ms']:6.2f} ms = wake {w['wake_ms']:5.2f} + decoder process "
+            f"{w['round_trip_ms']:5.2f} + the rest {w['ready_to_sent_ms'] - w['wake_ms'] - w['round_trip_ms']:5.2f}"
+        )
     b, r = out["gui_frame_baseline"], out["gui_frame_robot"]
     print(f"  GUI frame p99 robot/baseline ratio: {r['p99_ms'] / b['p99_ms']:.2f}")
 
