@@ -120,22 +120,27 @@ class GuiTiming:
     def __init__(self, win):
         self.phase = "setup"
         self.frames: dict[str, list[float]] = {"baseline": [], "robot": []}
+        self.scope_paint: dict[str, list[float]] = {"baseline": [], "robot": []}
         self.late: dict[str, list[float]] = {"baseline": [], "robot": []}
         self._last = None
         win.scope_timer.timeout.disconnect()
         win.scope_timer.timeout.connect(self._timed(win.refresh_scope))
         win.participant.paintEvent = self._timed(win.participant.paintEvent)
+        # the scope's own paint (pyqtgraph drawing the curves) comes later than refresh_scope's setData
+        win.scope.plot.paintEvent = self._timed(win.scope.plot.paintEvent, self.scope_paint)
         self.probe = QtCore.QTimer()
         self.probe.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
         self.probe.timeout.connect(self._on_probe)
         self.probe.start(16)
 
-    def _timed(self, fn):
+    def _timed(self, fn, into=None):
+        into = self.frames if into is None else into
+
         def wrapper(*a, **k):
             t = time.perf_counter()
             out = fn(*a, **k)
-            if self.phase in self.frames:
-                self.frames[self.phase].append((time.perf_counter() - t) * 1e3)
+            if self.phase in into:
+                into[self.phase].append((time.perf_counter() - t) * 1e3)
             return out
 
         return wrapper
@@ -294,6 +299,8 @@ def analyse(results, fake: FakeGo1, timing: GuiTiming) -> tuple[dict, int]:
         "model_round_trip": summary(infer),
         "gui_frame_baseline": summary(frames["baseline"]),
         "gui_frame_robot": summary(frames["robot"]),
+        "scope_paint_baseline": summary(timing.scope_paint["baseline"]),
+        "scope_paint_robot": summary(timing.scope_paint["robot"]),
         "event_loop_late_baseline": summary(late["baseline"]),
         "event_loop_late_robot": summary(late["robot"]),
         "slowest": slowest,
@@ -311,6 +318,8 @@ def print_report(out: dict, changed: int) -> None:
         ("model_round_trip", "  of which: decoder process round trip"),
         ("gui_frame_baseline", "GUI frame (scope/paint), practice run"),
         ("gui_frame_robot", "GUI frame (scope/paint), robot runs"),
+        ("scope_paint_baseline", "scope paint (pyqtgraph), practice run"),
+        ("scope_paint_robot", "scope paint (pyqtgraph), robot runs"),
         ("event_loop_late_baseline", "event loop busy, practice run"),
         ("event_loop_late_robot", "event loop busy, robot runs"),
     ):

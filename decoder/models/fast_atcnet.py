@@ -106,9 +106,8 @@ class _Conv1dFastGrad(torch.autograd.Function):
         if ctx.needs_input_grad[1]:
             bsz, c, _ = x.shape
             t = g.shape[-1]
-            # (C*k, B*T) with time innermost, gathered from a (C, B, T) copy of x: the time axis stays
-            # contiguous, so this is a fast copy whatever x's strides (the CV block hands over a
-            # (B, C, T) view of a (C, B, T) tensor; a (B*T, C*k) gather from it took 20 ms a batch)
+            # (C*k, B*T) with time innermost, from a (C, B, T) copy of x: each row is copied from
+            # contiguous time (a (B*T, C*k) layout gathers taps across channels: 1.4 vs 0.55 ms)
             xt = x.transpose(0, 1).contiguous()
             col = xt.unfold(2, k, 1).permute(0, 3, 1, 2).reshape(c * k, bsz * t)
             gw = (g.transpose(0, 1).reshape(-1, bsz * t) @ col.T).view(w.shape)
