@@ -50,7 +50,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import tempfile
 import time
@@ -67,7 +66,6 @@ from app.windows.study_window import StudyWindow
 from decoder.model_files import save_model
 from decoder.models.atcnet import ATCNet
 from drivers.eeg import unicorn
-from drivers.priority import DECODER_NICE
 from drivers.video.simcam import SimulatedCamera
 from protocols.commands import RobotCommand
 from protocols.schema import parse_protocol
@@ -201,8 +199,7 @@ def open_bench_session(robot_runs: int, tmp: Path, fake: FakeGo1, camera):
 
 def drive(app, session, timing: GuiTiming, robot_runs: int, variants: list | None = None, current=None) -> None:
     """One practice run (the baseline), then the robot runs, in turns with each of ``variants``
-    ((GIL switch interval in ms, decision quiet window on, camera hold on, decoder priority raised);
-    ``current[0]`` says which)."""
+    ((GIL switch interval in ms, decision quiet window on, camera hold on); ``current[0]`` says which)."""
     from app.session import controller as ctl
 
     c, live, markers = session.controller, session.live, session.markers
@@ -237,18 +234,16 @@ def drive(app, session, timing: GuiTiming, robot_runs: int, variants: list | Non
         c.skip_phase("benchmark: straight to the robot runs")
     for k in range(robot_runs):
         if variants:  # side by side: the robot runs take turns with each variant
-            ms, quiet, hold, prio = variants[k % len(variants)]
+            ms, quiet, hold = variants[k % len(variants)]
             sys.setswitchinterval(ms / 1000.0)
             ctl.DECISION_QUIET = quiet
             ctl.CAMERA_QUIET = hold
-            current[0] = variant_name(ms, quiet, hold, prio)
+            current[0] = variant_name(ms, quiet, hold)
         wait(lambda: c.study.state in ("ready", "paused", "rest"), 30)
         if c.study.state == "rest":
             c._act(c.study.rest_elapsed)
         c.begin()
         wait(lambda: c.study.state == "running", 90)  # the first once the decoder process is ready
-        if variants:
-            set_decoder_priority(session, prio)
         timing.phase = "robot"
         wait(lambda: c.study.state != "running", 120)
         timing.phase = "setup"
@@ -339,25 +334,9 @@ def print_report(out: dict, changed: int) -> None:
     print(f"  GUI frame p99 robot/baseline ratio: {r['p99_ms'] / b['p99_ms']:.2f}")
 
 
-def variant_name(ms: float, quiet: bool, hold: bool = True, prio: bool = True) -> str:
+def variant_name(ms: float, quiet: bool, hold: bool = True) -> str:
     onoff = {True: "on", False: "off"}
-    return (
-        f"switch {ms:g} ms, decision quiet {onoff[quiet]}"
-        + ("" if hold else ", camera hold off")
-        + ("" if prio else ", decoder priority off")
-    )
-
-
-def set_decoder_priority(session, raised: bool) -> None:
-    """The running decoder process at its raised priority or at the app's (POSIX; a variant)."""
-    backend = session.controller.robot_control._backend
-    pid = backend.pid if backend is not None else None
-    if pid is None or not hasattr(os, "setpriority"):
-        return
-    try:
-        os.setpriority(os.PRIO_PROCESS, pid, DECODER_NICE if raised else os.getpriority(os.PRIO_PROCESS, 0))
-    except PermissionError:
-        raise SystemExit("--decoder-priority: this user may not raise a priority (see drivers/priority.py)") from None
+    return f"switch {ms:g} ms, decision quiet {onoff[quiet]}" + ("" if hold else ", camera hold off")
 
 
 def main(argv=None) -> int:
@@ -377,13 +356,6 @@ def main(argv=None) -> int:
         metavar="on,off",
         help="the views' redraws held around each decision (app.session.controller.DECISION_QUIET), in "
         "turns: on is the app's, off the baseline (default: on,off)",
-    )
-    ap.add_argument(
-        "--decoder-priority",
-        default="on",
-        metavar="on,off",
-        help="the decoder process at its raised priority (drivers.priority.DECODER_NICE) or at the app's, in "
-        "turns: on is the app's where the OS allows it (default: on)",
     )
     ap.add_argument(
         "--camera-hold",
@@ -410,10 +382,7 @@ def main(argv=None) -> int:
     holds = [v.strip() for v in args.camera_hold.split(",")]
     if not holds or any(v not in ("on", "off") for v in holds):
         raise SystemExit(f"--camera-hold {args.camera_hold!r}: on, off or on,off")
-    prios = [v.strip() for v in args.decoder_priority.split(",")]
-    if not prios or any(v not in ("on", "off") for v in prios):
-        raise SystemExit(f"--decoder-priority {args.decoder_priority!r}: on, off or on,off")
-    variants = [(ms, q == "on", h == "on", p == "on") for ms in intervals for q in quiets for h in holds for p in prios]
+    variants = [(ms, q == "on", h == "on") for ms in intervals for q in quiets for h in holds]
     names = [variant_name(*v) for v in variants]
     print("robot runs in turns: " + "; ".join(names))
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])

@@ -6,10 +6,7 @@ gives up and takes back Python's GIL. In the app's process the GUI thread (pyqtg
 Python) holds the GIL for up to a switch interval at a time, so in a thread a 1.3 ms inference
 took 3-300 ms (measured: see benchmarks/online_latency.py). Here the model runs in a child
 process (spawn context: nothing of the app's state, threads or Qt is inherited) with its own
-interpreter, at a raised priority where the OS allows it (``nice``:
-:data:`drivers.priority.DECODER_NICE`, Windows ``ABOVE_NORMAL_PRIORITY_CLASS``; refused, it runs
-at the app's and :attr:`InferenceProcess.priority_raised` is False), so that a window's inference
-does not wait for a core behind the app's other work.
+interpreter.
 
 The protocol. The window (float32 ``(samples, channels)``, 112 kB) is not sent through the
 pipe: the caller copies it into a shared array made for that child (``RawArray``, passed to
@@ -63,8 +60,6 @@ from collections import deque
 
 import numpy as np
 
-from drivers.priority import DECODER_NICE, raise_process_priority
-
 log = logging.getLogger(__name__)
 
 #: seconds one start may take (spawning, importing torch, loading, warming up)
@@ -86,9 +81,8 @@ class InferenceError(RuntimeError):
 
 
 def _serve(
-    conn, shared, path: str, sha256: str | None, channel_names, n_times: int, delays: dict | None, nice: int | None
+    conn, shared, path: str, sha256: str | None, channel_names, n_times: int, delays: dict | None
 ) -> None:  # pragma: no cover - runs in the child
-    raised = nice is not None and raise_process_priority(nice)
     try:
         import torch
 
@@ -105,7 +99,7 @@ def _serve(
     except Exception as e:
         conn.send_bytes(b"E" + f"{type(e).__name__}: {e}".encode()[:_MAX_MESSAGE])
         return
-    conn.send_bytes(b"R" + (b"1" if raised else b"0"))  # ready, and whether its priority was raised
+    conn.send_bytes(b"R")
     n_ch = len(channel_names)
     array = np.frombuffer(shared, dtype=np.float32)
     while True:
@@ -190,10 +184,8 @@ class InferenceProcess:
         start_timeout: float = START_TIMEOUT,
         hung_s: float = HUNG_S,
         child_delays: dict[int, float] | None = None,
-        nice: int | None = DECODER_NICE,
     ):
         self.path = str(path)
-        self._nice = nice  # the child's priority (drivers.priority.raise_process_priority); None: the app's
         self.timeout = float(timeout)
         self.start_timeout = float(start_timeout)
         self.hung_s = float(hung_s)
@@ -210,9 +202,6 @@ class InferenceProcess:
         self.error: str | None = None  #: the model could not be loaded (permanent; no restart)
         self.restarts = 0  #: children replaced after a fault
         self.discarded = 0  #: late answers (for earlier requests) read and thrown away
-        #: whether the running child got its raised priority (None until one is ready; False where
-        #: the OS refused it: it then runs at the app's priority)
-        self.priority_raised: bool | None = None
         self._supervisor = threading.Thread(target=self._supervise, name="mi-teleop-decoder-supervisor", daemon=True)
         self._supervisor.start()
 
@@ -393,16 +382,7 @@ class InferenceProcess:
         conn, child_end = ctx.Pipe()
         proc = ctx.Process(
             target=_serve,
-            args=(
-                child_end,
-                shared,
-                self.path,
-                self._sha256,
-                self.channel_names,
-                self.n_times,
-                self._delays,
-                self._nice,
-            ),
+            args=(child_end, shared, self.path, self._sha256, self.channel_names, self.n_times, self._delays),
             name="mi-teleop-decoder",
             daemon=True,
         )
@@ -428,7 +408,6 @@ class InferenceProcess:
             proc.join(1.0)
             msg = f"it ended while loading the model (exit code {proc.exitcode})".encode()
         if msg is not None and msg[:1] == b"R":
-            self.priority_raised = msg[1:2] == b"1"
             return child, "", False
         self._reap(child)
         if msg is None:  # closed

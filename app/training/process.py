@@ -10,7 +10,7 @@ scenario): the GUI went 2.6-2.7 s without an event during a fine-tuning, whateve
 priority. Most of it was the first optimiser importing ``torch._dynamo`` (1.9 s of Python holding
 the GIL on an idle machine). In a child process (spawn: nothing of the app's state, threads or Qt
 is inherited) the training has its own interpreter, and its lower priority
-(:func:`drivers.priority.lower_process_priority`: POSIX nice, Windows ``BELOW_NORMAL_PRIORITY_CLASS``) covers torch's
+(:func:`lower_process_priority`: POSIX nice, Windows ``BELOW_NORMAL_PRIORITY_CLASS``) covers torch's
 threads too.
 
 The protocol. The child opens its own connection to the study database (WAL; the busy timeout
@@ -28,16 +28,16 @@ import logging
 import multiprocessing as mp
 import multiprocessing.connection
 import os
+import sys
 import threading
 from collections.abc import Callable
 from pathlib import Path
 
-from drivers.priority import TRAINING_NICE, lower_process_priority
-
-__all__ = ["TRAINING_NICE", "TrainingProcess", "lower_process_priority", "training_threads"]
-
 log = logging.getLogger(__name__)
 
+#: how much lower than the app's the training process runs (POSIX nice; on Windows BELOW_NORMAL)
+TRAINING_NICE = 10
+_BELOW_NORMAL_PRIORITY_CLASS = 0x00004000
 #: seconds a child whose app has gone away may take to stop at a batch boundary before it exits
 ORPHAN_GRACE_S = 30.0
 
@@ -47,6 +47,25 @@ def training_threads() -> int:
     GUI, acquisition and cue timing. On this shared 2-core machine torch's 2 threads slowed a
     training step up to 10x when another process was busy (benchmarks/decoder_speed.py)."""
     return max(1, (os.cpu_count() or 2) - 1)
+
+
+def lower_process_priority(nice: int = TRAINING_NICE) -> bool:
+    """Lower this process's OS priority (all its threads, torch's pool included): POSIX ``nice``
+    (never raised back if it is already lower), on Windows ``BELOW_NORMAL_PRIORITY_CLASS``. Returns
+    whether it was lowered; never raises (a training that cannot be lowered still runs)."""
+    try:
+        if sys.platform == "win32":
+            import ctypes
+
+            kernel32 = ctypes.windll.kernel32
+            return bool(kernel32.SetPriorityClass(kernel32.GetCurrentProcess(), _BELOW_NORMAL_PRIORITY_CLASS))
+        current = os.getpriority(os.PRIO_PROCESS, 0)
+        if current < nice:
+            os.setpriority(os.PRIO_PROCESS, 0, nice)
+        return True
+    except (OSError, AttributeError):
+        log.debug("could not lower the training process's priority", exc_info=True)
+    return False
 
 
 def _watch_parent(cancel, done: threading.Event) -> None:

@@ -24,7 +24,6 @@ from decoder.model_files import load_model, save_model
 from decoder.models.atcnet import ATCNet
 from decoder.training import forward_module
 from drivers.eeg import unicorn
-from drivers.priority import DECODER_NICE
 from protocols.schema import parse_protocol
 from tests.fakes.study_rig import protocol_text, register_model
 
@@ -111,29 +110,6 @@ def answers_again(backend, ws, ref, timeout=START_S) -> list[str]:
         assert own_answer(p, 0, ref)
         return errors
     raise AssertionError(f"no answer within {timeout} s: {errors[-3:]}")
-
-
-@POSIX_ONLY
-def test_the_decoder_process_runs_at_a_raised_priority_where_the_os_allows_it(model_file, windows):
-    path, sha = model_file
-    ws, ref = windows
-    app_nice = os.getpriority(os.PRIO_PROCESS, 0)
-    backend = started(path, sha)
-    try:
-        child_nice = os.getpriority(os.PRIO_PROCESS, backend.pid)
-        if backend.priority_raised:
-            assert child_nice == DECODER_NICE < app_nice
-        else:  # refused (no CAP_SYS_NICE): it runs at the app's priority, and says so
-            assert backend.priority_raised is False and child_nice == app_nice
-        assert own_answer(backend.probabilities(ws[2]), 2, ref)
-        assert os.getpriority(os.PRIO_PROCESS, 0) == app_nice  # the app itself is not moved
-    finally:
-        backend.close()
-    plain = started(path, sha, nice=None)
-    try:
-        assert os.getpriority(os.PRIO_PROCESS, plain.pid) == app_nice and plain.priority_raised is False
-    finally:
-        plain.close()
 
 
 def test_a_late_answer_is_never_used_and_the_next_windows_get_their_own(model_file, windows):
