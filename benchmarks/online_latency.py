@@ -30,20 +30,24 @@ times the views' redraws held around each decision (``on``, the app's
 :data:`app.session.controller.DECISION_QUIET`) or not (``off``, the baseline). The JSON's top level
 (``ready_to_sent.p99_ms``) is the first variant's, ``by_variant`` has each.
 
-Measured on this 2-core VM (2 robot runs = 84 decisions; three runs at 15:00-15:40 on
-2026-12-13, the machine otherwise idle in the last two):
+The driver waits in a real event loop (:func:`_common.wait_in_event_loop`), as the app's
+``exec()`` does. Until 2026-12-20 it spun on ``processEvents`` and took a whole core from the
+app it measured (``top -H``: its GUI thread at 99.8 %); figures from before then are pessimistic.
 
-    last sample -> command on the socket   median 4.8-6.0 ms, p99 14.9-22.9 ms
-    last sample -> packet at the fake Go1  median 5.1-6.1 ms, p99 19.0-26.2 ms
-      of which the decoder process round trip  median 3.7 ms, p99 14.7 ms (1.3 ms of inference;
-      2.7 ms round trip on an idle machine)
-    GUI frame (scope refresh / paint)      p99 3.8 ms practice run, 4.0-4.9 ms robot runs
-    event loop busy (16 ms timer late)     p99 12-14 ms in both
+Measured on this 2-core VM on 2026-12-20 (3 robot runs a variant, n = 123 decisions each; the
+baseline column is decision quiet off in the same run):
 
-The p99 budget of 15 ms is met only on the quietest run: on 2 vCPUs the GUI thread, the camera
-renderer, two LSL readers, the recorder, the simulated participant's process and the decoder
-process take turns, and a window's decision waits for a core. Before the model moved to its own
-process (inference in the worker thread) the same benchmark gave median 7.9 ms, p99 41.8 ms.
+    the spinning driver        p99 15.99 ms (baseline 20.88)
+    the event-loop driver      p99 14.88, 11.82, 25.95, 13.72, 10.20 ms in five runs
+                               (baselines 15.49, 15.47, 23.24, 48.90, 32.86 ms); median 4.5-4.9 ms
+      the 25.95 ms run: its slowest decisions waited in the decoder process (round trips of
+      20.8 and 27.6 ms against a median of 3.9 ms); the host's steal was not recorded then
+    later, with the host stealing 23 % of the vCPUs on average (vmstat ``st``, up to 42 %):
+                               p99 31.6-43.4 ms, median 7.7-10.0 ms
+
+    decoder process round trip median 3.7-3.9 ms (inference 1.3-1.7 ms warm, ~3 ms after a
+    second idle: benchmarks/decoder_speed.py measures it warm)
+    scope paint (pyqtgraph)    median 7.2 ms, p99 12.4 ms
 """
 
 from __future__ import annotations
