@@ -69,13 +69,15 @@ def _cli(*args, **kw):
 
 def test_pretrain_group_resumes_after_an_interrupt_and_registers_its_pool(tmp_path):
     _tiny_pool(tmp_path)
-    cmd = ["pretrain-group", "--data-dir", str(tmp_path), "--participants", "G01", "G02", "--epochs", "4"]
+    # 12 epochs: the interrupt sent on reading epoch 1's line must land while the training still runs;
+    # with 4 it once came after the last epoch (epochs 2-4 took 2 s, the test read its line later)
+    cmd = ["pretrain-group", "--data-dir", str(tmp_path), "--participants", "G01", "G02", "--epochs", "12"]
     cmd += ["--threads", "1", "--name", "pair"]
     p = _cli(*cmd)
     lines = []
     for line in p.stdout:  # interrupt (Ctrl-C) once the first epoch is reported
         lines.append(line)
-        if "epoch 1/4" in line:
+        if "epoch 1/12" in line:
             p.send_signal(signal.SIGINT)
             break
     out = "".join(lines) + p.communicate(timeout=120)[0]
@@ -86,12 +88,12 @@ def test_pretrain_group_resumes_after_an_interrupt_and_registers_its_pool(tmp_pa
     out = p.communicate(timeout=200)[0]
     assert p.returncode == 0, out
     assert "resumed from the checkpoint pair-s0.ckpt after epoch" in out
-    assert "epoch 1/4" not in out and "epoch 4/4" in out  # it resumed: epoch 1 was not trained again
+    assert "epoch 1/12" not in out and "epoch 12/12" in out  # it resumed: epoch 1 was not trained again
     assert not list((tmp_path / "models" / "group").glob("*.ckpt"))
     p = _cli("models", "--data-dir", str(tmp_path), "--json")
     (row,) = json.loads(p.communicate(timeout=60)[0])
     assert row["participants"] == ["G01", "G02"] and row["kind"] == "pretrained"
-    assert row["hyperparameters"]["epochs"] == 4 and row["metrics"]["epochs_done"] == 4
+    assert row["hyperparameters"]["epochs"] == 12 and row["metrics"]["epochs_done"] == 12
     pool = row["metrics"]["group"]["pool"]
     db = Database(tmp_path / "mi-teleop.sqlite")
     for code in ("G01", "G02"):
