@@ -45,8 +45,8 @@ baseline column is decision quiet off in the same run):
     later, with the host stealing 23 % of the vCPUs on average (vmstat ``st``, up to 42 %):
                                p99 31.6-43.4 ms, median 7.7-10.0 ms
 
-    decoder process round trip median 3.7-3.9 ms (inference 1.3-1.7 ms warm, ~3 ms after a
-    second idle: benchmarks/decoder_speed.py measures it warm)
+    decoder process round trip median 3.7-3.9 ms (inference 1.3-1.7 ms warm, ~3 ms after
+    20-300 ms idle: benchmarks/decoder_speed.py measures it warm)
     scope paint (pyqtgraph)    median 7.2 ms, p99 12.4 ms
 """
 
