@@ -206,7 +206,9 @@ def test_one_decision_per_second_follows_the_eeg_and_reaches_the_robot(rig):
     for r, nxt in zip(res, res[1:]):
         want = MAPPING[r.decision.cls]
         # within 50 ms of the decision the Go1 has the command, and it keeps getting it until the next
-        packets = [p for p in rig.fake.since(r.t_sent - 0.01) if p[0] < nxt.t_sent - 0.01]
+        # window is ready (t_sent is stamped after the send, so on a loaded machine the next command's
+        # first packet can arrive more than 10 ms before it; it is never sent before the window's t_ready)
+        packets = [p for p in rig.fake.since(r.t_sent - 0.01) if p[0] < nxt.decision.t_ready]
         assert packets and packets[0][0] < r.t_sent + 0.05
         first = next(i for i, p in enumerate(packets) if carries(p, want))
         assert packets[first][0] < r.t_sent + 0.05

@@ -121,7 +121,8 @@ def test_a_robot_run_follows_the_decoder_and_stores_every_decision(qtbot, rig):
     # the Go1 got each decision's command within 50 ms, and nothing else until the next decision
     assert [d.sent for d in sent] == [True] * 11 + [False]
     for d, nxt in zip(sent[:10], sent[1:11]):
-        packets = [p for p in fake.since(d.t_sent - 0.01) if p[0] < nxt.t_sent - 0.01]
+        # up to the next window's t_ready: its command can arrive before its t_sent is stamped
+        packets = [p for p in fake.since(d.t_sent - 0.01) if p[0] < nxt.decision.t_ready]
         first = next(i for i, p in enumerate(packets) if carries(p, d.command.value))
         assert packets[first][0] - d.t_sent < 0.05
         assert all(carries(p, d.command.value) for p in packets[first:]), (
