@@ -62,11 +62,16 @@ class Pump:
         self.skip_next = [0] * len(headsets)
         self.pushed: list[list[int]] = [[] for _ in headsets]
         self._stop = threading.Event()
+        self._started = threading.Event()
+        self.t0: float | None = None  #: the LSL time of counter 1 (sample k is stamped t0 + (k - 1) / 250)
         self._thread = threading.Thread(target=self._run, daemon=True)
         self.lock = threading.Lock()
 
     def __enter__(self):
         self._thread.start()
+        # t0 is the thread's own: on a loaded machine its start came 1.3 s after the caller's next line
+        # (the caller's imports held the GIL), so a clock taken by the caller is not the pump's
+        self._started.wait(30)
         return self
 
     def __exit__(self, *exc):
@@ -74,7 +79,8 @@ class Pump:
         self._thread.join(2)
 
     def _run(self):
-        t0 = pylsl.local_clock()
+        t0 = self.t0 = pylsl.local_clock()
+        self._started.set()
         sent = 0
         while not self._stop.is_set():
             due = int((pylsl.local_clock() - t0) * unicorn.SFREQ) - sent

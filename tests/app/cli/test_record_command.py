@@ -41,8 +41,7 @@ def test_record_writes_one_file_mne_opens_with_markers_on_their_samples(tmp_path
             time.sleep(0.7)
 
     with Pump(hs) as pump:
-        t0 = pylsl.local_clock()  # the pump's clock starts with counter 1 at ~t0
-        threading.Thread(target=send_markers, args=(t0,), daemon=True).start()
+        threading.Thread(target=send_markers, args=(pump.t0,), daemon=True).start()  # counter 1 at pump.t0
         rc = main(
             [
                 "record",
